@@ -72,8 +72,10 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--steps", type=int, default=5000, help="steps timed per compensator (default 5000)")
     args = ap.parse_args()
-    print(f"control step, {args.steps} steps each, {platform.python_implementation()} {platform.python_version()}, "
-          f"numpy {np.__version__}, {platform.machine()}")
+    print(
+        f"control step, {args.steps} steps each, {platform.python_implementation()} {platform.python_version()}, "
+        f"numpy {np.__version__}, {platform.machine()}"
+    )
     print(f"{'compensator':18s} {'median':>10s} {'p99':>10s} {'median/10ms':>12s} {'p99/10ms':>10s}")
     results = bench(args.steps)
     for name in COMPENSATORS:

@@ -90,9 +90,14 @@ def fly(world: World, tmp: Path, rate_hz: int, track_s: float, inline: bool = Fa
     config = tmp / f"bench{tag}.toml"
     config.write_text(dump_toml(data))
     stamps = tmp / f"stamps{tag}.json"
-    proc = subprocess.Popen([sys.executable, str(ROOT / "bench" / "_onboard_timed.py"), str(stamps), "run", "--config",
-                             str(config)], cwd=tmp, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                            preexec_fn=_normal_priority)  # fmt: skip
+    proc = subprocess.Popen(
+        [sys.executable, str(ROOT / "bench" / "_onboard_timed.py"), str(stamps), "run", "--config", str(config)],
+        cwd=tmp,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        preexec_fn=_normal_priority,
+    )
     lines: list[str] = []
     tracking_at = [None]
 
@@ -123,7 +128,9 @@ def fly(world: World, tmp: Path, rate_hz: int, track_s: float, inline: bool = Fa
     track = np.array([s == "tracking" for s in a["state"]])
     t_mono = log.meta["t0_monotonic_s"] + a["t"]
     window = track & (t_mono < t_stop - 0.5)
-    overruns = next((e["detail"]["timing"]["overruns"] for e in log.events if "timing" in (e.get("detail") or {})), None)
+    overruns = next(
+        (e["detail"]["timing"]["overruns"] for e in log.events if "timing" in (e.get("detail") or {})), None
+    )
     # setpoint arrivals, matched to the cycle that sent them by time_boot_ms (= its send time in ms)
     sends = np.array(st["send"])  # (cycle start, read done, send) monotonic [s], per send_velocity call
     arr = [(d["time_boot_ms"], d["t_monotonic"]) for _, d in list(world.autopilot.setpoint_arrivals)]
@@ -154,8 +161,9 @@ def fly(world: World, tmp: Path, rate_hz: int, track_s: float, inline: bool = Fa
         "matched": len(from_read),
         "cpu": cpu,
         "overruns": overruns,
-        "read_failures": next((e["detail"].get("arm_read_failures") for e in log.events
-                               if "timing" in (e.get("detail") or {})), None),  # fmt: skip
+        "read_failures": next(
+            (e["detail"].get("arm_read_failures") for e in log.events if "timing" in (e.get("detail") or {})), None
+        ),
     }
 
 
@@ -180,8 +188,10 @@ def main() -> int:
     args = ap.parse_args()
     if args.quick:
         args.seconds, args.rate_seconds, args.roundtrips = 20.0, 8.0, 500
-    print(f"machine: {platform.machine()}, {os.cpu_count()} CPUs, Python {platform.python_version()}, "
-          f"load average {os.getloadavg()[0]:.2f}")  # fmt: skip
+    print(
+        f"machine: {platform.machine()}, {os.cpu_count()} CPUs, Python {platform.python_version()}, "
+        f"load average {os.getloadavg()[0]:.2f}"
+    )
     print(f"world: {make_realtime()}")
     cfg = load_config(example_path("sitl"))
     steal0, t0 = steal_seconds(), time.monotonic()
@@ -191,25 +201,36 @@ def main() -> int:
             rt = roundtrips(world, args.roundtrips)
             print(f"\n1. GroupSyncRead + GroupSyncWrite through the pty at {cfg.arm.baud} baud, {len(rt)} round trips")
             print(f"   p50/p99/max [ms] {pct(rt)}; failed {int(np.sum(~np.isfinite(rt)))}")
+
         def one(rate: int, seconds: float, inline: bool = False) -> tuple[dict, dict]:
             with World(WorldConfig.from_companion_config(cfg, seed=0, boot_ready_s=0.5)) as world:
                 r = fly(world, tmp, rate, seconds, inline)
                 return r, world.stats()
 
         flights = [one(100, args.seconds), one(100, args.seconds, inline=True)]
-        print(f"\n2. flights at 100 Hz, {args.seconds:g} s of tracking each, LSMC; flight_controller.setpoint_send "
-              '"thread" (the airframe default) | "inline" (the SITL config)')  # fmt: skip
-        print("                                        p50     p99      max |     p50     p99      max  [ms]  target p99")
-        rows = [("loop start lateness", "lateness", "< 1"), ("arm read done -> setpoint arrival", "from_read", "< 1"),
-                ("cycle start -> setpoint arrival", "from_start", "< 3"),
-                ("  of which read done -> send call", "compute", ""), ("  and send call -> arrival", "from_send", ""),
-                ("telemetry age at cycle start", "telemetry_age", "")]  # fmt: skip
+        print(
+            f"\n2. flights at 100 Hz, {args.seconds:g} s of tracking each, LSMC; flight_controller.setpoint_send "
+            '"thread" (the airframe default) | "inline" (the SITL config)'
+        )
+        print(
+            "                                        p50     p99      max |     p50     p99      max  [ms]  target p99"
+        )
+        rows = [
+            ("loop start lateness", "lateness", "< 1"),
+            ("arm read done -> setpoint arrival", "from_read", "< 1"),
+            ("cycle start -> setpoint arrival", "from_start", "< 3"),
+            ("  of which read done -> send call", "compute", ""),
+            ("  and send call -> arrival", "from_send", ""),
+            ("telemetry age at cycle start", "telemetry_age", ""),
+        ]
         for label, key, target in rows:
             print(f"   {label:34s}{pct(flights[0][0][key])} | {pct(flights[1][0][key])}  {target}")
         for (r, st), what in zip(flights, ("sender thread", "inline")):
-            print(f"   {what}: {r['cycles']} cycles, setpoints matched {r['matched']}, overruns {r['overruns']}, arm reads "
-                  f"failed {r['read_failures']}, onboard CPU {100 * r['cpu']:.0f}% of one core, world paused at most "
-                  f"{max(st['max_step_gap_s'], st['bus_max_pause_s']) * 1e3:.0f} ms")  # fmt: skip
+            print(
+                f"   {what}: {r['cycles']} cycles, setpoints matched {r['matched']}, overruns {r['overruns']}, arm reads "
+                f"failed {r['read_failures']}, onboard CPU {100 * r['cpu']:.0f}% of one core, world paused at most "
+                f"{max(st['max_step_gap_s'], st['bus_max_pause_s']) * 1e3:.0f} ms"
+            )
         runs = [flights[1][0]]
         if not args.no_sweep:
             runs += [one(rate, args.rate_seconds, inline=True)[0] for rate in RATES[1:]]
@@ -219,13 +240,17 @@ def main() -> int:
         for r in runs:
             p99 = np.percentile(r["lateness"], 99) * 1e3
             arr99 = np.percentile(r["from_start"], 99) * 1e3 if len(r["from_start"]) else float("nan")
-            print(f"   {r['rate_hz']:4d} {r['cycles']:8d} {r['overruns']!s:>9} {p99:18.3f} {arr99:24.3f} {100 * r['cpu']:4.0f}%")
+            print(
+                f"   {r['rate_hz']:4d} {r['cycles']:8d} {r['overruns']!s:>9} {p99:18.3f} {arr99:24.3f} {100 * r['cpu']:4.0f}%"
+            )
             if r["overruns"] == 0 and (best is None or r["rate_hz"] > best):
                 best = r["rate_hz"]
         print(f"   highest rate with zero overruns: {best} Hz (target >= 250)")
     steal1 = steal_seconds()
     if steal0 is not None and steal1 is not None:
-        print(f"\nhypervisor steal during the benchmark: {100 * (steal1 - steal0) / (time.monotonic() - t0):.1f}% of a CPU")
+        print(
+            f"\nhypervisor steal during the benchmark: {100 * (steal1 - steal0) / (time.monotonic() - t0):.1f}% of a CPU"
+        )
     return 0
 
 

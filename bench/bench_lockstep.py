@@ -25,7 +25,9 @@ from hil.plant.dynamics import warm_up
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--duration", type=float, default=62.8, help="simulated seconds per run (default 62.8: the 5x figure)")
+    ap.add_argument(
+        "--duration", type=float, default=62.8, help="simulated seconds per run (default 62.8: the 5x figure)"
+    )
     args = ap.parse_args()
     warm_up()
     run_experiment(Experiment(compensator="kinematic", duration_s=1.0))  # JIT and caches
@@ -55,8 +57,10 @@ def main() -> None:
         t3 = time.perf_counter()
         t_plant += (t1 - t0) + (t3 - t2)
         t_ctl += t2 - t1
-    print(f"per cycle (lsmc): plant + sensors {t_plant / n * 1e6:.0f} us, reference + controller {t_ctl / n * 1e6:.0f} us "
-          f"-> ceiling {0.01 / ((t_plant + t_ctl) / n):.0f}x real time without the per-cycle bookkeeping")
+    print(
+        f"per cycle (lsmc): plant + sensors {t_plant / n * 1e6:.0f} us, reference + controller {t_ctl / n * 1e6:.0f} us "
+        f"-> ceiling {0.01 / ((t_plant + t_ctl) / n):.0f}x real time without the per-cycle bookkeeping"
+    )
     print("targets: >= 50x (first), 200x (goal)")
 
 

@@ -47,15 +47,22 @@ RATES = (100, 200, 250, 400, 500, 1000)
 
 
 def make_cfg(log_dir: str, rate_hz: float):
-    cfg = parse_config({
-        "flight_controller": {"url": "udpin://0.0.0.0:14540", "connect_retry_s": 0.2},
-        "arm": {"port": "/dev/sim-arm"},
-        "control": {"rate_hz": 100, "compensator": "lsmc"},
-        "trajectory": {"approach": True, "approach_speed": 0.5, "station_time": 5.0,
-                       "trajectory": {"kind": "lemniscate", "time_scale": 5.0, "origin": [0.0, 0.0, 2.0]}},
-        "log": {"dir": log_dir},
-        "arming": {"policy": "pilot"},
-    }, "bench")  # fmt: skip
+    cfg = parse_config(
+        {
+            "flight_controller": {"url": "udpin://0.0.0.0:14540", "connect_retry_s": 0.2},
+            "arm": {"port": "/dev/sim-arm"},
+            "control": {"rate_hz": 100, "compensator": "lsmc"},
+            "trajectory": {
+                "approach": True,
+                "approach_speed": 0.5,
+                "station_time": 5.0,
+                "trajectory": {"kind": "lemniscate", "time_scale": 5.0, "origin": [0.0, 0.0, 2.0]},
+            },
+            "log": {"dir": log_dir},
+            "arming": {"policy": "pilot"},
+        },
+        "bench",
+    )
     return replace(cfg, control=replace(cfg.control, rate_hz=float(rate_hz)))  # 1000 Hz bypasses validation
 
 
@@ -112,8 +119,10 @@ def line(label: str, s: dict) -> str:
     def ms(name: str) -> str:
         return " ".join(f"{s[f'{name}_{q}_s'] * 1e3:7.3f}" for q in ("p50", "p99", "max"))
 
-    return (f"{label:<28} lateness {ms('lateness')} | compute {ms('compute')} | io {ms('io')} | "
-            f"overruns {s['overruns']:4d} / {s['cycles']} cycles, dropped {s['dropped']}")  # fmt: skip
+    return (
+        f"{label:<28} lateness {ms('lateness')} | compute {ms('compute')} | io {ms('io')} | "
+        f"overruns {s['overruns']:4d} / {s['cycles']} cycles, dropped {s['dropped']}"
+    )
 
 
 def asyncio_baseline(rate_hz: float, seconds: float) -> dict:
@@ -132,8 +141,12 @@ def asyncio_baseline(rate_hz: float, seconds: float) -> dict:
         return late
 
     late = np.asarray(asyncio.run(main())) * 1e-9
-    return {"p50": np.percentile(late, 50), "p99": np.percentile(late, 99), "max": late.max(),
-            "overruns": int(np.sum(late > 1.0 / rate_hz))}  # fmt: skip
+    return {
+        "p50": np.percentile(late, 50),
+        "p99": np.percentile(late, 99),
+        "max": late.max(),
+        "overruns": int(np.sum(late > 1.0 / rate_hz)),
+    }
 
 
 def main() -> int:
@@ -146,8 +159,10 @@ def main() -> int:
     args = ap.parse_args()
     if args.quick:
         args.seconds, args.rate_seconds = 10.0, 3.0
-    print(f"control loop against the simulated links, CPython {platform.python_version()}, "
-          f"{platform.machine()}, {platform.node()}")  # fmt: skip
+    print(
+        f"control loop against the simulated links, CPython {platform.python_version()}, "
+        f"{platform.machine()}, {platform.node()}"
+    )
     print("times in ms: p50 p99 max\n")
 
     s = run_once(100, args.seconds)
@@ -184,8 +199,10 @@ def main() -> int:
         ):
             print(line(label, run_once(100, secs, opt, adversary=adv)))
         b = asyncio_baseline(100, secs)
-        print(f"{'asyncio.sleep to deadline':<28} lateness {b['p50'] * 1e3:7.3f} {b['p99'] * 1e3:7.3f} "
-              f"{b['max'] * 1e3:7.3f} (no work, no other threads)")  # fmt: skip
+        print(
+            f"{'asyncio.sleep to deadline':<28} lateness {b['p50'] * 1e3:7.3f} {b['p99'] * 1e3:7.3f} "
+            f"{b['max'] * 1e3:7.3f} (no work, no other threads)"
+        )
     return 0
 
 

@@ -31,8 +31,13 @@ def write_flight_log(path: Path, n: int = 60_000, rate_hz: float = 100.0, seed: 
     rng = np.random.default_rng(seed)
     dt = 1.0 / rate_hz
     n_ready, n_hold = int(5 * rate_hz), int(5 * rate_hz)
-    with FlightLogWriter(path, blocking=True, fsync=False, metadata={"source": "bench"},
-                         config={"control": {"compensator": "lsmc", "preset": "default", "rate_hz": rate_hz}}) as w:  # fmt: skip
+    with FlightLogWriter(
+        path,
+        blocking=True,
+        fsync=False,
+        metadata={"source": "bench"},
+        config={"control": {"compensator": "lsmc", "preset": "default", "rate_hz": rate_hz}},
+    ) as w:
         w.write_event(EventRecord(0.0, "state", "ready", "links healthy"))
         for k in range(n):
             t = k * dt
@@ -40,22 +45,41 @@ def write_flight_log(path: Path, n: int = 60_000, rate_hz: float = 100.0, seed: 
             if k == n_ready:
                 w.write_event(EventRecord(t, "state", "tracking", "offboard, armed, in air"))
             if k == n - n_hold:
-                w.write_event(EventRecord(t, "failsafe", "failsafe", "telemetry stale for 0.31 s", {"trigger": "stale"}))
+                w.write_event(
+                    EventRecord(t, "failsafe", "failsafe", "telemetry stale for 0.31 s", {"trigger": "stale"})
+                )
             s = 0.1 * t
             xi_d = np.array([2.5 * np.sin(s), 2.5 * np.sin(s) * np.cos(s), 2.0 + 0.5 * np.sin(s)])
             xi_tilde = rng.normal(0.0, 0.02, 3)
             mu_c = rng.normal(0.0, 0.3, 7)
-            w.write_cycle(CycleRecord(
-                cycle=k, t=t, state=state, phase="track" if state == "tracking" else "",
-                xi_d=xi_d, xi_d_dot=0.25 * np.cos(s) * np.ones(3), xi=xi_d - xi_tilde, xi_tilde=xi_tilde,
-                q=np.r_[xi_d + [0.0, 0.0, 0.6], rng.normal(0, 0.1, 4)], mu=rng.normal(0, 0.3, 7),
-                mu_c=mu_c, mu_ref=mu_c + rng.normal(0, 0.02, 7),
-                diag={"s": rng.normal(size=7), "s_dot": rng.normal(size=7), "u_c": rng.normal(size=7),
-                      "u_d": rng.normal(size=7), "gad": rng.random((7, 25))},
-                xi_tilt=xi_d - xi_tilde + rng.normal(0, 0.01, 3),
-                lateness_s=abs(rng.normal(2e-5, 1e-5)), compute_s=abs(rng.normal(4e-4, 5e-5)),
-                io_s=abs(rng.normal(3e-4, 1e-4)), telemetry_age_s=rng.uniform(0.0, 0.02),
-            ))  # fmt: skip
+            w.write_cycle(
+                CycleRecord(
+                    cycle=k,
+                    t=t,
+                    state=state,
+                    phase="track" if state == "tracking" else "",
+                    xi_d=xi_d,
+                    xi_d_dot=0.25 * np.cos(s) * np.ones(3),
+                    xi=xi_d - xi_tilde,
+                    xi_tilde=xi_tilde,
+                    q=np.r_[xi_d + [0.0, 0.0, 0.6], rng.normal(0, 0.1, 4)],
+                    mu=rng.normal(0, 0.3, 7),
+                    mu_c=mu_c,
+                    mu_ref=mu_c + rng.normal(0, 0.02, 7),
+                    diag={
+                        "s": rng.normal(size=7),
+                        "s_dot": rng.normal(size=7),
+                        "u_c": rng.normal(size=7),
+                        "u_d": rng.normal(size=7),
+                        "gad": rng.random((7, 25)),
+                    },
+                    xi_tilt=xi_d - xi_tilde + rng.normal(0, 0.01, 3),
+                    lateness_s=abs(rng.normal(2e-5, 1e-5)),
+                    compute_s=abs(rng.normal(4e-4, 5e-5)),
+                    io_s=abs(rng.normal(3e-4, 1e-4)),
+                    telemetry_age_s=rng.uniform(0.0, 0.02),
+                )
+            )
 
 
 def time_mcap_iteration(path: Path) -> tuple[float, int]:
@@ -85,8 +109,10 @@ def main() -> None:
             best = min(best, time.perf_counter() - t0)
         assert summary["cycles"] == args.cycles
         print(f"mcap reader, iteration only ({n_msg} messages): {raw:6.3f} s")
-        print(f"companion replay summary:                      {best:6.3f} s  "
-              f"({args.cycles / best:,.0f} cycles/s, {size / best / 1e6:.0f} MB/s)")  # fmt: skip
+        print(
+            f"companion replay summary:                      {best:6.3f} s  "
+            f"({args.cycles / best:,.0f} cycles/s, {size / best / 1e6:.0f} MB/s)"
+        )
         print(f"ratio summary / raw iteration:                 {best / raw:6.1f}x  (target: summary < 2 s)")
 
 

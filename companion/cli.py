@@ -51,23 +51,35 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--lsmc-bare", action="store_true", help="also run LSMC as bare eq. 38 (mu_ref = u_LSMC)")
     c.add_argument("--seed", type=int, default=0, help="first seed (gusts, sensor noise)")
     c.add_argument("--seeds", type=int, default=1, help="number of seeds; mean and spread are reported")
-    c.add_argument("--time-scale", type=_positive, default=1.0, help="lemniscate time scale (1 = the paper's 314 s figure)")
+    c.add_argument(
+        "--time-scale", type=_positive, default=1.0, help="lemniscate time scale (1 = the paper's 314 s figure)"
+    )
     c.add_argument("--duration", type=_positive, default=None, help="seconds to fly [default: one full figure]")
     c.add_argument("--rate", type=_positive, default=100.0, help="control rate [Hz]")
     c.add_argument("--wind", type=_nonneg, default=8.3, help="mean wind speed [km/h] (the paper's 8.3)")
     c.add_argument("--wind-from", type=float, default=270.0, help="compass heading the wind blows from [deg]")
-    c.add_argument("--turbulence", choices=["none", "light", "moderate", "severe"], default="light", help="Dryden gust intensity")
-    c.add_argument("--mismatch", type=_nonneg, default=0.3,
-                   help="model error: masses +M, loop gains -M, inertias +M, centres of mass +2M/3 (0 = exact model, "
-                        "which also switches the plant's dead time and steady-gain loss off)")  # fmt: skip
+    c.add_argument(
+        "--turbulence", choices=["none", "light", "moderate", "severe"], default="light", help="Dryden gust intensity"
+    )
+    c.add_argument(
+        "--mismatch",
+        type=_nonneg,
+        default=0.3,
+        help="model error: masses +M, loop gains -M, inertias +M, centres of mass +2M/3 (0 = exact model, "
+        "which also switches the plant's dead time and steady-gain loss off)",
+    )
     c.add_argument("--no-noise", action="store_true", help="switch sensor noise off")
     c.add_argument("--transient", type=_nonneg, default=30.0, help="start of the 'after the transient' window [s]")
     c.add_argument("--out", type=Path, default=Path("out/compare"), help="output folder")
     c.add_argument("--no-plots", action="store_true", help="do not write figures")
     c.add_argument("--no-logs", action="store_true", help="do not write MCAP logs")
-    c.add_argument("--report", type=Path, default=None,
-                   help="run the full matrix (both presets, 1x and 5x, LSMC switch, --seeds seeds) and write it as "
-                        "Markdown to this file (e.g. docs/results.md)")  # fmt: skip
+    c.add_argument(
+        "--report",
+        type=Path,
+        default=None,
+        help="run the full matrix (both presets, 1x and 5x, LSMC switch, --seeds seeds) and write it as "
+        "Markdown to this file (e.g. docs/results.md)",
+    )
     r = sub.add_parser(
         "run",
         help="run the onboard process (flight controller + arm), or the same against the simulated world",
@@ -96,20 +108,29 @@ def build_parser() -> argparse.ArgumentParser:
         "mission was flown and landed with no failsafe, 1 otherwise (the first failsafe is named), 2 for a bad config.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
-    t.add_argument("--config", type=Path, default=None, help="SITL config [default: the embedded companion/configs/sitl.toml]")
+    t.add_argument(
+        "--config", type=Path, default=None, help="SITL config [default: the embedded companion/configs/sitl.toml]"
+    )
     t.add_argument("--seed", type=int, default=0, help="seed of gusts and sensor noise")
     t.add_argument("--wind", type=_nonneg, default=8.3, help="mean wind [km/h]")
-    t.add_argument("--px4", default=None, metavar="URL",
-                   help="fly a real PX4 SITL at this MAVSDK URL instead of ours (e.g. udpin://0.0.0.0:14540); the arm stays emulated")  # fmt: skip
+    t.add_argument(
+        "--px4",
+        default=None,
+        metavar="URL",
+        help="fly a real PX4 SITL at this MAVSDK URL instead of ours (e.g. udpin://0.0.0.0:14540); the arm stays emulated",
+    )
     t.add_argument("--timeout", type=_positive, default=None, help="give up after this many seconds")
     from companion.identification import add_identify_parser
     from companion.replay.cli import add_replay_parser
 
     add_replay_parser(sub)
     add_identify_parser(sub)
-    r.add_argument("--sim", action="store_true",
-                   help="use the in-process simulated links (hil.links: plant in real time, simulated PX4 and "
-                        "servo bus) instead of MAVSDK and dynamixel-sdk")  # fmt: skip
+    r.add_argument(
+        "--sim",
+        action="store_true",
+        help="use the in-process simulated links (hil.links: plant in real time, simulated PX4 and "
+        "servo bus) instead of MAVSDK and dynamixel-sdk",
+    )
     return ap
 
 
@@ -134,7 +155,9 @@ def cmd_run(args: argparse.Namespace) -> int:
         from companion.links.flight_mavsdk import MavsdkFlightLink
 
         fc = cfg.flight_controller
-        flight = MavsdkFlightLink(fc.url, command_timeout_s=fc.command_timeout_s, inline_send=fc.setpoint_send == "inline")
+        flight = MavsdkFlightLink(
+            fc.url, command_timeout_s=fc.command_timeout_s, inline_send=fc.setpoint_send == "inline"
+        )
         arm, links = DynamixelArmLink(cfg.arm), "real"
     from companion.runtime.app import App
 
@@ -179,8 +202,12 @@ def cmd_compare(args: argparse.Namespace) -> int:
     summary, runs = run_comparison(variants, base, seeds, args.out, logs=not args.no_logs)
     print_table(summary)
     paths = write_outputs(summary, runs, args.out, plots=not args.no_plots)
-    print(f"wrote {len(paths)} files into {args.out}/ (results.json, results.md"
-          + (", figures" if not args.no_plots else "") + (", logs/" if not args.no_logs else "") + ")")
+    print(
+        f"wrote {len(paths)} files into {args.out}/ (results.json, results.md"
+        + (", figures" if not args.no_plots else "")
+        + (", logs/" if not args.no_logs else "")
+        + ")"
+    )
     return 0
 
 
@@ -197,8 +224,13 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == "sitl":
         from hil.sitl import run_sitl
 
-        return run_sitl(str(args.config) if args.config else None, seed=args.seed, wind_kmh=args.wind,
-                        px4_url=args.px4, timeout_s=args.timeout)  # fmt: skip
+        return run_sitl(
+            str(args.config) if args.config else None,
+            seed=args.seed,
+            wind_kmh=args.wind,
+            px4_url=args.px4,
+            timeout_s=args.timeout,
+        )
     if args.command == "check":
         from companion.check import run_check
 

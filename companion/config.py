@@ -588,8 +588,18 @@ def _vector(key: str, v: Any, n: int, *, gt=None, ge=None, le=None) -> tuple[flo
 
 # --------------------------------------------------------------------------- the tables' rules
 
-_TABLES = ("arm", "arming", "control", "flight_controller", "geofence", "limits", "log", "model", "timeouts",
-           "trajectory")  # fmt: skip
+_TABLES = (
+    "arm",
+    "arming",
+    "control",
+    "flight_controller",
+    "geofence",
+    "limits",
+    "log",
+    "model",
+    "timeouts",
+    "trajectory",
+)
 _URL = "flight_controller.url"
 _SERIAL_EXAMPLE = "serial:///dev/ttyAMA0:921600"
 _URL_EXAMPLE = f'"udpin://0.0.0.0:14540" (SITL) or "{_SERIAL_EXAMPLE}" (airframe UART)'
@@ -633,21 +643,22 @@ def _model(top: _Table) -> ModelConfig:
         try:
             load_table(path)
         except ValueError as e:
-            raise _Invalid("model.base_parameter_table", f"{e} (write one with `companion identify LOG -o FILE`)") from None
+            raise _Invalid(
+                "model.base_parameter_table", f"{e} (write one with `companion identify LOG -o FILE`)"
+            ) from None
     return ModelConfig(path)
 
 
 def _flight_controller(top: _Table) -> FlightControllerConfig:
-    t = top.table("flight_controller", ("url", "connect_retry_s", "telemetry_rate_hz", "command_timeout_s",
-                                        "setpoint_send"))  # fmt: skip
+    t = top.table(
+        "flight_controller", ("url", "connect_retry_s", "telemetry_rate_hz", "command_timeout_s", "setpoint_send")
+    )
     if "url" not in t.data:
         raise _Invalid(_URL, f"missing (no safe default: it names the autopilot), e.g. {_URL_EXAMPLE}")
     url = t.string("url", "")
     scheme, sep, rest = url.partition("://")
     if not sep or scheme not in URL_SCHEMES:
-        raise _Invalid(
-            _URL, f"scheme must be one of {', '.join(URL_SCHEMES)}, got {_show(url)}; e.g. {_URL_EXAMPLE}"
-        )
+        raise _Invalid(_URL, f"scheme must be one of {', '.join(URL_SCHEMES)}, got {_show(url)}; e.g. {_URL_EXAMPLE}")
     if scheme == "serial":
         m = _SERIAL.match(rest)
         if not m or (m["baud"] is not None and int(m["baud"]) <= 0):
@@ -679,8 +690,10 @@ def _arm(top: _Table) -> ArmConfig:
     if not ok or len(set(ids)) != 3:
         raise _Invalid("arm.ids", f"must be 3 distinct integers 0..252, got {_show(ids)}")
     directions = t._get("directions", list(d.directions))
-    if not isinstance(directions, list) or len(directions) != 3 or not all(
-        isinstance(s, int) and not isinstance(s, bool) and s in (1, -1) for s in directions
+    if (
+        not isinstance(directions, list)
+        or len(directions) != 3
+        or not all(isinstance(s, int) and not isinstance(s, bool) and s in (1, -1) for s in directions)
     ):
         raise _Invalid("arm.directions", f"must be 3 integers, each 1 or -1, got {_show(directions)}")
     lo = t.vector("joint_min_rad", d.joint_min_rad, ge=-TWO_PI, le=TWO_PI)
@@ -726,8 +739,14 @@ def _arm(top: _Table) -> ArmConfig:
 
 
 # Bounds of the compensators' gains (all others: >= 0); scalar-only gains; the one string gain.
-_GAIN_BOUNDS = {"lambda_p": {"gt": 0}, "Q_D": {"gt": 0}, "delta": {"gt": 0}, "i_max": {"gt": 0},
-                "alpha": {"ge": 0, "le": 1}, "p": {"ge": 1}}  # fmt: skip
+_GAIN_BOUNDS = {
+    "lambda_p": {"gt": 0},
+    "Q_D": {"gt": 0},
+    "delta": {"gt": 0},
+    "i_max": {"gt": 0},
+    "alpha": {"ge": 0, "le": 1},
+    "p": {"ge": 1},
+}
 _SCALAR_GAINS = ("delta", "tau_d", "i_max", "alpha", "p")
 _LSMC_MODES = ("correction", "bare")
 

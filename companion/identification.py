@@ -233,7 +233,9 @@ def identify(
         pred = A_all @ table[i, np.flatnonzero(mask[i])]
         r2f.append(_r2(lhs[:nf, i], pred[:nf]))
         r2v.append(_r2(lhs[nf:, i], pred[nf:]) if len(pred) > nf else math.nan)
-    result = IdentResult(table, fitted, rel_std, cond, r2f, r2v, n_fit=nf, n_validation=len(val_idx), rel_std_all=rel_std_all)
+    result = IdentResult(
+        table, fitted, rel_std, cond, r2f, r2v, n_fit=nf, n_validation=len(val_idx), rel_std_all=rel_std_all
+    )
     if len(val_idx) > 10:
         ident = VelocityRefModel(table, prior.g)
         seg = slice(val_idx[0], val_idx[-1] + 1)
@@ -302,7 +304,11 @@ def table_to_toml(table: np.ndarray, result: IdentResult | None = None, source: 
     lines.append("]")
     if result is not None:
         lines.append("\n[fit]")
-        lines.append("identified = [" + ", ".join("[" + ", ".join("true" if v else "false" for v in r) + "]" for r in result.identified) + "]")
+        lines.append(
+            "identified = ["
+            + ", ".join("[" + ", ".join("true" if v else "false" for v in r) + "]" for r in result.identified)
+            + "]"
+        )
         lines.append("condition_number = [" + ", ".join(f"{c:.4g}" for c in result.cond) + "]")
         lines.append("r2_fit = [" + ", ".join(f"{c:.4f}" for c in result.r2_fit) + "]")
         lines.append("r2_validation = [" + ", ".join(f"{c:.4f}" for c in result.r2_validation) + "]")
@@ -378,16 +384,29 @@ def cmd_identify(args) -> int:
         return 2
     latency = float(np.nanmedian(np.concatenate(ages))) if ages else 0.0
     prior = VelocityRefModel.from_params(ModelParams())
-    res = identify(t, np.concatenate(qs), np.concatenate(mus), np.concatenate(refs), prior,
-                   cutoff_hz=args.cutoff, validation_fraction=args.validation,
-                   latency_s=np.array([latency] * 4 + [0.0] * 3))  # fmt: skip
-    print(f"{len(t)} cycles ({res.n_fit} fitted, {res.n_validation} held out), measurement latency {latency * 1e3:.1f} ms")
-    print(f"{'channel':8s} {'cond':>8s} {'R2 fit':>8s} {'R2 val':>8s} {'RMS val ident':>14s} {'RMS val prior':>14s}  identified")
+    res = identify(
+        t,
+        np.concatenate(qs),
+        np.concatenate(mus),
+        np.concatenate(refs),
+        prior,
+        cutoff_hz=args.cutoff,
+        validation_fraction=args.validation,
+        latency_s=np.array([latency] * 4 + [0.0] * 3),
+    )
+    print(
+        f"{len(t)} cycles ({res.n_fit} fitted, {res.n_validation} held out), measurement latency {latency * 1e3:.1f} ms"
+    )
+    print(
+        f"{'channel':8s} {'cond':>8s} {'R2 fit':>8s} {'R2 val':>8s} {'RMS val ident':>14s} {'RMS val prior':>14s}  identified"
+    )
     for i, ch in enumerate(CHANNELS):
         names = [BASE_PARAMETERS[j] for j in np.flatnonzero(res.identified[i])]
         rv = res.rms_validation
-        print(f"{ch:8s} {res.cond[i]:8.3g} {res.r2_fit[i]:8.4f} {res.r2_validation[i]:8.4f} "
-              f"{rv.get('identified', [math.nan] * 7)[i]:14.4f} {rv.get('prior', [math.nan] * 7)[i]:14.4f}  {', '.join(names) or '-'}")  # fmt: skip
+        print(
+            f"{ch:8s} {res.cond[i]:8.3g} {res.r2_fit[i]:8.4f} {res.r2_validation[i]:8.4f} "
+            f"{rv.get('identified', [math.nan] * 7)[i]:14.4f} {rv.get('prior', [math.nan] * 7)[i]:14.4f}  {', '.join(names) or '-'}"
+        )
     args.output.parent.mkdir(parents=True, exist_ok=True)
     args.output.write_text(table_to_toml(res.table, res, source=", ".join(str(p) for p in args.logs)))
     print(f"wrote {args.output}")

@@ -63,8 +63,9 @@ from collections.abc import Mapping
 RECONNECT_S = 1.0
 """After a failed send, try to connect the socket again at most this often [s]."""
 
-_RECONNECT_ERRNOS = frozenset({errno.ECONNREFUSED, errno.ENOENT, errno.ENOTCONN, errno.EDESTADDRREQ,
-                               errno.EPIPE, errno.EBADF})  # fmt: skip
+_RECONNECT_ERRNOS = frozenset(
+    {errno.ECONNREFUSED, errno.ENOENT, errno.ENOTCONN, errno.EDESTADDRREQ, errno.EPIPE, errno.EBADF}
+)
 """Send errors after which the peer is gone (systemd re-executed, socket rebound): connect again."""
 
 
@@ -319,8 +320,10 @@ class Notifier:
             self._sock = None  # the next send connects again (rate-limited); the old socket is left to GC
 
     def __repr__(self) -> str:
-        return (f"Notifier(address={self.address!r}, watchdog_interval={self._interval}, sent={self.sent}, "
-                f"errors={self.errors})")  # fmt: skip
+        return (
+            f"Notifier(address={self.address!r}, watchdog_interval={self._interval}, sent={self.sent}, "
+            f"errors={self.errors})"
+        )
 
 
 def _one_line(text: str) -> str:

@@ -130,7 +130,13 @@ def run_comparison(
 
 def _stats(values: list[float]) -> dict:
     a = np.asarray(values, dtype=float)
-    return {"mean": float(a.mean()), "std": float(a.std(ddof=1)) if len(a) > 1 else 0.0, "min": float(a.min()), "max": float(a.max()), "values": a.tolist()}
+    return {
+        "mean": float(a.mean()),
+        "std": float(a.std(ddof=1)) if len(a) > 1 else 0.0,
+        "min": float(a.min()),
+        "max": float(a.max()),
+        "values": a.tolist(),
+    }
 
 
 def summarise(runs: dict[str, list[RunResult]], base: Experiment, seeds: list[int]) -> dict:
@@ -154,9 +160,14 @@ def summarise(runs: dict[str, list[RunResult]], base: Experiment, seeds: list[in
             }
         for r in results:
             entry["runs"].append(
-                {"seed": r.experiment.seed, "log": str(r.log_path) if r.log_path else None, "wall_s": r.wall_s,
-                 "measured": r.metrics["measured"].to_dict(), "true": r.metrics["true"].to_dict()}
-            )  # fmt: skip
+                {
+                    "seed": r.experiment.seed,
+                    "log": str(r.log_path) if r.log_path else None,
+                    "wall_s": r.wall_s,
+                    "measured": r.metrics["measured"].to_dict(),
+                    "true": r.metrics["true"].to_dict(),
+                }
+            )
         out["variants"][key] = entry
     return out
 
@@ -213,7 +224,9 @@ def print_table(summary: dict, stream=None) -> None:
         f"from {c['wind_from_deg']:g} deg ({c['turbulence']}), mismatch mass {c['mismatch']['mass']:+.0%}, "
         f"{n} seed{'s' if n > 1 else ''}; errors from the simulator's true end-effector, after {c['transient_s']:g} s\n"
     )
-    stream.write(f"{'controller':34s} {'ISE':>9s} {'ISE after':>10s} {'RMS after':>10s} {'max after':>10s} {'TV':>8s} {'speed':>7s}\n")
+    stream.write(
+        f"{'controller':34s} {'ISE':>9s} {'ISE after':>10s} {'RMS after':>10s} {'max after':>10s} {'TV':>8s} {'speed':>7s}\n"
+    )
     for key, v in summary["variants"].items():
         m = v["true"]
         stream.write(

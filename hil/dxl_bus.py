@@ -88,8 +88,8 @@ import select
 import threading
 import time
 import tty
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 # --------------------------------------------------------------------------- protocol constants
 

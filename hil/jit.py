@@ -17,4 +17,5 @@ except ImportError:  # pragma: no cover - exercised only without numba
             return args[0]
         return lambda f: f
 
+
 __all__ = ["HAVE_NUMBA", "njit"]

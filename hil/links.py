@@ -288,7 +288,9 @@ class SimWorld:
         psi = float(m.q[3])
         c, sn = math.cos(psi), math.sin(psi)
         position = m.q[0:3] + f.position_offset if new_pos else s.position
-        velocity = np.array([c * m.mu[0] - sn * m.mu[1], sn * m.mu[0] + c * m.mu[1], m.mu[2]]) if new_pos else s.velocity
+        velocity = (
+            np.array([c * m.mu[0] - sn * m.mu[1], sn * m.mu[0] + c * m.mu[1], m.mu[2]]) if new_pos else s.velocity
+        )
         hb = f._status
         sample = VehicleSample(
             position=position,
@@ -547,8 +549,13 @@ class SimArmLink:
             if self.read_failed_at is None:
                 self.read_failed_at = now
             self.failed_reads.append(now)
-            return ArmSample(np.full(3, np.nan), np.full(3, np.nan), now, ok=False,
-                             error=f"servo {self.cfg.ids[1]}: no status packet (simulated)")  # fmt: skip
+            return ArmSample(
+                np.full(3, np.nan),
+                np.full(3, np.nan),
+                now,
+                ok=False,
+                error=f"servo {self.cfg.ids[1]}: no status packet (simulated)",
+            )
         if self.offset_reported_at is None and np.any(self.joint_offset):
             self.offset_reported_at = now
         return ArmSample(q + self.joint_offset, dq.copy(), now)
@@ -588,8 +595,9 @@ class SimArmLink:
         """The next ``count`` reads fail (-1: until `clear_faults`)."""
         self.failing_reads = count
 
-    def health_alarm(self, temperature_c: float | None = 85.0, voltage_v: float | None = None,
-                     hardware_error: int | None = None) -> None:  # fmt: skip
+    def health_alarm(
+        self, temperature_c: float | None = 85.0, voltage_v: float | None = None, hardware_error: int | None = None
+    ) -> None:
         """The next health samples report servo 2 with these values."""
         h = {"temperature_c": temperature_c, "voltage_v": voltage_v, "hardware_error": hardware_error}
         self.health = {k: v for k, v in h.items() if v is not None}

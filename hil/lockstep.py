@@ -16,9 +16,10 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -133,7 +134,9 @@ class Experiment:
         wind = (
             WindConfig.calm()
             if self.wind_kmh == 0
-            else WindConfig(mean_speed=self.wind_kmh / 3.6, from_heading_deg=self.wind_from_deg, turbulence=self.turbulence)
+            else WindConfig(
+                mean_speed=self.wind_kmh / 3.6, from_heading_deg=self.wind_from_deg, turbulence=self.turbulence
+            )
         )
         sensors = SensorConfig() if self.noise else replace(SensorConfig(), noise=False)
         return PlantConfig(
@@ -274,12 +277,23 @@ def run_experiment(
             if writer is not None:
                 writer.write_cycle(
                     CycleRecord(
-                        cycle=k, t=t, state="tracking", phase=ref.phase,
-                        xi_d=ref.xi_d, xi_d_dot=ref.xi_d_dot, xi=out.xi, xi_tilde=out.xi_tilde,
-                        q=m.q, mu=m.mu, mu_c=out.mu_c, mu_ref=out.mu_ref, diag=out.diagnostics,
-                        xi_true=xi_true, telemetry_age_s=t - m.t_position,
+                        cycle=k,
+                        t=t,
+                        state="tracking",
+                        phase=ref.phase,
+                        xi_d=ref.xi_d,
+                        xi_d_dot=ref.xi_d_dot,
+                        xi=out.xi,
+                        xi_tilde=out.xi_tilde,
+                        q=m.q,
+                        mu=m.mu,
+                        mu_c=out.mu_c,
+                        mu_ref=out.mu_ref,
+                        diag=out.diagnostics,
+                        xi_true=xi_true,
+                        telemetry_age_s=t - m.t_position,
                     )
-                )  # fmt: skip
+                )
             plant.step(out.mu_ref, t, dt)
             if progress is not None and k % every == 0:
                 progress(k / n)

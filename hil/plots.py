@@ -101,9 +101,32 @@ def write_figures(runs: dict, out_dir: Path) -> list[Path]:
         name = r.experiment.compensator
         f_traj, f_err = PAPER_FIGURES[name]
         title = f"{_TITLES[name]} ({key}, seed {r.experiment.seed})"
-        paths.append(figure_trajectory(r.arrays, f"Figure {f_traj}: trajectory, {title}", out_dir / f"fig{f_traj:02d}_trajectory_{_name(key)}.png"))
-        paths.append(figure_errors(r.arrays, f"Figure {f_err}: errors, {title}", out_dir / f"fig{f_err:02d}_errors_{_name(key)}.png", r.experiment.transient_s))
-        paths.append(figure_signals(r.arrays, range(4), f"Control signals, {title}", out_dir / f"fig16_control_{_name(key)}.png"))
-        paths.append(figure_signals(r.arrays, range(4, 7), f"Joint velocities, {title}", out_dir / f"fig17_joints_{_name(key)}.png", key="mu"))
+        paths.append(
+            figure_trajectory(
+                r.arrays,
+                f"Figure {f_traj}: trajectory, {title}",
+                out_dir / f"fig{f_traj:02d}_trajectory_{_name(key)}.png",
+            )
+        )
+        paths.append(
+            figure_errors(
+                r.arrays,
+                f"Figure {f_err}: errors, {title}",
+                out_dir / f"fig{f_err:02d}_errors_{_name(key)}.png",
+                r.experiment.transient_s,
+            )
+        )
+        paths.append(
+            figure_signals(r.arrays, range(4), f"Control signals, {title}", out_dir / f"fig16_control_{_name(key)}.png")
+        )
+        paths.append(
+            figure_signals(
+                r.arrays,
+                range(4, 7),
+                f"Joint velocities, {title}",
+                out_dir / f"fig17_joints_{_name(key)}.png",
+                key="mu",
+            )
+        )
     paths.append(figure_ise(runs, out_dir / "fig18_ise.png"))
     return paths

@@ -28,8 +28,14 @@ def _paper_row(summary: dict) -> str:
     rows = []
     for key, v in summary["variants"].items():
         name = key.split("[")[0].split("-")[0]
-        rows.append(f"| {key} | {v['true']['max_all']['mean']:.3f} | {v['true']['max_post']['mean']:.3f} | ~{PAPER_MAX_ERROR[name]:g} |")
-    return "| controller | max error, whole run [m] | max error after transient [m] | paper's max error [m] |\n|---|---|---|---|\n" + "\n".join(rows) + "\n"
+        rows.append(
+            f"| {key} | {v['true']['max_all']['mean']:.3f} | {v['true']['max_post']['mean']:.3f} | ~{PAPER_MAX_ERROR[name]:g} |"
+        )
+    return (
+        "| controller | max error, whole run [m] | max error after transient [m] | paper's max error [m] |\n|---|---|---|---|\n"
+        + "\n".join(rows)
+        + "\n"
+    )
 
 
 def write_report(path: Path, base: Experiment, seeds: list[int], out_dir: Path) -> None:

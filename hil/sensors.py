@@ -35,10 +35,10 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+
 import numpy as np
 
 from hil.jit import njit  # numba if installed (sim extra), else plain Python
-
 
 TICK = 2.0 * math.pi / 4096.0
 """Dynamixel X-series position unit [rad]."""
@@ -107,7 +107,7 @@ class SensorConfig:
     noise: bool = True
 
     @classmethod
-    def perfect(cls) -> "SensorConfig":
+    def perfect(cls) -> SensorConfig:
         """Every stream at 1 kHz, no latency, no noise, no quantisation step to speak of."""
         s = StreamConfig(1000.0, 0.0)
         return cls(position=s, attitude=s, joints=s, noise=False, ticks_per_rev=2**40, velocity_unit=1e-12)
@@ -326,10 +326,23 @@ class Sensors:
         """
         while True:
             code = _sense(
-                t, self._timing, self._k_first, self._k_last, self._sig, self._quant,
-                self._z_pos, self._z_att, self._z_base, self._need,
-                hist_t, hist_x, hist_ptr, self._q, self._mu, self._ts,
-            )  # fmt: skip
+                t,
+                self._timing,
+                self._k_first,
+                self._k_last,
+                self._sig,
+                self._quant,
+                self._z_pos,
+                self._z_att,
+                self._z_base,
+                self._need,
+                hist_t,
+                hist_x,
+                hist_ptr,
+                self._q,
+                self._mu,
+                self._ts,
+            )
             if code == 0:
                 break
             self._advance_block(code - 1, int(self._need[code - 1]))

@@ -100,8 +100,9 @@ def steal_seconds() -> float | None:
         return None
 
 
-def host_report(stats_path: Path, steal0: float | None, steal1: float | None, wall_s: float,
-                stall_limit_s: float) -> str:  # fmt: skip
+def host_report(
+    stats_path: Path, steal0: float | None, steal1: float | None, wall_s: float, stall_limit_s: float
+) -> str:
     """One line on how well this machine kept time during the run ("" if nothing is known).
 
     Starts with `HOST_STALLED` when the world process itself paused longer than the onboard
@@ -125,8 +126,15 @@ def host_report(stats_path: Path, steal0: float | None, steal1: float | None, wa
     return line
 
 
-def run_sitl(config: str | None, *, seed: int = 0, wind_kmh: float = 8.3, px4_url: str | None = None,
-             timeout_s: float | None = None, quiet: bool = False) -> int:  # fmt: skip
+def run_sitl(
+    config: str | None,
+    *,
+    seed: int = 0,
+    wind_kmh: float = 8.3,
+    px4_url: str | None = None,
+    timeout_s: float | None = None,
+    quiet: bool = False,
+) -> int:
     """Fly one SITL dry run; returns the exit code (0: tracked, landed and summarised)."""
     from companion.config import ConfigError, example_path, load_config
 
@@ -139,11 +147,26 @@ def run_sitl(config: str | None, *, seed: int = 0, wind_kmh: float = 8.3, px4_ur
     tmp = Path(tempfile.mkdtemp(prefix="companion-sitl-"))
     endpoints = tmp / "world.json"
     world_stats = tmp / "world_stats.json"
-    world_cmd = [sys.executable, "-m", "hil.world", "--endpoints", str(endpoints), "--config", str(cfg_path),
-                 "--seed", str(seed), "--wind", str(wind_kmh), "--stats", str(world_stats)]  # fmt: skip
+    world_cmd = [
+        sys.executable,
+        "-m",
+        "hil.world",
+        "--endpoints",
+        str(endpoints),
+        "--config",
+        str(cfg_path),
+        "--seed",
+        str(seed),
+        "--wind",
+        str(wind_kmh),
+        "--stats",
+        str(world_stats),
+    ]
     if px4_url:
         world_cmd.append("--no-autopilot")
-    print(f"sitl: starting the world ({'emulated arm only, PX4 at ' + px4_url if px4_url else 'plant, autopilot, servo bus'})")
+    print(
+        f"sitl: starting the world ({'emulated arm only, PX4 at ' + px4_url if px4_url else 'plant, autopilot, servo bus'})"
+    )
     world_log = open(tmp / "world.log", "w")  # a pipe nobody reads would fill and stall the world
     world = subprocess.Popen(world_cmd, stdout=world_log, stderr=subprocess.STDOUT, text=True)
     onboard = None
@@ -153,12 +176,19 @@ def run_sitl(config: str | None, *, seed: int = 0, wind_kmh: float = 8.3, px4_ur
         ep = _wait_for_file(endpoints, world, ENDPOINT_TIMEOUT_S)
         data = derived_config(cfg_path, px4_url or ep["mavlink_url"], ep["arm_port"])
         derived = tmp / "sitl.toml"
-        derived.write_text(f"# derived from {cfg_path} by companion sitl: only the URL and the arm port differ\n" + dump_toml(data))
+        derived.write_text(
+            f"# derived from {cfg_path} by companion sitl: only the URL and the arm port differ\n" + dump_toml(data)
+        )
         log_dir = Path(cfg.log.dir)
         before = set(log_dir.glob("*.mcap")) if log_dir.exists() else set()
         print(f"sitl: autopilot {data['flight_controller']['url']}, arm {ep['arm_port']}; starting the onboard process")
-        onboard = subprocess.Popen([sys.executable, "-m", "companion", "run", "--config", str(derived)],
-                                   stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1)  # fmt: skip
+        onboard = subprocess.Popen(
+            [sys.executable, "-m", "companion", "run", "--config", str(derived)],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            bufsize=1,
+        )
         lines: queue.Queue = queue.Queue()
         threading.Thread(target=_reader, args=(onboard.stdout, lines, not quiet), daemon=True).start()
         flight_s = cfg.trajectory.mission().trajectory.duration
@@ -217,8 +247,11 @@ def run_sitl(config: str | None, *, seed: int = 0, wind_kmh: float = 8.3, px4_ur
         first = summary["failsafes"][0]
         print(f"sitl: FAILED: the flight failed safe at t = {first['t']:.2f} s: {first['reason']}", file=sys.stderr)
         if host.startswith(HOST_STALLED):
-            print(f"sitl: {HOST_STALLED}: the failsafe may be this machine's, not the flight software's. Rerun "
-                  "on a quieter machine, or fly the lockstep simulation (`companion run --sim`), which does not "
-                  "depend on the machine keeping time.", file=sys.stderr)  # fmt: skip
+            print(
+                f"sitl: {HOST_STALLED}: the failsafe may be this machine's, not the flight software's. Rerun "
+                "on a quieter machine, or fly the lockstep simulation (`companion run --sim`), which does not "
+                "depend on the machine keeping time.",
+                file=sys.stderr,
+            )
         return 1
     return 0 if (tracked and landed) else 1

@@ -74,7 +74,6 @@ import numpy as np
 
 from hil.jit import njit  # numba if installed (sim extra), else plain Python
 
-
 FT = 0.3048
 """One foot [m]."""
 KNOT = 1852.0 / 3600.0
@@ -125,7 +124,7 @@ class WindConfig:
             raise ValueError("WindConfig.min_advection_speed must be > 0 [m/s]")
 
     @classmethod
-    def calm(cls) -> "WindConfig":
+    def calm(cls) -> WindConfig:
         """No wind at all."""
         return cls(mean_speed=0.0, turbulence="none")
 
@@ -192,7 +191,7 @@ class DragConfig:
     link_diameter: float = 0.03
 
     @classmethod
-    def none(cls) -> "DragConfig":
+    def none(cls) -> DragConfig:
         """No aerodynamic force at all (not even the drag of the vehicle's own motion)."""
         return cls(rho=0.0)
 

@@ -102,10 +102,14 @@ class WorldConfig:
     autopilot: bool = True
 
     @classmethod
-    def from_companion_config(cls, cfg, **changes) -> "WorldConfig":
+    def from_companion_config(cls, cfg, **changes) -> WorldConfig:
         """The airframe a companion config describes (servo ids, baud, mounting)."""
-        kw = dict(servo_ids=tuple(cfg.arm.ids), baud=cfg.arm.baud, offsets_rad=tuple(cfg.arm.offsets_rad),
-                  directions=tuple(cfg.arm.directions))  # fmt: skip
+        kw = dict(
+            servo_ids=tuple(cfg.arm.ids),
+            baud=cfg.arm.baud,
+            offsets_rad=tuple(cfg.arm.offsets_rad),
+            directions=tuple(cfg.arm.directions),
+        )
         kw.update(changes)
         return cls(**kw)
 
@@ -123,8 +127,11 @@ class World:
     def __init__(self, cfg: WorldConfig | None = None, mavlink_port: int | None = None) -> None:
         self.cfg = cfg if cfg is not None else WorldConfig()
         c = self.cfg
-        wind = WindConfig.calm() if c.wind_kmh == 0 else WindConfig(
-            mean_speed=c.wind_kmh / 3.6, from_heading_deg=c.wind_from_deg, turbulence=c.turbulence)  # fmt: skip
+        wind = (
+            WindConfig.calm()
+            if c.wind_kmh == 0
+            else WindConfig(mean_speed=c.wind_kmh / 3.6, from_heading_deg=c.wind_from_deg, turbulence=c.turbulence)
+        )
         warm_up()  # compile the plant's kernels now, not in the middle of a flight
         self.plant = Plant(PlantConfig(wind=wind, sensors=SensorConfig(), seed=c.seed))
         self.plant.reset(np.zeros(7), np.zeros(7), seed=c.seed)
@@ -137,8 +144,13 @@ class World:
             if c.autopilot
             else None
         )
-        self.bus = BusEmulator(ids=c.servo_ids, baud=c.baud, timing=c.bus_timing, integrate=not c.autopilot,
-                               plant=self._bus_sync if c.autopilot else None)  # fmt: skip
+        self.bus = BusEmulator(
+            ids=c.servo_ids,
+            baud=c.baud,
+            timing=c.bus_timing,
+            integrate=not c.autopilot,
+            plant=self._bus_sync if c.autopilot else None,
+        )
         self._offsets = np.asarray(c.offsets_rad, dtype=float)
         self._dirs = np.asarray(c.directions, dtype=float)
         self._stop = threading.Event()
@@ -201,7 +213,7 @@ class World:
             if self.steps % 50 == 0:
                 gc.collect(1)
 
-    def start(self) -> "World":
+    def start(self) -> World:
         self.t0_monotonic = time.monotonic()
         # Three Python threads share the GIL here (plant, autopilot, bus). With the default 5 ms
         # switch interval the bus thread can miss the SDK's ~4 ms read timeout and the onboard
@@ -258,7 +270,7 @@ class World:
         """`stats` in one line (`format_stats`)."""
         return format_stats(self.stats())
 
-    def __enter__(self) -> "World":
+    def __enter__(self) -> World:
         return self.start()
 
     def __exit__(self, *exc) -> None:
@@ -287,10 +299,12 @@ class World:
 def format_stats(st: dict) -> str:
     """`World.stats` (or its JSON) in one line, milliseconds."""
     at = f" at {st['bus_max_pause_at_s']:.2f} s" if st["bus_max_pause_at_s"] is not None else ""
-    return (f"{st['plant_steps']} plant steps, {st['late_steps']} more than one period late, longest gap between "
-            f"steps {st['max_step_gap_s'] * 1e3:.1f} ms; servo bus: longest answer {st['bus_max_answer_s'] * 1e3:.1f} "
-            f"ms after its request was read, longest pause {st['bus_max_pause_s'] * 1e3:.1f} ms{at}; "
-            f"{st['bus_goal_writes']} Goal Velocity writes, longest gap {st['bus_max_goal_gap_s'] * 1e3:.1f} ms")  # fmt: skip
+    return (
+        f"{st['plant_steps']} plant steps, {st['late_steps']} more than one period late, longest gap between "
+        f"steps {st['max_step_gap_s'] * 1e3:.1f} ms; servo bus: longest answer {st['bus_max_answer_s'] * 1e3:.1f} "
+        f"ms after its request was read, longest pause {st['bus_max_pause_s'] * 1e3:.1f} ms{at}; "
+        f"{st['bus_goal_writes']} Goal Velocity writes, longest gap {st['bus_max_goal_gap_s'] * 1e3:.1f} ms"
+    )
 
 
 WORLD_FIFO_PRIORITY = 15
@@ -322,30 +336,43 @@ def make_realtime(priority: int = WORLD_FIFO_PRIORITY) -> str:
     try:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
     except (PermissionError, OSError) as err:
-        return (f"normal priority (SCHED_FIFO {priority} not permitted: {err.strerror or err}); on a busy machine the "
-                "emulated servos may answer late. Run as root, or allow it with `ulimit -r 20` "
-                "(/etc/security/limits.conf rtprio)")  # fmt: skip
+        return (
+            f"normal priority (SCHED_FIFO {priority} not permitted: {err.strerror or err}); on a busy machine the "
+            "emulated servos may answer late. Run as root, or allow it with `ulimit -r 20` "
+            "(/etc/security/limits.conf rtprio)"
+        )
     return f"SCHED_FIFO priority {priority} (every thread)"
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m hil.world", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
+    ap = argparse.ArgumentParser(
+        prog="python -m hil.world", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument("--endpoints", type=Path, required=True, help="JSON file to announce the endpoints in")
     ap.add_argument("--stats", type=Path, default=None, help="JSON file to write World.stats() to at exit")
-    ap.add_argument("--config", type=Path, default=None, help="companion config whose arm (ids, baud, mounting) to emulate")
+    ap.add_argument(
+        "--config", type=Path, default=None, help="companion config whose arm (ids, baud, mounting) to emulate"
+    )
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--wind", type=float, default=8.3, help="mean wind [km/h]")
     ap.add_argument("--no-bus-timing", action="store_true", help="answer the servo bus at once")
     ap.add_argument("--boot-ready", type=float, default=2.0, help="autopilot ready after [s]")
     ap.add_argument("--no-autopilot", action="store_true", help="only the servo bus (a real PX4 SITL flies)")
-    ap.add_argument("--no-realtime", action="store_true",
-                    help="stay at normal priority (default: SCHED_FIFO %d for every thread, if permitted)" % WORLD_FIFO_PRIORITY)  # fmt: skip
+    ap.add_argument(
+        "--no-realtime",
+        action="store_true",
+        help="stay at normal priority (default: SCHED_FIFO %d for every thread, if permitted)" % WORLD_FIFO_PRIORITY,
+    )
     args = ap.parse_args(argv)
     if not args.no_realtime:
         print(f"world: {make_realtime()}", flush=True)
-    kw = dict(seed=args.seed, wind_kmh=args.wind, bus_timing=not args.no_bus_timing, boot_ready_s=args.boot_ready,
-              autopilot=not args.no_autopilot)  # fmt: skip
+    kw = dict(
+        seed=args.seed,
+        wind_kmh=args.wind,
+        bus_timing=not args.no_bus_timing,
+        boot_ready_s=args.boot_ready,
+        autopilot=not args.no_autopilot,
+    )
     if args.config is not None:
         from companion.config import ConfigError, load_config
 

@@ -24,7 +24,15 @@ def paper_initial_q(params, h0: float = 2.0) -> np.ndarray:
     return q
 
 
-def run(controller: Controller, plant: VelocityRefModel, traj, q0, duration: float, rate: float = 100.0, plant_rate: float = 500.0):
+def run(
+    controller: Controller,
+    plant: VelocityRefModel,
+    traj,
+    q0,
+    duration: float,
+    rate: float = 100.0,
+    plant_rate: float = 500.0,
+):
     """Fly ``controller`` on ``plant`` along ``traj`` (a ``Trajectory``) for ``duration`` s.
 
     500 Hz RK4 is well inside the stability bound of the stiffest loop

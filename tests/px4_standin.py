@@ -31,7 +31,7 @@ import socket
 import struct
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
@@ -161,7 +161,7 @@ class Px4StandIn:
 
     # -- lifecycle ---------------------------------------------------------------------------
 
-    def start(self) -> "Px4StandIn":
+    def start(self) -> Px4StandIn:
         self._thread = threading.Thread(target=self._run, name="px4-standin", daemon=True)
         self._thread.start()
         return self
@@ -172,7 +172,7 @@ class Px4StandIn:
             self._thread.join(timeout=2.0)
         self._sock.close()
 
-    def __enter__(self) -> "Px4StandIn":
+    def __enter__(self) -> Px4StandIn:
         return self.start()
 
     def __exit__(self, *exc) -> None:
@@ -255,8 +255,12 @@ class Px4StandIn:
         if name == "HEARTBEAT":
             self._send(
                 mavlink.MAVLink_heartbeat_message(
-                    MAV_TYPE_HEXAROTOR, MAV_AUTOPILOT_PX4, self._base_mode(), self.custom_mode(),
-                    4 if st.armed else 3, 3,
+                    MAV_TYPE_HEXAROTOR,
+                    MAV_AUTOPILOT_PX4,
+                    self._base_mode(),
+                    self.custom_mode(),
+                    4 if st.armed else 3,
+                    3,
                 )
             )
         elif name == "LOCAL_POSITION_NED":
@@ -283,9 +287,7 @@ class Px4StandIn:
             mv = int(st.battery_v * 1000)
             cells = [mv // 4] * 4 + [65535] * 6
             self._send(
-                mavlink.MAVLink_battery_status_message(
-                    0, 0, 0, 2500, cells, -1, -1, -1, st.battery_remaining_pct
-                )
+                mavlink.MAVLink_battery_status_message(0, 0, 0, 2500, cells, -1, -1, -1, st.battery_remaining_pct)
             )
         elif name == "SYSTEM_TIME":
             self._send(mavlink.MAVLink_system_time_message(int(time.time() * 1e6), tb))
@@ -297,8 +299,17 @@ class Px4StandIn:
         self.received[name] = self.received.get(name, 0) + 1
         if name == "SET_POSITION_TARGET_LOCAL_NED":
             sp = Setpoint(
-                t_rx, m.time_boot_ms, m.target_system, m.target_component, m.coordinate_frame,
-                m.type_mask, m.vx, m.vy, m.vz, m.yaw_rate, (m.get_srcSystem(), m.get_srcComponent()),
+                t_rx,
+                m.time_boot_ms,
+                m.target_system,
+                m.target_component,
+                m.coordinate_frame,
+                m.type_mask,
+                m.vx,
+                m.vy,
+                m.vz,
+                m.yaw_rate,
+                (m.get_srcSystem(), m.get_srcComponent()),
             )
             with self.lock:
                 self.setpoints.append(sp)
@@ -341,9 +352,7 @@ class Px4StandIn:
             ptype = mavlink.MAV_PARAM_TYPE_INT32
         else:
             raw, ptype = float(value), mavlink.MAV_PARAM_TYPE_REAL32
-        self._send(
-            mavlink.MAVLink_param_value_message(pid.encode(), raw, ptype, len(names), names.index(pid))
-        )
+        self._send(mavlink.MAVLink_param_value_message(pid.encode(), raw, ptype, len(names), names.index(pid)))
 
     def _command(self, command: int, p: tuple[float, ...], t_rx: float) -> int | None:
         st = self.state
@@ -402,7 +411,16 @@ class Px4StandIn:
         )
         self._send(
             mavlink.MAVLink_autopilot_version_message(
-                caps, (1 << 24) | (14 << 16) | (0 << 8) | 0xFF, 0, 0, 0,
-                [0] * 8, [0] * 8, [0] * 8, 0, 0, 0x4242,
+                caps,
+                (1 << 24) | (14 << 16) | (0 << 8) | 0xFF,
+                0,
+                0,
+                0,
+                [0] * 8,
+                [0] * 8,
+                [0] * 8,
+                0,
+                0,
+                0x4242,
             )
         )

@@ -31,8 +31,9 @@ def make_cfg(port, **kw):
     # LATENCY_TIMER 16 (the SDK default) except where a timeout is measured: on a loaded 2-vCPU test
     # machine the emulator thread can be scheduled a few ms late, which the product's 1 ms (a 4.6 ms
     # timeout) would turn into a false "no status packet" although no real bus is involved.
-    base = dict(port=port, ids=IDS, offsets_rad=OFFSETS, directions=DIRECTIONS, bus_watchdog_ms=200,
-                latency_timer_ms=16.0)  # fmt: skip
+    base = dict(
+        port=port, ids=IDS, offsets_rad=OFFSETS, directions=DIRECTIONS, bus_watchdog_ms=200, latency_timer_ms=16.0
+    )
     base.update(kw)
     return ArmConfig(**base)
 
@@ -168,9 +169,7 @@ def test_missing_servo_names_id_and_baud():
     try:
         with pytest.raises(ArmLinkError) as e:
             DynamixelArmLink(make_cfg(b.path)).open()
-        assert str(e.value).startswith(
-            "servo 2 does not answer at 1000000 baud: check wiring, power, ID and baud rate"
-        )
+        assert str(e.value).startswith("servo 2 does not answer at 1000000 baud: check wiring, power, ID and baud rate")
     finally:
         b.stop()
 
@@ -208,9 +207,7 @@ def test_read_converts_ticks_to_joint_angles(bus, link):
     assert s.ok and s.error == "" and s.hardware_error == (0, 0, 0)
     tick, unit = 2 * math.pi / 4096, 0.229 * 2 * math.pi / 60
     # servo_angle = offset + direction * q, by hand:
-    np.testing.assert_allclose(
-        s.q, [3072 * tick - math.pi, -(1000 * tick - 1.0), -100 * tick - 0.5], atol=1e-12
-    )
+    np.testing.assert_allclose(s.q, [3072 * tick - math.pi, -(1000 * tick - 1.0), -100 * tick - 0.5], atol=1e-12)
     np.testing.assert_allclose(s.dq, [0.0, -42 * unit, -262 * unit], atol=1e-12)
     assert s.q[0] == pytest.approx(math.pi / 2)
     assert s.dq[2] == pytest.approx(-2 * math.pi, rel=1e-4)  # 262 units = 1 rev/s

@@ -29,8 +29,13 @@ import pytest
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
-from hil.autopilot import Autopilot, KinematicVehicle, KinematicVehicleConfig, PlantVehicle  # noqa: E402
-from hil.autopilot import px4  # noqa: E402
+from hil.autopilot import (  # noqa: E402
+    Autopilot,
+    KinematicVehicle,
+    KinematicVehicleConfig,
+    PlantVehicle,
+    px4,  # noqa: E402
+)
 
 FACTS = json.loads((Path(__file__).parent / "data" / "px4-wire-traces" / "px4_1.14_facts.json").read_text())
 FAST_FLIGHT = {"MIS_TAKEOFF_ALT": 1.5, "COM_SPOOLUP_TIME": 0.3, "MPC_TKO_RAMP_T": 0.5}
@@ -113,8 +118,14 @@ class FakeRig:
         self.gcs = Sink() if gcs else None
         self.vehicle = KinematicVehicle(clock=self.clock, **(vehicle_kw or {}))
         ap_kw.setdefault("boot_ready_s", 0.0)
-        self.ap = Autopilot(self.vehicle, self.cc.port, gcs_port=self.gcs.port if gcs else None,
-                            params=params, clock=self.clock, **ap_kw)
+        self.ap = Autopilot(
+            self.vehicle,
+            self.cc.port,
+            gcs_port=self.gcs.port if gcs else None,
+            params=params,
+            clock=self.clock,
+            **ap_kw,
+        )
         if gcs:  # a ground station says hello, so STATUSTEXT goes there
             self.ap.handle("gcs", wire(mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3), (255, 190)))
         self.step(0.0)
@@ -160,7 +171,9 @@ class FakeRig:
         """Arm and take off (MIS_TAKEOFF_ALT), until PX4 reports Hold and IN_AIR."""
         self.send(cmd_long(px4.CMD_COMPONENT_ARM_DISARM, 1.0))
         self.send(cmd_long(px4.CMD_NAV_TAKEOFF, *[math.nan] * 7))
-        assert self.run(20.0, until=lambda: self.ap.state.mode == "AUTO_LOITER" and self.ap.state.landed_state == "IN_AIR")
+        assert self.run(
+            20.0, until=lambda: self.ap.state.mode == "AUTO_LOITER" and self.ap.state.landed_state == "IN_AIR"
+        )
 
     def close(self) -> None:
         self.ap.stop()
@@ -281,8 +294,18 @@ def test_mode_rules_disarmed_accepts_armed_checks(rig):
     r.send(set_mode_msg(6))  # armed, offboard without setpoints: refused
     r.send(set_mode_msg(4, 7))  # unknown AUTO sub mode
     r.send(cmd_long(px4.CMD_COMPONENT_ARM_DISARM, 1.0))  # already armed: accepted
-    assert r.acks() == [(176, 0), (400, 1), (176, 0), (400, 1), (176, 0), (400, 0), (176, 1), (176, 1), (176, 1),
-                        (400, 0)]
+    assert r.acks() == [
+        (176, 0),
+        (400, 1),
+        (176, 0),
+        (400, 1),
+        (176, 0),
+        (400, 0),
+        (176, 1),
+        (176, 1),
+        (176, 1),
+        (400, 0),
+    ]
     assert "Switching to POSCTL is currently not available" in r.texts()
     real = next(a for a in FACTS["refused_commands"] if a["command"] == 176)
     assert real["statustext"].rstrip("\t") == "Switching to POSCTL is currently not available"
@@ -364,8 +387,12 @@ def test_setpoint_frames_and_type_mask(rig):
     v = ap.state.vehicle.velocity_ned
     assert v[0] == pytest.approx(-1.0, abs=0.05) and abs(v[1]) < 0.05 and v[2] == pytest.approx(0.3, abs=0.03)
     # local NED velocity (MAVSDK's set_velocity_ned mask 0x09C7 with yaw 90 deg): north is north
-    r.run(2.0, setpoint=mavlink.MAVLink_set_position_target_local_ned_message(
-        0, 1, 1, px4.FRAME_LOCAL_NED, 0x09C7, 0, 0, 0, 0.5, -0.5, 0.0, 0, 0, 0, math.pi / 2, 0.0))
+    r.run(
+        2.0,
+        setpoint=mavlink.MAVLink_set_position_target_local_ned_message(
+            0, 1, 1, px4.FRAME_LOCAL_NED, 0x09C7, 0, 0, 0, 0.5, -0.5, 0.0, 0, 0, 0, math.pi / 2, 0.0
+        ),
+    )
     v = ap.state.vehicle.velocity_ned
     assert v[0] == pytest.approx(0.5, abs=0.05) and v[1] == pytest.approx(-0.5, abs=0.05)
     # yaw rate: +0.5 rad/s NED = clockwise seen from above
@@ -374,8 +401,12 @@ def test_setpoint_frames_and_type_mask(rig):
     assert px4.wrap_pi(ap.state.vehicle.yaw - yaw0) == pytest.approx(0.5, abs=0.12)
     # a position target with yaw (velocities, accelerations, yaw rate ignored: mask 0x09F8) is reached
     target = (p0[0] + 2.0, p0[1] - 1.0, -2.0)
-    r.run(8.0, setpoint=mavlink.MAVLink_set_position_target_local_ned_message(
-        0, 1, 1, px4.FRAME_LOCAL_NED, 0x09F8, *target, 0, 0, 0, 0, 0, 0, 0.0, 0.0))
+    r.run(
+        8.0,
+        setpoint=mavlink.MAVLink_set_position_target_local_ned_message(
+            0, 1, 1, px4.FRAME_LOCAL_NED, 0x09F8, *target, 0, 0, 0, 0, 0, 0, 0.0, 0.0
+        ),
+    )
     assert np.allclose(ap.state.vehicle.position_ned, target, atol=0.05)
     assert ap.state.vehicle.yaw == pytest.approx(0.0, abs=0.02)  # yaw 0 asked: north
     # an unsupported frame is not a setpoint (and PX4 complains to the GCS)
@@ -405,7 +436,7 @@ def test_commands_answered_like_px4(rig):
     assert r.ap.links["gcs"].streams["HEARTBEAT"].hz == 1.0
     names = [m.get_type() for m in r.cc.msgs]
     i_ack = next(i for i, m in enumerate(r.cc.msgs) if m.get_type() == "COMMAND_ACK" and m.command == 512)
-    assert "AUTOPILOT_VERSION" in names[i_ack:i_ack + 2]  # the ACK, then the message
+    assert "AUTOPILOT_VERSION" in names[i_ack : i_ack + 2]  # the ACK, then the message
     assert r.cc.of("AUTOPILOT_VERSION")[0].flight_sw_version >> 16 == 0x010E  # 1.14
     assert r.cc.of("HOME_POSITION")
 
@@ -469,7 +500,9 @@ def test_kinematic_vehicle_and_plant_adapter_conversions():
     s = pv.state()
     assert s.position_ned == pytest.approx((2.0, 1.0, -3.0))
     # world velocity: east = cos(psi)*1 - sin(psi)*0.5, north = sin(psi)*1 + cos(psi)*0.5
-    assert s.velocity_ned == pytest.approx((math.sin(psi) + 0.5 * math.cos(psi), math.cos(psi) - 0.5 * math.sin(psi), -0.2))
+    assert s.velocity_ned == pytest.approx(
+        (math.sin(psi) + 0.5 * math.cos(psi), math.cos(psi) - 0.5 * math.sin(psi), -0.2)
+    )
     assert s.yaw == pytest.approx(math.pi / 2 - psi)  # NED: clockwise from north
     assert s.angular_rates[2] == pytest.approx(-0.1)  # CCW seen from above = negative NED yaw rate
     assert not s.on_ground
@@ -489,7 +522,9 @@ def test_kinematic_vehicle_and_plant_adapter_conversions():
     kv.set_velocity_reference_body_frd(1.0, 0.0, 0.0, 0.0)
     clk.t = 3.0
     s = kv.state()
-    assert s.velocity_ned == pytest.approx((0.0, 1.0, 0.0), abs=1e-6) and s.position_ned[1] == pytest.approx(2.9, abs=0.01)
+    assert s.velocity_ned == pytest.approx((0.0, 1.0, 0.0), abs=1e-6) and s.position_ned[1] == pytest.approx(
+        2.9, abs=0.01
+    )
 
 
 def test_plant_vehicle_flies_takeoff_and_hold(rig):
@@ -501,8 +536,14 @@ def test_plant_vehicle_flies_takeoff_and_hold(rig):
     plant.reset(np.array([0, 0, 0, math.pi / 2, 0, -1.2, 0.0]), np.zeros(7))
     pv = PlantVehicle(plant)
     cc = Sink()
-    ap = Autopilot(pv, cc.port, clock=clock, boot_ready_s=0.0, params=FAST_FLIGHT,
-                   onboard_rates={k: 0.0 for k in ("ATTITUDE", "HIGHRES_IMU", "ODOMETRY", "GLOBAL_POSITION_INT")})
+    ap = Autopilot(
+        pv,
+        cc.port,
+        clock=clock,
+        boot_ready_s=0.0,
+        params=FAST_FLIGHT,
+        onboard_rates={k: 0.0 for k in ("ATTITUDE", "HIGHRES_IMU", "ODOMETRY", "GLOBAL_POSITION_INT")},
+    )
     try:
         ap.handle("onboard", wire(cmd_long(px4.CMD_COMPONENT_ARM_DISARM, 1.0)), now=clock.t)
         ap.handle("onboard", wire(cmd_long(px4.CMD_NAV_TAKEOFF, *[math.nan] * 7)), now=clock.t)
@@ -560,10 +601,12 @@ async def px4_with_mavsdk(vehicle=None, gcs_port=None, **ap_kw):
 
 async def first(agen, pred=lambda v: True, timeout=5.0):
     """The first value of a MAVSDK subscription that satisfies ``pred``."""
+
     async def go():
         async for v in agen:
             if pred(v):
                 return v
+
     try:
         return await asyncio.wait_for(go(), timeout)
     finally:
@@ -613,7 +656,7 @@ class GcsPeer(threading.Thread):
                 next_hb = now + 1.0
             try:
                 data, addr = self.sock.recvfrom(65535)
-            except (TimeoutError, socket.timeout):
+            except TimeoutError:
                 continue
             except OSError:
                 return
@@ -647,10 +690,14 @@ def test_mavsdk_discovery_and_first_messages_like_the_trace():
             tel = TelemetryAsync(system)
             action = ActionAsync(system)  # noqa: F841 (MAVSDK's action plugin asks for EXTENDED_SYS_STATE at 1 Hz)
             await first(tel.subscribe_health_all_ok(), bool, timeout=5.0)
+
             # MAVSDK sends its discovery requests when its plugins get to them (on a loaded machine
             # HOME_POSITION came later than 2 s after health): wait for them, then 2 s of streams
             def requested():
-                return DISCOVERY_REQUIRED <= {(e.data["command"], int(e.data["params"][0])) for e in ap.events_of("command")}
+                return DISCOVERY_REQUIRED <= {
+                    (e.data["command"], int(e.data["params"][0])) for e in ap.events_of("command")
+                }
+
             await wait_until(requested, timeout=10.0)
             await asyncio.sleep(2.0)
             ep = ap.links["onboard"]
@@ -671,12 +718,24 @@ def test_mavsdk_discovery_and_first_messages_like_the_trace():
         assert t_home < min(e.t for e in ap.events_of("command") if e.data["command"] == 512) + 1.0
     assert ap.links["onboard"].streams["EXTENDED_SYS_STATE"].hz == pytest.approx(1.0)  # MAVSDK's 511(245, 1e6)
     i_av = names.index("AUTOPILOT_VERSION")
-    assert "COMMAND_ACK" in names[max(0, i_av - 3):i_av]
+    assert "COMMAND_ACK" in names[max(0, i_av - 3) : i_av]
     # what the real PX4 sent on the onboard link during boot, minus what we leave out on purpose
     not_simulated = {
-        "COMPONENT_METADATA", "FILE_TRANSFER_PROTOCOL", "EVENT", "CURRENT_EVENT_SEQUENCE", "LINK_NODE_STATUS",
-        "TIME_ESTIMATE_TO_TARGET", "OPEN_DRONE_ID_LOCATION", "OPEN_DRONE_ID_SYSTEM", "UTM_GLOBAL_POSITION",
-        "GPS_GLOBAL_ORIGIN", "SERVO_OUTPUT_RAW", "DISTANCE_SENSOR", "SCALED_PRESSURE", "VIBRATION", "PING",
+        "COMPONENT_METADATA",
+        "FILE_TRANSFER_PROTOCOL",
+        "EVENT",
+        "CURRENT_EVENT_SEQUENCE",
+        "LINK_NODE_STATUS",
+        "TIME_ESTIMATE_TO_TARGET",
+        "OPEN_DRONE_ID_LOCATION",
+        "OPEN_DRONE_ID_SYSTEM",
+        "UTM_GLOBAL_POSITION",
+        "GPS_GLOBAL_ORIGIN",
+        "SERVO_OUTPUT_RAW",
+        "DISTANCE_SENSOR",
+        "SCALED_PRESSURE",
+        "VIBRATION",
+        "PING",
     }
     real = set(FACTS["boot_onboard_types"])
     assert not (not_simulated - real), "the list of left-out messages names a message PX4 does not send"
@@ -765,8 +824,10 @@ def test_mavsdk_takeoff_landed_states():
                     if not out or out[-1] != v.name:
                         out.append(v.name)
 
-            tasks = [asyncio.ensure_future(collect(tel.subscribe_landed_state(), states)),
-                     asyncio.ensure_future(collect(tel.subscribe_flight_mode(), modes))]
+            tasks = [
+                asyncio.ensure_future(collect(tel.subscribe_landed_state(), states)),
+                asyncio.ensure_future(collect(tel.subscribe_flight_mode(), modes)),
+            ]
             await first(tel.subscribe_health(), lambda h: h.is_armable)
             await action.set_takeoff_altitude(1.5)
             await action.arm()
@@ -836,8 +897,9 @@ def test_mavsdk_offboard_loss_failsafe_statustext_only_to_gcs():
     gcs.start()
 
     async def main():
-        async with px4_with_mavsdk(boot_ready_s=0.2, gcs_port=gcs.port,
-                                   params={**FAST_FLIGHT, "COM_DISARM_LAND": 0.5}) as (ap, system):
+        async with px4_with_mavsdk(
+            boot_ready_s=0.2, gcs_port=gcs.port, params={**FAST_FLIGHT, "COM_DISARM_LAND": 0.5}
+        ) as (ap, system):
             tel = TelemetryAsync(system)
             texts = []
 

@@ -7,11 +7,11 @@ import sys
 from contextlib import redirect_stdout
 
 import pytest
+from px4_standin import Px4StandIn, free_udp_port
 
 from companion.check import run_check
 from companion.config import example_path
 from hil.dxl_bus import BusEmulator
-from px4_standin import Px4StandIn, free_udp_port
 
 
 def _config(tmp_path, url: str, port: str) -> str:
@@ -46,8 +46,15 @@ def test_check_passes_against_the_emulated_world(world, tmp_path):
     print(out)
     assert "FAIL" not in out.replace("preflight FAILED", "")
     assert code == 0 and "preflight passed" in out
-    for item in ("flight controller found", "COM_OF_LOSS_T", "local position valid", "every servo answers",
-                 "servos in velocity mode", "joints within limits", "log directory writable"):  # fmt: skip
+    for item in (
+        "flight controller found",
+        "COM_OF_LOSS_T",
+        "local position valid",
+        "every servo answers",
+        "servos in velocity mode",
+        "joints within limits",
+        "log directory writable",
+    ):
         assert re.search(rf"PASS\s+{re.escape(item)}", out), item
 
 
@@ -79,7 +86,9 @@ def test_check_fails_on_a_missing_port(tmp_path):
 def test_check_fails_on_a_bad_config_with_exit_2(tmp_path):
     p = tmp_path / "bad.toml"
     p.write_text('[control]\nrate_hz = 1000\n[flight_controller]\nurl = "udpin://127.0.0.1:1"\n')
-    r = subprocess.run([sys.executable, "-m", "companion", "check", "--config", str(p)], capture_output=True, text=True, timeout=60)
+    r = subprocess.run(
+        [sys.executable, "-m", "companion", "check", "--config", str(p)], capture_output=True, text=True, timeout=60
+    )
     assert r.returncode == 2
     assert "FAIL  config valid" in r.stdout and "control.rate_hz" in r.stdout
 

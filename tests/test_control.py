@@ -2,8 +2,8 @@
 
 import numpy as np
 import pytest
-
 from closed_loop import paper_initial_q, run
+
 from companion.control import (
     COMPENSATORS,
     KinematicController,

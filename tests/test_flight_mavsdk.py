@@ -14,9 +14,9 @@ import time
 
 import numpy as np
 import pytest
+from px4_standin import Px4StandIn, free_udp_port
 
 from companion.links.flight_mavsdk import MavsdkFlightLink
-from px4_standin import Px4StandIn, free_udp_port
 
 TIMEOUT = 1.5  # command timeout of the links under test [s]
 
@@ -140,8 +140,11 @@ def test_latest_converts_to_enu_flu():
                 s.roll, s.pitch = 0.1, 0.2  # right wing down, nose up
             t_set = time.monotonic()
             assert await wait_until(
-                lambda: link.latest().t_position > t_set + 0.05 and link.latest().t_attitude > t_set + 0.05
-                and link.latest().battery_v == link.latest().battery_v
+                lambda: (
+                    link.latest().t_position > t_set + 0.05
+                    and link.latest().t_attitude > t_set + 0.05
+                    and link.latest().battery_v == link.latest().battery_v
+                )
             )
             v = link.latest()
             # ENU position (east, north, up) = (2, 1, 3).
@@ -214,7 +217,7 @@ def test_setpoint_on_the_wire_and_never_resent():
             await asyncio.sleep(1.5)
             assert st.setpoints_since(ctl.t_stop + 0.05) == []
             assert len(st.setpoints) == n
-            lat = np.array([s.t for s in st.setpoints[-len(ctl.call_t):]]) - np.array(ctl.call_t)
+            lat = np.array([s.t for s in st.setpoints[-len(ctl.call_t) :]]) - np.array(ctl.call_t)
             print(
                 f"\ncall-to-arrival at the stand-in: p50 {np.percentile(lat, 50) * 1e3:.2f} ms, "
                 f"p99 {np.percentile(lat, 99) * 1e3:.2f} ms"

@@ -36,7 +36,10 @@ def test_vehicle_and_gravity_parameters_recovered_within_5_percent(flight):
     ident, pi_true, prior, q = flight
     err = (ident.table - pi_true) / pi_true
     wc = ident.well_conditioned()
-    rows = [f"  ch{i} {BASE_PARAMETERS[j]}: {err[i, j]:+.3%} (rel. std {ident.rel_std_all[i, j]:.2%})" for i, j in np.argwhere(wc)]
+    rows = [
+        f"  ch{i} {BASE_PARAMETERS[j]}: {err[i, j]:+.3%} (rel. std {ident.rel_std_all[i, j]:.2%})"
+        for i, j in np.argwhere(wc)
+    ]
     print("\nwell-conditioned entries:\n" + "\n".join(rows))
     m = BASE_PARAMETERS.index("m_total")
     for i in range(3):  # forward, lateral, vertical: m_total / Kv_i, i.e. the inverse loop bandwidth
@@ -51,8 +54,10 @@ def test_vehicle_and_gravity_parameters_recovered_within_5_percent(flight):
     # inertia-to-gain ratio the compensators use, M[3, 3] at the flight's poses, is within 5 %:
     q_med = np.median(q, axis=0)
     m33 = [VelocityRefModel(tbl, prior.g).terms(q_med, np.zeros(7)).M[3, 3] for tbl in (ident.table, pi_true)]
-    print(f"yaw M[3, 3] at the median configuration: identified {m33[0]:.4f}, true {m33[1]:.4f} "
-          f"({m33[0] / m33[1] - 1:+.2%}); I0 alone {err[3, BASE_PARAMETERS.index('I0')]:+.2%}")  # fmt: skip
+    print(
+        f"yaw M[3, 3] at the median configuration: identified {m33[0]:.4f}, true {m33[1]:.4f} "
+        f"({m33[0] / m33[1] - 1:+.2%}); I0 alone {err[3, BASE_PARAMETERS.index('I0')]:+.2%}"
+    )
     assert abs(m33[0] / m33[1] - 1.0) < 0.05
     # a fast servo loop (100-300 1/s, logged at 100 Hz) shows no inertia: not fitted
     for i in (4, 5, 6):
@@ -80,12 +85,20 @@ def test_identified_model_fed_to_inverse_dynamics_tracks_better(flight):
     ident, _, prior, _ = flight
     out = {}
     for name, model in (("nominal", prior), ("identified", VelocityRefModel(ident.table, prior.g))):
-        exp = Experiment(compensator="inverse_dynamics", time_scale=5.0, duration_s=60.0, mismatch=Mismatch(),
-                         imperfections=False, wind_kmh=0.0)  # fmt: skip
+        exp = Experiment(
+            compensator="inverse_dynamics",
+            time_scale=5.0,
+            duration_s=60.0,
+            mismatch=Mismatch(),
+            imperfections=False,
+            wind_kmh=0.0,
+        )
         out[name] = run_experiment(exp, model=model).metrics["measured"]
     n, i = out["nominal"], out["identified"]
-    print(f"\ninverse dynamics, error after 30 s: nominal max {n.max_post:.4f} m RMS {n.rms_post:.4f} m; "
-          f"identified max {i.max_post:.4f} m RMS {i.rms_post:.4f} m")  # fmt: skip
+    print(
+        f"\ninverse dynamics, error after 30 s: nominal max {n.max_post:.4f} m RMS {n.rms_post:.4f} m; "
+        f"identified max {i.max_post:.4f} m RMS {i.rms_post:.4f} m"
+    )
     assert i.rms_post < n.rms_post and i.max_post < n.max_post
 
 
@@ -107,8 +120,11 @@ def test_config_base_parameter_table_reaches_the_compensators(tmp_path):
     table = VelocityRefModel.from_params(ModelParams()).pi * 1.25
     path = tmp_path / "params.toml"
     path.write_text(table_to_toml(table, source="test"))
-    base = {"flight_controller": {"url": f"udpin://127.0.0.1:{free_udp_port()}"}, "arm": {"port": "/dev/null"},
-            "control": {"compensator": "inverse_dynamics"}}  # fmt: skip
+    base = {
+        "flight_controller": {"url": f"udpin://127.0.0.1:{free_udp_port()}"},
+        "arm": {"port": "/dev/null"},
+        "control": {"compensator": "inverse_dynamics"},
+    }
     ctl = controller_from_config(parse_config({**base, "model": {"base_parameter_table": str(path)}}, "test"))
     assert np.array_equal(ctl.compensator.model.pi, table)
     nominal = controller_from_config(parse_config(base, "test"))

@@ -12,7 +12,6 @@ from companion.record import read_log
 from companion.replay import compute_metrics
 from hil.lockstep import Experiment, run_experiment
 from hil.plant import Mismatch
-from hil.sensors import SensorConfig
 
 CLEAN = dict(mismatch=Mismatch.zero(), wind_kmh=0.0, noise=False, time_scale=5.0, duration_s=60.0)
 
@@ -45,12 +44,18 @@ def test_the_log_replays_to_the_same_ise(tmp_path):
 @pytest.fixture(scope="module")
 def clean_runs():
     """Zero mismatch, wind and noise; sampling, quantisation and sensor latency on; 5x lemniscate."""
-    return {name: run_experiment(Experiment(compensator=name, **CLEAN)) for name in ("kinematic", "inverse_dynamics", "smc", "lsmc")}
+    return {
+        name: run_experiment(Experiment(compensator=name, **CLEAN))
+        for name in ("kinematic", "inverse_dynamics", "smc", "lsmc")
+    }
 
 
 def test_exact_model_lsmc_tracks_below_1_cm(clean_runs):
     figures = {k: _max_post(r) for k, r in clean_runs.items()}
-    print("\nexact model, 5x, no wind/noise, max error after 30 s [cm]: " + ", ".join(f"{k} {v * 100:.2f}" for k, v in figures.items()))
+    print(
+        "\nexact model, 5x, no wind/noise, max error after 30 s [cm]: "
+        + ", ".join(f"{k} {v * 100:.2f}" for k, v in figures.items())
+    )
     assert figures["lsmc"] < 0.01
     for name in ("inverse_dynamics", "smc", "lsmc"):
         assert figures[name] < figures["kinematic"], name
@@ -97,8 +102,21 @@ def test_paper_ise_ranking_holds_over_5_seeds(time_scale):
 
 def test_compare_cli_writes_table_json_and_logs(tmp_path):
     out = tmp_path / "cmp"
-    cmd = [sys.executable, "-m", "companion", "compare", "--controllers", "kinematic,lsmc", "--time-scale", "5",
-           "--duration", "3", "--out", str(out), "--no-plots"]  # fmt: skip
+    cmd = [
+        sys.executable,
+        "-m",
+        "companion",
+        "compare",
+        "--controllers",
+        "kinematic,lsmc",
+        "--time-scale",
+        "5",
+        "--duration",
+        "3",
+        "--out",
+        str(out),
+        "--no-plots",
+    ]
     p = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr
     assert "lsmc[default]" in p.stdout and "ISE" in p.stdout
@@ -111,9 +129,18 @@ def test_compare_cli_writes_table_json_and_logs(tmp_path):
 
 @pytest.mark.parametrize(
     "args,needle",
-    [(["--controllers", "pid"], "unknown 'pid'"), (["--time-scale", "-1"], "must be > 0"), (["--seeds", "0"], "--seeds")],
+    [
+        (["--controllers", "pid"], "unknown 'pid'"),
+        (["--time-scale", "-1"], "must be > 0"),
+        (["--seeds", "0"], "--seeds"),
+    ],
 )
 def test_compare_cli_rejects_bad_arguments_with_exit_2(args, needle, tmp_path):
-    p = subprocess.run([sys.executable, "-m", "companion", "compare", "--out", str(tmp_path), *args], capture_output=True, text=True, timeout=60)
+    p = subprocess.run(
+        [sys.executable, "-m", "companion", "compare", "--out", str(tmp_path), *args],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert p.returncode == 2
     assert needle in p.stderr

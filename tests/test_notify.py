@@ -70,7 +70,7 @@ class NotifyCapture:
         while not self._stop.is_set():
             try:
                 data, anc, _flags, _addr = self._sock.recvmsg(4096, socket.CMSG_SPACE(ucred))
-            except (TimeoutError, socket.timeout):
+            except TimeoutError:
                 continue
             except OSError:
                 return
@@ -193,8 +193,18 @@ class FixedRateLoop:
 # ---------------------------------------------------------------------- the contract
 
 
-def check_watchdog_contract(capture: NotifyCapture, start, stall, stop, *, interval_s: float, rate_hz: float,
-                            run_s: float = 2.5, stall_s: float = 1.0, status_period_s: float | None = 1.0) -> dict:
+def check_watchdog_contract(
+    capture: NotifyCapture,
+    start,
+    stall,
+    stop,
+    *,
+    interval_s: float,
+    rate_hz: float,
+    run_s: float = 2.5,
+    stall_s: float = 1.0,
+    status_period_s: float | None = 1.0,
+) -> dict:
     """Run a loop under a fake NOTIFY_SOCKET and check READY, the WATCHDOG interval, STATUS and the stall.
 
     Parameters
@@ -286,8 +296,12 @@ def test_ready_status_watchdog_stopping_arrive(capture):
     assert capture.wait_for("STOPPING", "1")
     with capture._lock:
         texts = [m[2] for m in capture.messages]
-    assert texts == ["READY=1", "STATUS=standby: flight controller not found at serial:///dev/ttyAMA0:921600, retrying",
-                     "WATCHDOG=1", "STOPPING=1\nSTATUS=stopping: SIGTERM"]  # fmt: skip
+    assert texts == [
+        "READY=1",
+        "STATUS=standby: flight controller not found at serial:///dev/ttyAMA0:921600, retrying",
+        "WATCHDOG=1",
+        "STOPPING=1\nSTATUS=stopping: SIGTERM",
+    ]
     assert n.sent == 4 and n.errors == 0
 
 

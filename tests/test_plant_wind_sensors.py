@@ -24,8 +24,10 @@ def test_mil_f_8785c_light_turbulence_numbers() -> None:
     assert s["L_u"] == pytest.approx(10.0 / k**1.2 * 0.3048)
     assert s["L_w"] == pytest.approx(3.048)
     assert s["V"] == pytest.approx(8.3 / 3.6)
-    print(f"\nDryden light, h=10 ft: sigma u,v,w = {s['sigma_u']:.3f}, {s['sigma_v']:.3f}, {s['sigma_w']:.3f} m/s; "
-          f"L_u = {s['L_u']:.1f} m, L_w = {s['L_w']:.2f} m")
+    print(
+        f"\nDryden light, h=10 ft: sigma u,v,w = {s['sigma_u']:.3f}, {s['sigma_v']:.3f}, {s['sigma_w']:.3f} m/s; "
+        f"L_u = {s['L_u']:.1f} m, L_w = {s['L_w']:.2f} m"
+    )
 
 
 def test_mean_wind_direction() -> None:
@@ -49,8 +51,10 @@ def test_gust_statistics_match_the_standard() -> None:
     s = cfg.dryden_scales()
     std = u.std(axis=0)
     np.testing.assert_allclose(std, [s["sigma_u"], s["sigma_v"], s["sigma_w"]], rtol=0.04)
-    print(f"\ngust std u,v,w over {D:.0f} s: {np.round(std, 3)} m/s (standard: "
-          f"{s['sigma_u']:.3f}, {s['sigma_v']:.3f}, {s['sigma_w']:.3f})")
+    print(
+        f"\ngust std u,v,w over {D:.0f} s: {np.round(std, 3)} m/s (standard: "
+        f"{s['sigma_u']:.3f}, {s['sigma_v']:.3f}, {s['sigma_w']:.3f})"
+    )
     # first-order u: correlation exp(-V tau / L)
     lag = 10  # 1 s
     rho = np.corrcoef(u[:-lag, 0], u[lag:, 0])[0, 1]
@@ -70,8 +74,11 @@ def test_mean_of_the_wind_is_the_configured_mean() -> None:
     vel = np.array([w.step(dt) for _ in range(n)])
     D = n * dt
     s = cfg.dryden_scales()
-    se = np.sqrt(np.array([2 * s["sigma_u"] ** 2 * s["L_u"], s["sigma_v"] ** 2 * s["L_v"], s["sigma_w"] ** 2 * s["L_w"]])
-                 / s["V"] / D)
+    se = np.sqrt(
+        np.array([2 * s["sigma_u"] ** 2 * s["L_u"], s["sigma_v"] ** 2 * s["L_v"], s["sigma_w"] ** 2 * s["L_w"]])
+        / s["V"]
+        / D
+    )
     err = vel.mean(axis=0) - cfg.mean_enu()  # from the west: x along u, y along v
     assert np.all(np.abs(err) < 5 * se), (err, se)
 

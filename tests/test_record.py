@@ -99,8 +99,10 @@ def test_to_json_bytes_is_fast():
         rec.to_json_bytes()
         samples[k] = time.perf_counter_ns() - t0
     median_us, p99_us = np.median(samples) / 1e3, np.percentile(samples, 99) / 1e3
-    print(f"\nCycleRecord.to_json_bytes (diag 7x25, {len(rec.to_json_bytes())} B): "
-          f"median {median_us:.1f} us, p99 {p99_us:.1f} us")
+    print(
+        f"\nCycleRecord.to_json_bytes (diag 7x25, {len(rec.to_json_bytes())} B): "
+        f"median {median_us:.1f} us, p99 {p99_us:.1f} us"
+    )
     assert median_us < 50
 
 
@@ -116,8 +118,14 @@ def test_record_json_round_trip_and_nan():
     back.validate()
     event = EventRecord(1.5, "failsafe", "failsafe", "telemetry stale", {"age_s": 0.3, "where": Path("/x")})
     assert EventRecord.from_dict(orjson.loads(event.to_json_bytes())).detail == {"age_s": 0.3, "where": "/x"}
-    health = ServoHealth(2.0, np.array([1, 2, 3]), np.array([40.0, 41, 42]), np.array([12.1, 12.0, 11.9]),
-                         np.array([5.0, 10, 15]), np.array([0, 0, 4]))
+    health = ServoHealth(
+        2.0,
+        np.array([1, 2, 3]),
+        np.array([40.0, 41, 42]),
+        np.array([12.1, 12.0, 11.9]),
+        np.array([5.0, 10, 15]),
+        np.array([0, 0, 4]),
+    )
     back_h = ServoHealth.from_dict(orjson.loads(health.to_json_bytes()))
     np.testing.assert_array_equal(back_h.hardware_error, [0, 0, 4])
     assert back_h.ids.dtype.kind == "i"
@@ -156,13 +164,22 @@ def test_blocking_round_trip(tmp_path):
     records = [make_record(rng, i, sim=i % 2 == 0) for i in range(1000)]
     start_ns = 1_700_000_000_123_456_789
     meta = {"fc_boot_time_ns": 42_000_000, "timesync_offset_ns": -1234}
-    with FlightLogWriter(path, blocking=True, metadata=meta, foxglove_hz=0, config={"rate_hz": 100, "gains": [1, 2]},
-                         start_epoch_ns=start_ns) as w:
+    with FlightLogWriter(
+        path,
+        blocking=True,
+        metadata=meta,
+        foxglove_hz=0,
+        config={"rate_hz": 100, "gains": [1, 2]},
+        start_epoch_ns=start_ns,
+    ) as w:
         w.write_event(EventRecord(0.0, "state", "ready", "links healthy"))
         for rec in records:
             w.write_cycle(rec)
-        w.write_servo_health(ServoHealth(5.0, np.array([1, 2, 3]), np.full(3, 40.0), np.full(3, 12.0),
-                                         np.zeros(3), np.zeros(3, dtype=int)))
+        w.write_servo_health(
+            ServoHealth(
+                5.0, np.array([1, 2, 3]), np.full(3, 40.0), np.full(3, 12.0), np.zeros(3), np.zeros(3, dtype=int)
+            )
+        )
     assert w.dropped == 0 and w.cycles_written == 1000
 
     log = read_log(path)
@@ -192,9 +209,13 @@ def test_blocking_round_trip(tmp_path):
             assert message.log_time == message.publish_time == start_ns + round(t * 1e9)
         f.seek(0)
         summary = make_reader(f).get_summary()
-    assert {c.topic for c in summary.channels.values()} >= {"/companion/cycle", "/companion/event",
-                                                              "/companion/servo_health", "/companion/config",
-                                                              "/companion/meta"}
+    assert {c.topic for c in summary.channels.values()} >= {
+        "/companion/cycle",
+        "/companion/event",
+        "/companion/servo_health",
+        "/companion/config",
+        "/companion/meta",
+    }
     assert {s.encoding for s in summary.schemas.values()} == {"jsonschema"}
     assert {ci.compression for ci in summary.chunk_indexes} == {"zstd"}
 
@@ -234,8 +255,10 @@ def test_non_blocking_never_waits_and_counts_drops(tmp_path):
             time.sleep(0.01)  # a few gaps, so some records do get through
     w.write_event(EventRecord(6.0, "info", "tracking", "after the burst"))
     w.close()
-    print(f"\nwrite_cycle with a slow writer: max {call_s.max() * 1e6:.0f} us, "
-          f"median {np.median(call_s) * 1e6:.1f} us; {w.dropped} of {len(records)} dropped")
+    print(
+        f"\nwrite_cycle with a slow writer: max {call_s.max() * 1e6:.0f} us, "
+        f"median {np.median(call_s) * 1e6:.1f} us; {w.dropped} of {len(records)} dropped"
+    )
     assert call_s.max() < 5e-3
     assert w.dropped > 0 and w.dropped + w.cycles_written == len(records)
 
@@ -271,8 +294,10 @@ def test_non_blocking_with_busy_writer_thread(tmp_path):
             call_s.append(time.perf_counter() - t0)
         left = w._queue.qsize()
     call_s, late_s = np.array(call_s), np.array(late_s)
-    print(f"\nbusy writer (backlog {backlog} -> {left}): write_cycle max {call_s.max() * 1e6:.0f} us, "
-          f"median {np.median(call_s) * 1e6:.1f} us; loop lateness p99 {np.percentile(late_s, 99) * 1e3:.2f} ms")
+    print(
+        f"\nbusy writer (backlog {backlog} -> {left}): write_cycle max {call_s.max() * 1e6:.0f} us, "
+        f"median {np.median(call_s) * 1e6:.1f} us; loop lateness p99 {np.percentile(late_s, 99) * 1e3:.2f} ms"
+    )
     assert backlog > 1000 and left < backlog  # the writer really was busy during the loop
     assert call_s.max() < 5e-3
     log = read_log(path)
@@ -375,8 +400,7 @@ def test_truncation_at_random_offsets(tmp_path):
     table = chunk_table(full)
     assert len(table) > 20 and sum(n for _, n in table) == 1000
     rng = np.random.default_rng(8)
-    offsets = sorted(rng.integers(1, len(data), size=10).tolist()) + [1, 9, len(data) - 1,
-                                                                       table[-1][0] + 3]
+    offsets = sorted(rng.integers(1, len(data), size=10).tolist()) + [1, 9, len(data) - 1, table[-1][0] + 3]
     for offset in offsets:
         cut = tmp_path / f"cut_{offset}.mcap"
         cut.write_bytes(data[:offset])

@@ -42,8 +42,9 @@ def second_log(tmp_path_factory):
     return path
 
 
-def flight_like_log(path: Path, res, *, n_ready: int = 100, n_fail: int = 50, gap_at: int | None = None,
-                    n_track: int | None = None) -> Path:  # fmt: skip
+def flight_like_log(
+    path: Path, res, *, n_ready: int = 100, n_fail: int = 50, gap_at: int | None = None, n_track: int | None = None
+) -> Path:
     """A runtime-style log built from a lockstep run: ready -> tracking (``n_track`` cycles of ``res``) -> failsafe.
 
     Not tracking, the error fields are NaN as the runtime writes them; with
@@ -53,28 +54,65 @@ def flight_like_log(path: Path, res, *, n_ready: int = 100, n_fail: int = 50, ga
     dt = 1.0 / res.experiment.rate_hz
     nan3, nan7 = np.full(3, np.nan), np.full(7, np.nan)
     cfg = {"control": {"compensator": res.experiment.compensator, "preset": res.experiment.preset, "rate_hz": 100}}
-    with FlightLogWriter(path, blocking=True, fsync=False, config=cfg, metadata={"source": "runtime", "links": "sim"},
-                         overwrite=True) as w:  # fmt: skip
+    with FlightLogWriter(
+        path, blocking=True, fsync=False, config=cfg, metadata={"source": "runtime", "links": "sim"}, overwrite=True
+    ) as w:
         w.write_event(EventRecord(0.0, "state", "ready", "links healthy"))
         k = 0
         for i in range(n_ready):
-            w.write_cycle(CycleRecord(k, k * dt, "ready", "", nan3, nan3, a["xi"][0], nan3, a["q"][0], np.zeros(7),
-                                      nan7, np.zeros(7), lateness_s=1e-4, compute_s=2e-4, io_s=3e-4))  # fmt: skip
+            w.write_cycle(
+                CycleRecord(
+                    k,
+                    k * dt,
+                    "ready",
+                    "",
+                    nan3,
+                    nan3,
+                    a["xi"][0],
+                    nan3,
+                    a["q"][0],
+                    np.zeros(7),
+                    nan7,
+                    np.zeros(7),
+                    lateness_s=1e-4,
+                    compute_s=2e-4,
+                    io_s=3e-4,
+                )
+            )
             k += 1
         w.write_event(EventRecord(k * dt, "state", "tracking", "offboard, armed, in air"))
         for j in range(len(a["t"]) if n_track is None else n_track):
             state = "holding" if gap_at is not None and gap_at <= j < gap_at + 20 else "tracking"
             err = a["xi_tilde"][j] if state == "tracking" else nan3
-            w.write_cycle(CycleRecord(
-                k, k * dt, state, "track", a["xi_d"][j], traj.sample(a["t"][j]).xi_d_dot, a["xi"][j], err,
-                a["q"][j], a["mu"][j], a["mu_c"][j], a["mu_ref"][j], diag={"gad": np.full((7, 25), 0.5)},
-                lateness_s=1e-4 + 1e-5 * (j % 7), compute_s=2e-4, io_s=3e-4, telemetry_age_s=0.01,
-            ))  # fmt: skip
+            w.write_cycle(
+                CycleRecord(
+                    k,
+                    k * dt,
+                    state,
+                    "track",
+                    a["xi_d"][j],
+                    traj.sample(a["t"][j]).xi_d_dot,
+                    a["xi"][j],
+                    err,
+                    a["q"][j],
+                    a["mu"][j],
+                    a["mu_c"][j],
+                    a["mu_ref"][j],
+                    diag={"gad": np.full((7, 25), 0.5)},
+                    lateness_s=1e-4 + 1e-5 * (j % 7),
+                    compute_s=2e-4,
+                    io_s=3e-4,
+                    telemetry_age_s=0.01,
+                )
+            )
             k += 1
         w.write_event(EventRecord(k * dt, "failsafe", "failsafe", "telemetry stale for 0.31 s", {"trigger": "stale"}))
         for i in range(n_fail):
-            w.write_cycle(CycleRecord(k, k * dt, "failsafe", "", nan3, nan3, a["xi"][-1], nan3, a["q"][-1],
-                                      np.zeros(7), nan7, np.zeros(7)))  # fmt: skip
+            w.write_cycle(
+                CycleRecord(
+                    k, k * dt, "failsafe", "", nan3, nan3, a["xi"][-1], nan3, a["q"][-1], np.zeros(7), nan7, np.zeros(7)
+                )
+            )
             k += 1
     return path
 
@@ -120,8 +158,16 @@ def test_summary_counts_cycles_rate_states_and_timing(lockstep, capsys):
     assert s["label"] == "lsmc[default]" and not s["truncated"] and s["warning"] is None
     code, text, _ = run_cli(capsys, path, "--transient", "10")
     assert code == 0
-    for word in ("4000 over 39.99 s", "rate 100.00 Hz achieved", "tracking 40.00 s", "ISE", "effort", "chattering",
-                 "lateness", "dropped     0"):  # fmt: skip
+    for word in (
+        "4000 over 39.99 s",
+        "rate 100.00 Hz achieved",
+        "tracking 40.00 s",
+        "ISE",
+        "effort",
+        "chattering",
+        "lateness",
+        "dropped     0",
+    ):
         assert word in text, word
 
 
@@ -265,8 +311,12 @@ def test_other_schema_version_exit_2(tmp_path, capsys):
 def test_exit_code_from_a_real_process(tmp_path):
     path = tmp_path / "bad.mcap"
     path.write_bytes(b"not a log")
-    proc = subprocess.run([sys.executable, "-m", "companion.replay", str(path)], capture_output=True, text=True,
-                          cwd=Path(__file__).parents[1])  # fmt: skip
+    proc = subprocess.run(
+        [sys.executable, "-m", "companion.replay", str(path)],
+        capture_output=True,
+        text=True,
+        cwd=Path(__file__).parents[1],
+    )
     assert proc.returncode == 2 and proc.stdout == ""
     assert proc.stderr.strip() == f"companion replay: {path} is not an MCAP file (bad magic b'not a lo')"
 
@@ -280,8 +330,18 @@ def test_inputs_are_never_written(lockstep, tmp_path, capsys):
     for p in (copy, cut):
         os.utime(p, ns=(1_000_000_000, 1_000_000_000))
     before = [fingerprint(p) for p in (copy, cut)]
-    code, _, _ = run_cli(capsys, copy, cut, "--json", "--plots", tmp_path / "f", "--html", tmp_path / "r.html",
-                         "--foxglove", tmp_path / "fox")  # fmt: skip
+    code, _, _ = run_cli(
+        capsys,
+        copy,
+        cut,
+        "--json",
+        "--plots",
+        tmp_path / "f",
+        "--html",
+        tmp_path / "r.html",
+        "--foxglove",
+        tmp_path / "fox",
+    )
     assert code == 0
     assert [fingerprint(p) for p in (copy, cut)] == before
     code, _, err = run_cli(capsys, copy, "--html", copy)
@@ -301,8 +361,11 @@ def test_fast_and_reference_paths_give_the_same_columns(lockstep, tmp_path):
     arrays = read_log(path).arrays()
     assert set(fast.columns) == set(slow.columns) == set(PLOT_FIELDS) - {"xi_tilt"}
     for k, v in fast.columns.items():
-        assert np.array_equal(v, slow.columns[k]) if v.dtype.kind == "U" else \
-            np.array_equal(v, slow.columns[k], equal_nan=True), k  # fmt: skip
+        assert (
+            np.array_equal(v, slow.columns[k])
+            if v.dtype.kind == "U"
+            else np.array_equal(v, slow.columns[k], equal_nan=True)
+        ), k
         assert np.array_equal(v, arrays[k]) if v.dtype.kind == "U" else np.array_equal(v, arrays[k], equal_nan=True), k
     assert fast.log.events == slow.log.events and fast.log.config == slow.log.config
     assert fast.log.meta == slow.log.meta and fast.log.dropped == 0
@@ -310,11 +373,22 @@ def test_fast_and_reference_paths_give_the_same_columns(lockstep, tmp_path):
 
 def test_cut_columns_falls_back_to_json_when_the_text_misleads():
     # a diagnostic named "t" ahead of the real field, nulls, and a missing optional vector
-    rows = [{"cycle": k, "diag": {"t": [9, 9]}, "t": k * 0.5, "state": "tracking", "xi_true": None if k % 2 else [k, 1e-05, None]}
-            for k in range(5)]  # fmt: skip
+    rows = [
+        {
+            "cycle": k,
+            "diag": {"t": [9, 9]},
+            "t": k * 0.5,
+            "state": "tracking",
+            "xi_true": None if k % 2 else [k, 1e-05, None],
+        }
+        for k in range(5)
+    ]
     raw = [orjson.dumps(r) for r in rows]
     c = cut_columns(raw, ("t", "state", "xi_true", "absent"))
     assert np.array_equal(c["t"], [0, 0.5, 1.0, 1.5, 2.0]) and list(c["state"]) == ["tracking"] * 5
-    assert np.array_equal(c["xi_true"], [[0, 1e-05, np.nan], [np.nan] * 3, [2, 1e-05, np.nan], [np.nan] * 3,
-                                         [4, 1e-05, np.nan]], equal_nan=True)  # fmt: skip
+    assert np.array_equal(
+        c["xi_true"],
+        [[0, 1e-05, np.nan], [np.nan] * 3, [2, 1e-05, np.nan], [np.nan] * 3, [4, 1e-05, np.nan]],
+        equal_nan=True,
+    )
     assert "absent" not in c

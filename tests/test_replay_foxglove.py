@@ -53,9 +53,13 @@ def lockstep_log(tmp_path_factory):
 
 def _matrix(q: dict) -> np.ndarray:
     x, y, z, w = q["x"], q["y"], q["z"], q["w"]
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])  # fmt: skip
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
 
 
 def test_messages_validate_against_the_official_schemas(validators, lockstep_log):
@@ -81,8 +85,9 @@ def test_the_frames_compose_to_the_forward_kinematics():
 
 def test_emitter_decimates_to_its_rate():
     fox = FoxgloveEmitter(10**18, rate_hz=20.0)
-    counts = [len(fox.messages({"t": k * 0.01, "q": np.zeros(7), "xi_d": np.zeros(3), "xi": np.zeros(3)}))
-              for k in range(200)]  # fmt: skip
+    counts = [
+        len(fox.messages({"t": k * 0.01, "q": np.zeros(7), "xi_d": np.zeros(3), "xi": np.zeros(3)})) for k in range(200)
+    ]
     assert sum(c > 0 for c in counts) == 40 and set(counts) == {0, 2}
     assert counts[:6] == [2, 0, 0, 0, 0, 2]
     tf = orjson.loads(fox.messages({"t": 2.0, "q": np.zeros(7), "xi_d": None, "xi": None})[0][1])
@@ -98,7 +103,8 @@ class HookedWriter(FlightLogWriter):
         self._fox = FoxgloveEmitter(self.start_epoch_ns)
         for topic, schema in self._fox.channels():
             self._channel[topic] = self._mcap.register_channel(
-                topic, "json", self._mcap.register_schema(schema["title"], "jsonschema", dumps(schema)))
+                topic, "json", self._mcap.register_schema(schema["title"], "jsonschema", dumps(schema))
+            )
 
     def _emit(self, record):
         if isinstance(record, CycleRecord):
@@ -120,8 +126,16 @@ def test_the_writer_hook_gives_a_log_foxglove_and_replay_both_read(validators, t
     rng = np.random.default_rng(0)
     with HookedWriter(path, blocking=blocking, fsync=False, queue_size=1000) as w:
         for k in range(300):
-            w.write_cycle(CycleRecord(k, k * 0.01, "tracking", "track", *(rng.normal(size=3) for _ in range(4)),
-                                      *(rng.normal(size=7) for _ in range(4))))  # fmt: skip
+            w.write_cycle(
+                CycleRecord(
+                    k,
+                    k * 0.01,
+                    "tracking",
+                    "track",
+                    *(rng.normal(size=3) for _ in range(4)),
+                    *(rng.normal(size=7) for _ in range(4)),
+                )
+            )
     _check_foxglove_file(path, validators, expected_frames=60)
     assert len(read_log(path).cycles) == 300
     rl = load_log(path)
@@ -195,8 +209,16 @@ def test_the_flight_log_writer_carries_foxglove_topics(tmp_path):
     rng = np.random.default_rng(1)
     with FlightLogWriter(path, blocking=True, fsync=False) as w:
         for k in range(200):
-            w.write_cycle(CycleRecord(k, k * 0.01, "tracking", "track", *(rng.normal(size=3) for _ in range(4)),
-                                      *(rng.normal(size=7) for _ in range(4))))  # fmt: skip
+            w.write_cycle(
+                CycleRecord(
+                    k,
+                    k * 0.01,
+                    "tracking",
+                    "track",
+                    *(rng.normal(size=3) for _ in range(4)),
+                    *(rng.normal(size=7) for _ in range(4)),
+                )
+            )
     with open(path, "rb") as f:
         topics = [c.topic for _, c, _ in make_reader(f).iter_messages()]
     assert topics.count("/companion/cycle") == 200

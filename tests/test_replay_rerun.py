@@ -74,9 +74,11 @@ def test_rerun_of_a_flight_log_flies_the_logged_reference(lockstep, tmp_path):
     res, _ = lockstep
     path = flight_like_log(tmp_path / "flight.mcap", res, n_ready=150)
     traces = rerun(load_log(path, PLOT_FIELDS), "kinematic", transient_s=30.0)
-    assert [t.label for t in traces] == ["flown lsmc[default] (log)",
-                                         "flown controller lsmc[default] (sim, logged reference)",
-                                         "rerun kinematic[default] (sim, logged reference)"]  # fmt: skip
+    assert [t.label for t in traces] == [
+        "flown lsmc[default] (log)",
+        "flown controller lsmc[default] (sim, logged reference)",
+        "rerun kinematic[default] (sim, logged reference)",
+    ]
     flown, sim_flown, what_if = traces
     assert flown.metrics["ise_total"] == pytest.approx(res.metrics["measured"].ise_total, rel=1e-9)
     assert len(sim_flown.t) == len(what_if.t) == 3999 and sim_flown.t[0] == 0.0

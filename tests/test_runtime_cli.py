@@ -39,9 +39,14 @@ def _sitl_config(tmp_path: Path, **replace: str) -> Path:
 
 def test_sigterm_during_tracking_shuts_down_cleanly(tmp_path):
     cfg = _sitl_config(tmp_path)
-    proc = subprocess.Popen([sys.executable, "-m", "companion", "run", "--config", str(cfg), "--sim"],
-                            cwd=tmp_path, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True)  # fmt: skip
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "companion", "run", "--config", str(cfg), "--sim"],
+        cwd=tmp_path,
+        env=_env(),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     lines: list[str] = []
     sel = selectors.DefaultSelector()
     sel.register(proc.stdout, selectors.EVENT_READ)
@@ -80,8 +85,14 @@ def test_sigterm_during_tracking_shuts_down_cleanly(tmp_path):
 
 def test_bad_config_exits_2_with_one_line(tmp_path):
     cfg = _sitl_config(tmp_path, **{"rate_hz = 100": "rate_hz = 1000"})
-    r = subprocess.run([sys.executable, "-m", "companion", "run", "--config", str(cfg), "--sim"],
-                       cwd=tmp_path, env=_env(), capture_output=True, text=True, timeout=60)  # fmt: skip
+    r = subprocess.run(
+        [sys.executable, "-m", "companion", "run", "--config", str(cfg), "--sim"],
+        cwd=tmp_path,
+        env=_env(),
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert r.returncode == 2
     assert r.stderr.strip().count("\n") == 0
     assert "control.rate_hz: must be between 10 and 500, got 1000" in r.stderr
@@ -96,11 +107,22 @@ def test_missing_config_file_exits_2(tmp_path):
 
 def test_missing_arm_port_exits_2_naming_the_port(tmp_path):
     port = free_udp_port()
-    cfg = _sitl_config(tmp_path, **{'port = ""': 'port = "/dev/ttyNOPE-dynamixel"',
-                                    'policy = "sitl"': 'policy = "pilot"',
-                                    "udpin://0.0.0.0:14540": f"udpin://127.0.0.1:{port}"})  # fmt: skip
-    r = subprocess.run([sys.executable, "-m", "companion", "run", "--config", str(cfg)],
-                       cwd=tmp_path, env=_env(), capture_output=True, text=True, timeout=60)  # fmt: skip
+    cfg = _sitl_config(
+        tmp_path,
+        **{
+            'port = ""': 'port = "/dev/ttyNOPE-dynamixel"',
+            'policy = "sitl"': 'policy = "pilot"',
+            "udpin://0.0.0.0:14540": f"udpin://127.0.0.1:{port}",
+        },
+    )
+    r = subprocess.run(
+        [sys.executable, "-m", "companion", "run", "--config", str(cfg)],
+        cwd=tmp_path,
+        env=_env(),
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert r.returncode == 2, r.stdout + r.stderr
     assert "/dev/ttyNOPE-dynamixel" in r.stderr
     assert r.stderr.strip().count("\n") == 0, r.stderr

@@ -27,9 +27,11 @@ STALL_S = 0.05
 
 def make_cfg(tmp_path, policy: str = "pilot", trajectory: dict | None = None, **tables) -> object:
     traj = trajectory or {
-        "approach": True, "approach_speed": 0.5, "station_time": 1.0,
+        "approach": True,
+        "approach_speed": 0.5,
+        "station_time": 1.0,
         "trajectory": {"kind": "lemniscate", "time_scale": 5.0, "duration": 30.0, "origin": [0.0, 0.0, 2.0]},
-    }  # fmt: skip
+    }
     d = {
         "flight_controller": {"url": "udpin://127.0.0.1:9", "connect_retry_s": 0.2, "command_timeout_s": 2.0},
         "arm": {"port": "" if policy == "sitl" else "/dev/sim-arm"},
@@ -139,9 +141,19 @@ def failsafe_event(log, trigger: str):
 
 
 def test_sitl_run_tracks_lands_and_logs_every_cycle(tmp_path):
-    traj = {"approach": True, "approach_speed": 0.5, "station_time": 1.0,
-            "trajectory": {"kind": "helix", "centre": [0.0, 0.0, 2.0], "radius": 0.5, "omega": 0.6,
-                           "climb_rate": 0.0, "duration": 8.0}}  # fmt: skip
+    traj = {
+        "approach": True,
+        "approach_speed": 0.5,
+        "station_time": 1.0,
+        "trajectory": {
+            "kind": "helix",
+            "centre": [0.0, 0.0, 2.0],
+            "radius": 0.5,
+            "omega": 0.6,
+            "climb_rate": 0.0,
+            "duration": 8.0,
+        },
+    }
     cfg = make_cfg(tmp_path, policy="sitl", trajectory=traj)
     world = SimWorld(cfg)
     run = Run(cfg, world)
@@ -162,7 +174,9 @@ def test_sitl_run_tracks_lands_and_logs_every_cycle(tmp_path):
     n = len(log.cycles)
     duration = c["t"][-1] - c["t"][0]
     assert duration > 20.0
-    overruns = next(e for e in log.events if e["reason"].startswith("shutdown complete"))["detail"]["timing"]["overruns"]
+    overruns = next(e for e in log.events if e["reason"].startswith("shutdown complete"))["detail"]["timing"][
+        "overruns"
+    ]
     expected = duration * RATE + 1
     assert abs(n - expected) <= 2 + 0.005 * expected, (n, duration, overruns)  # ~ every deadline got its cycle
     assert np.array_equal(c["cycle"], np.arange(n))  # no gaps in the counter
@@ -342,8 +356,9 @@ def test_standby_retries_streams_nothing_then_ground_shutdown_stows_and_cuts_tor
     world.flight.reachable = False
     run = Run(cfg, world)
     time.sleep(0.7)
-    assert any("flight controller not found at udpin://127.0.0.1:9, retrying every 0.2 s" in s
-               for s in run.statuses), run.statuses  # fmt: skip
+    assert any("flight controller not found at udpin://127.0.0.1:9, retrying every 0.2 s" in s for s in run.statuses), (
+        run.statuses
+    )
     assert run.app.loop is None and not world.flight.sent and not world.arm.goals
     world.flight.reachable = True
     run.wait(lambda s: s.state == "ready", 5, "ready")
@@ -392,8 +407,9 @@ def test_assemble_rotates_the_enu_velocity_into_the_yaw_frame():
     from companion.links.base import ArmSample, VehicleSample
     from companion.runtime.loop import _assemble
 
-    v = VehicleSample(position=np.array([1.0, 2.0, 3.0]), velocity=np.array([0.0, 1.0, 0.5]), yaw=math.pi / 2,
-                      yaw_rate=0.1)  # fmt: skip
+    v = VehicleSample(
+        position=np.array([1.0, 2.0, 3.0]), velocity=np.array([0.0, 1.0, 0.5]), yaw=math.pi / 2, yaw_rate=0.1
+    )
     a = ArmSample(np.array([0.1, 0.2, 0.3]), np.array([0.4, 0.5, 0.6]), 0.0)
     q, mu = _assemble(v, a, home=np.array([1.0, 1.0, 0.5]))
     assert np.allclose(q, [0.0, 1.0, 2.5, math.pi / 2, 0.1, 0.2, 0.3])

@@ -3,11 +3,12 @@
 import asyncio
 import threading
 
+from test_notify import NotifyCapture, check_watchdog_contract
+from test_runtime_loop import make_cfg
+
 from companion.notify import Notifier
 from companion.runtime.app import App
 from hil.links import SimWorld
-from test_notify import NotifyCapture, check_watchdog_contract
-from test_runtime_loop import make_cfg
 
 
 def test_runtime_feeds_systemd_from_its_control_loop(tmp_path):
@@ -36,8 +37,9 @@ def test_runtime_feeds_systemd_from_its_control_loop(tmp_path):
 
     try:
         # STATUS= follows every status line (1 Hz plus one per state change), so no fixed period here
-        figures = check_watchdog_contract(cap, start, stall, stop, interval_s=0.2, rate_hz=cfg.control.rate_hz,
-                                          status_period_s=None)  # fmt: skip
+        figures = check_watchdog_contract(
+            cap, start, stall, stop, interval_s=0.2, rate_hz=cfg.control.rate_hz, status_period_s=None
+        )
         print("\nwatchdog intervals:", figures)
     finally:
         cap.close()

@@ -19,8 +19,9 @@ from companion.runtime.safety import (
 from companion.runtime.timing import Histogram
 
 LIM = SafetyLimits()
-INSIDE = dict(vehicle_position=np.array([0.0, 0.0, 2.0]), ee_position=np.array([0.3, 0.0, 1.5]),
-              joints=np.array([0.0, 0.5, -0.5]))  # fmt: skip
+INSIDE = dict(
+    vehicle_position=np.array([0.0, 0.0, 2.0]), ee_position=np.array([0.3, 0.0, 1.5]), joints=np.array([0.0, 0.5, -0.5])
+)
 
 
 def names(obs: Observation) -> list[str]:
@@ -65,9 +66,16 @@ def test_geofence_only_in_the_air():
 
 
 def test_order_and_nonfinite_skips_geometry():
-    obs = Observation(position_age_s=1.0, nonfinite=("joints",), servo_failures=3, stall_s=0.1, in_air=True,
-                      vehicle_position=np.full(3, np.nan), ee_position=np.full(3, np.nan),
-                      joints=np.full(3, np.nan))  # fmt: skip
+    obs = Observation(
+        position_age_s=1.0,
+        nonfinite=("joints",),
+        servo_failures=3,
+        stall_s=0.1,
+        in_air=True,
+        vehicle_position=np.full(3, np.nan),
+        ee_position=np.full(3, np.nan),
+        joints=np.full(3, np.nan),
+    )
     assert names(obs) == ["stalled_loop", "stale_telemetry", "nonfinite", "servo_read"]
     assert list(TRIGGERS[:4]) == names(obs)
 
@@ -88,9 +96,13 @@ def test_health_alarm():
 
 
 def test_limits_from_config():
-    cfg = parse_config({"flight_controller": {"url": "udpin://127.0.0.1:9"},
-                        "timeouts": {"telemetry_max_age_s": 0.3, "servo_read_failures": 4},
-                        "geofence": {"min_m": [-5, -5, 0.5], "max_m": [5, 5, 6]}})  # fmt: skip
+    cfg = parse_config(
+        {
+            "flight_controller": {"url": "udpin://127.0.0.1:9"},
+            "timeouts": {"telemetry_max_age_s": 0.3, "servo_read_failures": 4},
+            "geofence": {"min_m": [-5, -5, 0.5], "max_m": [5, 5, 6]},
+        }
+    )
     lim = SafetyLimits.from_config(cfg)
     assert lim.telemetry_max_age_s == 0.3 and lim.servo_read_failures == 4
     assert lim.fence_max == (5.0, 5.0, 6.0) and lim.joint_max == cfg.arm.joint_max_rad

@@ -47,10 +47,16 @@ PREFIX = {
     "landed": [GROUND, AIR_HOLD, AIR_OFF, AIR_HOLD, GROUND_ARMED],
 }
 START_STATE = {
-    "standby": "standby", "ready_ground": "ready", "ready_air": "ready", "tracking": "tracking",
-    "holding_pilot": "holding", "holding_done": "holding", "failsafe_air": "failsafe",
-    "failsafe_ground": "failsafe", "landed": "landed",
-}  # fmt: skip
+    "standby": "standby",
+    "ready_ground": "ready",
+    "ready_air": "ready",
+    "tracking": "tracking",
+    "holding_pilot": "holding",
+    "holding_done": "holding",
+    "failsafe_air": "failsafe",
+    "failsafe_ground": "failsafe",
+    "landed": "landed",
+}
 
 
 def drive(seq: list[Inputs]) -> tuple[StateMachine, list]:
@@ -123,8 +129,9 @@ TABLE = [
 ]
 
 
-@pytest.mark.parametrize("start, inp, expected, kind, fragment", TABLE,
-                         ids=[f"{r[0]}->{r[2]}-{i}" for i, r in enumerate(TABLE)])  # fmt: skip
+@pytest.mark.parametrize(
+    "start, inp, expected, kind, fragment", TABLE, ids=[f"{r[0]}->{r[2]}-{i}" for i, r in enumerate(TABLE)]
+)
 def test_transition_table(start, inp, expected, kind, fragment):
     sm, _ = drive(PREFIX[start])
     assert sm.state == START_STATE[start]

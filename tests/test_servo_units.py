@@ -19,9 +19,19 @@ def test_constants_hand_worked():
 
 @pytest.mark.parametrize(
     ("raw", "bits", "signed"),
-    [(0, 32, 0), (1, 32, 1), (0x7FFFFFFF, 32, 2**31 - 1), (0x80000000, 32, -(2**31)), (0xFFFFFFFF, 32, -1),
-     (0xFFFFFFD6, 32, -42), (0xFF, 8, -1), (0x7F, 8, 127), (0xFFF6, 16, -10), (0x03E8, 16, 1000)],
-)  # fmt: skip
+    [
+        (0, 32, 0),
+        (1, 32, 1),
+        (0x7FFFFFFF, 32, 2**31 - 1),
+        (0x80000000, 32, -(2**31)),
+        (0xFFFFFFFF, 32, -1),
+        (0xFFFFFFD6, 32, -42),
+        (0xFF, 8, -1),
+        (0x7F, 8, 127),
+        (0xFFF6, 16, -10),
+        (0x03E8, 16, 1000),
+    ],
+)
 def test_to_signed_and_back(raw, bits, signed):
     assert su.to_signed(raw, bits) == signed
     assert su.to_unsigned(signed, bits) == raw

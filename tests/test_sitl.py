@@ -17,8 +17,10 @@ def test_host_report_names_a_world_that_paused_longer_than_the_stall_limit(tmp_p
     f = tmp_path / "stats.json"
     f.write_text('{"max_step_gap_s": 0.012, "bus_max_pause_s": 0.101}')
     line = host_report(f, 10.0, 12.0, 40.0, 0.05)
-    assert line == (f"{HOST_STALLED} (world paused at most 101 ms; hypervisor steal 5.0% of a CPU; "
-                    "the onboard stall limit is 50 ms)")  # fmt: skip
+    assert line == (
+        f"{HOST_STALLED} (world paused at most 101 ms; hypervisor steal 5.0% of a CPU; "
+        "the onboard stall limit is 50 ms)"
+    )
     f.write_text('{"max_step_gap_s": 0.012, "bus_max_pause_s": 0.004}')
     assert host_report(f, None, None, 40.0, 0.05) == "world paused at most 12 ms"
     assert host_report(tmp_path / "missing.json", None, None, 40.0, 0.05) == ""
@@ -26,8 +28,13 @@ def test_host_report_names_a_world_that_paused_longer_than_the_stall_limit(tmp_p
 
 def fly(cwd: Path) -> tuple[subprocess.CompletedProcess, Path]:
     cwd.mkdir(parents=True, exist_ok=True)
-    p = subprocess.run([sys.executable, "-m", "companion", "sitl", "--timeout", "240"], cwd=cwd,
-                       capture_output=True, text=True, timeout=400)  # fmt: skip
+    p = subprocess.run(
+        [sys.executable, "-m", "companion", "sitl", "--timeout", "240"],
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        timeout=400,
+    )
     return p, cwd
 
 
@@ -52,8 +59,10 @@ def test_sitl_flies_the_default_mission_over_mavlink_and_the_servo_bus(tmp_path)
     t = a["t"][track]
     assert t[-1] - t[0] > 60.0
     err = np.linalg.norm(a["xi_tilde"][track][t - t[0] >= 30.0], axis=1)
-    print(f"\nSITL over the wire: max end-effector error after 30 s of tracking {err.max():.3f} m, RMS "
-          f"{np.sqrt(np.mean(err**2)):.3f} m; cycles {len(a['cycle'])}")  # fmt: skip
+    print(
+        f"\nSITL over the wire: max end-effector error after 30 s of tracking {err.max():.3f} m, RMS "
+        f"{np.sqrt(np.mean(err**2)):.3f} m; cycles {len(a['cycle'])}"
+    )
     assert err.max() < 0.1
     # the same controller in the lockstep simulator, same seed and wind, against the logged reference
     # from the logged start of tracking (what `companion replay --rerun` does)

@@ -42,11 +42,17 @@ class Onboard:
         self.config = tmp_path / f"{name}.toml"
         self.config.write_text(dump_toml(data))
         self.cfg = load_config(self.config)
-        env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""),
-                   PYTHONUNBUFFERED="1")  # fmt: skip
-        self.proc = subprocess.Popen([sys.executable, "-m", "companion", "run", "--config", str(self.config)],
-                                     cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                     text=True)  # fmt: skip
+        env = dict(
+            os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""), PYTHONUNBUFFERED="1"
+        )
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "companion", "run", "--config", str(self.config)],
+            cwd=tmp_path,
+            env=env,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+        )
         self.lines: list[tuple[float, str]] = []
         self._q: queue.Queue = queue.Queue()
         threading.Thread(target=self._read, daemon=True).start()

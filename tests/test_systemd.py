@@ -267,8 +267,9 @@ def _make_root(tmp_path: Path, unit_text: str, *, executable: bool = True) -> tu
 
 def _verify(root: Path, path: Path) -> tuple[int, list[str]]:
     exe = _tool("systemd-analyze")
-    p = subprocess.run([exe, "verify", "--man=no", f"--root={root}", str(path)],
-                       capture_output=True, text=True, timeout=120)  # fmt: skip
+    p = subprocess.run(
+        [exe, "verify", "--man=no", f"--root={root}", str(path)], capture_output=True, text=True, timeout=120
+    )
     out = [ln for ln in (p.stdout + p.stderr).splitlines() if ln.strip()]
     ours = [ln for ln in out if "aerial-companion" in ln]
     return p.returncode, ours
@@ -295,8 +296,12 @@ def test_systemd_analyze_security_exposure(tmp_path):
     """`systemd-analyze security --offline` rates the unit's exposure; keep it at 2.5 or below ("OK")."""
     exe = _tool("systemd-analyze")
     root, path = _make_root(tmp_path, UNIT.read_text())
-    p = subprocess.run([exe, "security", "--offline=true", f"--root={root}", "--threshold=25", "--no-pager",
-                        str(path)], capture_output=True, text=True, timeout=120)  # fmt: skip
+    p = subprocess.run(
+        [exe, "security", "--offline=true", f"--root={root}", "--threshold=25", "--no-pager", str(path)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     if "Unknown option" in p.stderr or "unrecognized option" in p.stderr:
         pytest.skip("systemd-analyze security --offline needs systemd >= 250")
     m = re.search(r"Overall exposure level for aerial-companion\.service:\s*([\d.]+)", p.stdout)
@@ -336,8 +341,23 @@ def test_sysusers_creates_the_user_in_dialout(tmp_path, unit):
 # ---------------------------------------------------------------------- the udev rule
 
 _TOKEN = re.compile(r'\s*([A-Z_]+)(?:\{([^}]*)\})?\s*(==|!=|\+=|-=|:=|=)\s*"((?:[^"\\]|\\.)*)"\s*(?:,|$)')
-_MATCH_ONLY = {"ACTION", "DEVPATH", "KERNEL", "KERNELS", "SUBSYSTEM", "SUBSYSTEMS", "DRIVER", "DRIVERS", "ATTRS",
-               "TAGS", "TEST", "PROGRAM", "RESULT", "CONST", "SYSCTL"}  # fmt: skip
+_MATCH_ONLY = {
+    "ACTION",
+    "DEVPATH",
+    "KERNEL",
+    "KERNELS",
+    "SUBSYSTEM",
+    "SUBSYSTEMS",
+    "DRIVER",
+    "DRIVERS",
+    "ATTRS",
+    "TAGS",
+    "TEST",
+    "PROGRAM",
+    "RESULT",
+    "CONST",
+    "SYSCTL",
+}
 _ASSIGN_OK = {"SYMLINK", "TAG", "GROUP", "MODE", "OWNER", "ENV", "ATTR", "RUN", "NAME", "OPTIONS", "LABEL", "GOTO"}
 
 
@@ -356,7 +376,7 @@ def parse_rules(text: str) -> list[list[tuple[str, str | None, str, str]]]:
         pos, toks = 0, []
         while pos < len(line):
             m = _TOKEN.match(line, pos)
-            assert m, f"cannot parse the rule at {line[pos:pos + 40]!r}"
+            assert m, f"cannot parse the rule at {line[pos : pos + 40]!r}"
             toks.append((m.group(1), m.group(2), m.group(3), m.group(4)))
             pos = m.end()
         rules.append(toks)
@@ -393,6 +413,7 @@ def test_udev_rule_with_udevadm_verify(tmp_path):
     udevadm = shutil.which("udevadm")
     if udevadm is None or subprocess.run([udevadm, "verify", "--help"], capture_output=True).returncode != 0:
         pytest.skip("udevadm verify needs systemd >= 254 (the rule is parsed by test_udev_rule)")
-    p = subprocess.run([udevadm, "verify", "--resolve-names=never", str(RULES)], capture_output=True, text=True,
-                       timeout=60)  # fmt: skip
+    p = subprocess.run(
+        [udevadm, "verify", "--resolve-names=never", str(RULES)], capture_output=True, text=True, timeout=60
+    )
     assert p.returncode == 0, p.stdout + p.stderr

@@ -52,8 +52,12 @@ def test_real_links_meet_the_world():
 
 def test_world_process_announces_its_endpoints(tmp_path):
     ep_file = tmp_path / "world.json"
-    p = subprocess.Popen([sys.executable, "-m", "hil.world", "--endpoints", str(ep_file), "--wind", "0"],
-                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)  # fmt: skip
+    p = subprocess.Popen(
+        [sys.executable, "-m", "hil.world", "--endpoints", str(ep_file), "--wind", "0"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     try:
         t_end = time.monotonic() + 30
         while not ep_file.exists() and time.monotonic() < t_end:

@@ -167,8 +167,8 @@ class SMCGains:
 class SlidingMode:
     """Eq. 26, the SMC law with the chattering-reducing ``s / (|s| + delta)``::
 
-        u = M mu_c_dot + C mu + G + M lambda_i lambda_p^-1 mu_tilde
-            + M lambda_d lambda_p^-1 mu_tilde_ddot + M k2 s / (|s| + delta)
+    u = M mu_c_dot + C mu + G + M lambda_i lambda_p^-1 mu_tilde
+        + M lambda_d lambda_p^-1 mu_tilde_ddot + M k2 s / (|s| + delta)
     """
 
     name = "smc"
@@ -192,10 +192,7 @@ class SlidingMode:
         mu_c_dot = self.d_mu_c.step(mu_c, dt)
         sf = self.surface
         accel = (
-            mu_c_dot
-            + sf.li / sf.lp * mu_tilde
-            + sf.ld / sf.lp * e_dd
-            + self.k2 * s / (np.abs(s) + self.gains.delta)
+            mu_c_dot + sf.li / sf.lp * mu_tilde + sf.ld / sf.lp * e_dd + self.k2 * s / (np.abs(s) + self.gains.delta)
         )
         t = self.model.terms(state.q, state.mu)
         mu_ref = t.M @ accel + t.c + t.G  # eq. 26

@@ -37,6 +37,7 @@ def _VEH_JOINT(vehicle: float, joints: float) -> tuple[float, ...]:
     """Per-channel gain: ``vehicle`` on the four vehicle channels, ``joints`` on the three joints."""
     return (vehicle,) * 4 + (joints,) * 3
 
+
 PRESETS: dict[str, dict[str, Any]] = {
     "paper": {
         "kinematic": KinematicGains(W=(1.0, 1.0, 1.0), K=(1.0, 1.0, 1.0)),

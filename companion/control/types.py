@@ -59,9 +59,7 @@ class VelocityLimits:
 
     def as_array(self) -> np.ndarray:
         """Per-channel bound, shape (7,) (horizontal bound on both u_l and u_m)."""
-        return np.array(
-            [self.horizontal, self.horizontal, self.vertical, self.yaw_rate, *self.joints], dtype=float
-        )
+        return np.array([self.horizontal, self.horizontal, self.vertical, self.yaw_rate, *self.joints], dtype=float)
 
     def saturate(self, mu: np.ndarray) -> np.ndarray:
         """Clamp ``mu`` (shape (7,)) to the limits; NaN/inf become 0.

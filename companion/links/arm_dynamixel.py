@@ -54,9 +54,9 @@ import threading
 import time
 from pathlib import Path
 
-import numpy as np
 import dynamixel_sdk
 import dynamixel_sdk.port_handler as _sdk_port_handler
+import numpy as np
 from dynamixel_sdk import COMM_RX_CORRUPT, COMM_RX_TIMEOUT, COMM_SUCCESS, GroupSyncRead, GroupSyncWrite
 
 from companion.config import ArmConfig
@@ -79,12 +79,32 @@ ADDR_PRESENT_INPUT_VOLTAGE = 144
 ADDR_PRESENT_TEMPERATURE = 146
 
 VELOCITY_MODE = 1
-OPERATING_MODES = {0: "current", 1: "velocity", 3: "position", 4: "extended position", 5: "current-based position",
-                   16: "PWM"}  # fmt: skip
-HARDWARE_ERRORS = {0x01: "input voltage", 0x04: "overheating", 0x08: "motor encoder", 0x10: "electrical shock",
-                   0x20: "overload"}  # fmt: skip
-MODELS = {1020: "XM430-W350", 1030: "XM430-W210", 1120: "XM540-W270", 1130: "XM540-W150", 1010: "XH430-W350",
-          1000: "XH430-W210", 1060: "XL430-W250", 1200: "XL330-M288", 1190: "XL330-M077"}  # fmt: skip
+OPERATING_MODES = {
+    0: "current",
+    1: "velocity",
+    3: "position",
+    4: "extended position",
+    5: "current-based position",
+    16: "PWM",
+}
+HARDWARE_ERRORS = {
+    0x01: "input voltage",
+    0x04: "overheating",
+    0x08: "motor encoder",
+    0x10: "electrical shock",
+    0x20: "overload",
+}
+MODELS = {
+    1020: "XM430-W350",
+    1030: "XM430-W210",
+    1120: "XM540-W270",
+    1130: "XM540-W150",
+    1010: "XH430-W350",
+    1000: "XH430-W210",
+    1060: "XL430-W250",
+    1200: "XL330-M288",
+    1190: "XL330-M077",
+}
 
 UDEV_RULE = "systemd/99-aerial-companion.rules"
 _READ_START, _READ_LEN = ADDR_PRESENT_VELOCITY, 8  # Present Velocity (4) + Present Position (4)
@@ -668,9 +688,13 @@ class DynamixelArmLink:
                 self._notes.append(f"servo {i}: Bus Watchdog expired and could not be re-armed: {err}")
         self.last_health_error = ""
         return ServoHealthSample(
-            t=self._clock(), ids=self.ids, temperature_c=tuple(temp), voltage_v=tuple(volt),
-            load_pct=tuple(load), hardware_error=tuple(hw),
-        )  # fmt: skip
+            t=self._clock(),
+            ids=self.ids,
+            temperature_c=tuple(temp),
+            voltage_v=tuple(volt),
+            load_pct=tuple(load),
+            hardware_error=tuple(hw),
+        )
 
     def torque_off(self) -> bool:
         """Torque Enable 0 on every servo (only when disarmed: the runtime decides). True if all acknowledged."""

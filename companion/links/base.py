@@ -21,7 +21,19 @@ from typing import Protocol
 import numpy as np
 
 # Flight modes as the runtime sees them (PX4 custom modes mapped by the link).
-MODES = ("offboard", "hold", "position", "altitude", "manual", "takeoff", "land", "return", "mission", "other", "unknown")
+MODES = (
+    "offboard",
+    "hold",
+    "position",
+    "altitude",
+    "manual",
+    "takeoff",
+    "land",
+    "return",
+    "mission",
+    "other",
+    "unknown",
+)
 # Landed states (MAVLink MAV_LANDED_STATE mapped by the link).
 LANDED_STATES = ("unknown", "on_ground", "in_air", "taking_off", "landing")
 

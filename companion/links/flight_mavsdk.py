@@ -47,8 +47,9 @@ import math
 import queue
 import threading
 import time
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -294,8 +295,9 @@ class MavsdkFlightLink:
 
     def _watch_position(self):
         tel = self._telemetry
-        return self._apply_in_callback(tel.subscribe_position_velocity_ned, tel.unsubscribe_position_velocity_ned,
-                                       self._on_position)  # fmt: skip
+        return self._apply_in_callback(
+            tel.subscribe_position_velocity_ned, tel.unsubscribe_position_velocity_ned, self._on_position
+        )
 
     def _on_position(self, t: float, pv) -> None:
         p, v = pv.position, pv.velocity
@@ -325,8 +327,9 @@ class MavsdkFlightLink:
 
     def _watch_rates(self):
         tel = self._telemetry
-        return self._apply_in_callback(tel.subscribe_attitude_angular_velocity_body,
-                                       tel.unsubscribe_attitude_angular_velocity_body, self._on_rates)  # fmt: skip
+        return self._apply_in_callback(
+            tel.subscribe_attitude_angular_velocity_body, tel.unsubscribe_attitude_angular_velocity_body, self._on_rates
+        )
 
     def _on_rates(self, t: float, w) -> None:
         # Body z rate (FRD, down, clockwise positive) as the ENU yaw rate: exact when level,
@@ -452,7 +455,8 @@ class MavsdkFlightLink:
             0,
             self._target_system,
             self._target_component,
-            _SETPOINT_JSON % (boot_ms, self._target_system, self._target_component, vx + 0.0, vy + 0.0, vz + 0.0, r + 0.0),
+            _SETPOINT_JSON
+            % (boot_ms, self._target_system, self._target_component, vx + 0.0, vy + 0.0, vz + 0.0, r + 0.0),
         )
         self.last_setpoint_t = self._clock()
         if self._inline_send:
@@ -535,7 +539,7 @@ class MavsdkFlightLink:
             return None
         try:
             return await asyncio.wait_for(fut, self.command_timeout_s if timeout_s is None else timeout_s)
-        except asyncio.TimeoutError:
+        except TimeoutError:
             return None
 
     async def _command_long(self, name: str, command: int, params: tuple[float, ...]) -> bool:
@@ -550,7 +554,9 @@ class MavsdkFlightLink:
             "confirmation": 0,
             **{f"param{i + 1}": p[i] for i in range(7)},
         }
-        msg = self._MavlinkMessage("COMMAND_LONG", 0, 0, self._target_system, self._target_component, json.dumps(fields))
+        msg = self._MavlinkMessage(
+            "COMMAND_LONG", 0, 0, self._target_system, self._target_component, json.dumps(fields)
+        )
         t0 = self._clock()
         res = await self._await_callback(
             lambda cb: self._direct.send_command_async(msg, lambda result, ack, _ud: cb((result, ack)))
@@ -666,7 +672,7 @@ class MavsdkFlightLink:
         cfut.add_done_callback(self._slow_inflight.discard)
         try:
             return await asyncio.wait_for(asyncio.wrap_future(cfut, loop=loop), self.command_timeout_s)
-        except asyncio.TimeoutError:
+        except TimeoutError:
             self.last_error = f"read_param({name}): timeout"
             return None
 

@@ -333,7 +333,9 @@ def body_flu_to_frd(forward: float, left: float, up: float, yaw_rate_enu: float)
     return float(forward), -float(left), -float(up), -math.degrees(float(yaw_rate_enu))
 
 
-def body_flu_to_frd_rad(forward: float, left: float, up: float, yaw_rate_enu: float) -> tuple[float, float, float, float]:
+def body_flu_to_frd_rad(
+    forward: float, left: float, up: float, yaw_rate_enu: float
+) -> tuple[float, float, float, float]:
     """Like :func:`body_flu_to_frd`, but the yaw rate stays in rad/s (NED sign).
 
     Parameters
@@ -352,7 +354,9 @@ def body_flu_to_frd_rad(forward: float, left: float, up: float, yaw_rate_enu: fl
     return float(forward), -float(left), -float(up), -float(yaw_rate_enu)
 
 
-def body_frd_to_flu(forward: float, right: float, down: float, yawspeed_deg_s: float) -> tuple[float, float, float, float]:
+def body_frd_to_flu(
+    forward: float, right: float, down: float, yawspeed_deg_s: float
+) -> tuple[float, float, float, float]:
     """Inverse of :func:`body_flu_to_frd`.
 
     Parameters

@@ -333,12 +333,12 @@ class VelocityRefModel:
         self.g = float(g)
 
     @classmethod
-    def from_params(cls, p: ModelParams) -> "VelocityRefModel":
+    def from_params(cls, p: ModelParams) -> VelocityRefModel:
         """Model of physical parameters ``p``: ``pi = theta(p) / Kv``."""
         return cls(base_parameters(p)[None, :] / p.Kv[:, None], p.g)
 
     @classmethod
-    def from_table(cls, pi: np.ndarray, g: float = 9.81) -> "VelocityRefModel":
+    def from_table(cls, pi: np.ndarray, g: float = 9.81) -> VelocityRefModel:
         """Model of a base-parameter table ``pi`` (7 x 12, row i: ``theta / Kv_i``), e.g. identified from logs."""
         return cls(pi, g)
 

@@ -181,6 +181,6 @@ class ModelParams:
 
         return np.diag(rigid_mass_matrix_mu(self, np.zeros(7))).copy()
 
-    def with_(self, **changes) -> "ModelParams":
+    def with_(self, **changes) -> ModelParams:
         """Copy with some fields changed (``kv`` is re-derived unless given)."""
         return replace(self, **changes)

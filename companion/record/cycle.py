@@ -222,8 +222,13 @@ class EventRecord:
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> EventRecord:
         """Rebuild an event from its decoded JSON dict (``detail`` stays plain JSON)."""
-        return cls(t=_f(d["t"]), kind=d["kind"], state=d.get("state", ""), reason=d.get("reason", ""),
-                   detail=dict(d.get("detail") or {}))
+        return cls(
+            t=_f(d["t"]),
+            kind=d["kind"],
+            state=d.get("state", ""),
+            reason=d.get("reason", ""),
+            detail=dict(d.get("detail") or {}),
+        )
 
 
 @dataclass(slots=True)

@@ -50,9 +50,14 @@ _TIME = {"type": "object", "properties": {"sec": {"type": "integer"}, "nsec": {"
 _TRANSFORM = {
     "title": "foxglove.FrameTransform",
     "type": "object",
-    "properties": {"timestamp": _TIME, "parent_frame_id": {"type": "string"}, "child_frame_id": {"type": "string"},
-                   "translation": _VEC3, "rotation": _QUAT},
-}  # fmt: skip
+    "properties": {
+        "timestamp": _TIME,
+        "parent_frame_id": {"type": "string"},
+        "child_frame_id": {"type": "string"},
+        "translation": _VEC3,
+        "rotation": _QUAT,
+    },
+}
 FRAME_TRANSFORMS_SCHEMA: dict[str, Any] = {
     "title": "foxglove.FrameTransforms",
     "description": "An array of FrameTransform messages (subset of the @foxglove/schemas JSON Schema)",
@@ -65,12 +70,24 @@ SCENE_UPDATE_SCHEMA: dict[str, Any] = {
     "type": "object",
     "properties": {
         "deletions": {"type": "array", "items": {"type": "object"}},
-        "entities": {"type": "array", "items": {"title": "foxglove.SceneEntity", "type": "object", "properties": {
-            "timestamp": _TIME, "frame_id": {"type": "string"}, "id": {"type": "string"},
-            **{k: {"type": "array", "items": {"type": "object"}}
-               for k in ("cubes", "spheres", "cylinders", "lines", "arrows", "triangles", "texts", "models")}}}},
+        "entities": {
+            "type": "array",
+            "items": {
+                "title": "foxglove.SceneEntity",
+                "type": "object",
+                "properties": {
+                    "timestamp": _TIME,
+                    "frame_id": {"type": "string"},
+                    "id": {"type": "string"},
+                    **{
+                        k: {"type": "array", "items": {"type": "object"}}
+                        for k in ("cubes", "spheres", "cylinders", "lines", "arrows", "triangles", "texts", "models")
+                    },
+                },
+            },
+        },
     },
-}  # fmt: skip
+}
 SCHEMAS = {TOPIC_TF: FRAME_TRANSFORMS_SCHEMA, TOPIC_SCENE: SCENE_UPDATE_SCHEMA}
 """Topic -> JSON Schema (its ``title`` is the schema name to register)."""
 
@@ -147,20 +164,38 @@ def frame_transforms(q: Any, stamp_ns: int, params: ModelParams | None = None) -
         ("link2", "link3", _v(p.l2, 0, 0), _quat_y(-q3)),
         ("link3", "end_effector", _v(p.l3, 0, 0), _IDENTITY),
     ]
-    return {"transforms": [{"timestamp": stamp, "parent_frame_id": a, "child_frame_id": b,
-                            "translation": t, "rotation": r} for a, b, t, r in chain]}  # fmt: skip
+    return {
+        "transforms": [
+            {"timestamp": stamp, "parent_frame_id": a, "child_frame_id": b, "translation": t, "rotation": r}
+            for a, b, t, r in chain
+        ]
+    }
 
 
 def _entity(frame: str, eid: str, **primitives: list) -> dict[str, Any]:
     """A SceneEntity without its time stamp; lifetime 0 (until replaced), locked to its frame."""
     kinds = ("arrows", "cubes", "spheres", "cylinders", "lines", "triangles", "texts", "models")
-    return {"frame_id": frame, "id": eid, "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": True, "metadata": [],
-            **{k: primitives.get(k, []) for k in kinds}}  # fmt: skip
+    return {
+        "frame_id": frame,
+        "id": eid,
+        "lifetime": {"sec": 0, "nsec": 0},
+        "frame_locked": True,
+        "metadata": [],
+        **{k: primitives.get(k, []) for k in kinds},
+    }
 
 
 def _line(points: list[dict], color: dict, kind: int = _LINE_STRIP, thickness: float = 0.02) -> dict[str, Any]:
-    return {"type": kind, "pose": {"position": _v(0, 0, 0), "orientation": _IDENTITY}, "thickness": thickness,
-            "scale_invariant": False, "points": points, "color": color, "colors": [], "indices": []}  # fmt: skip
+    return {
+        "type": kind,
+        "pose": {"position": _v(0, 0, 0), "orientation": _IDENTITY},
+        "thickness": thickness,
+        "scale_invariant": False,
+        "points": points,
+        "color": color,
+        "colors": [],
+        "indices": [],
+    }
 
 
 def _sphere(pos: list[float], d: float, color: dict) -> dict[str, Any]:

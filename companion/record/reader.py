@@ -14,9 +14,10 @@ The input file is opened read-only and never written.
 from __future__ import annotations
 
 import struct
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any
 
 import numpy as np
 import orjson
@@ -183,8 +184,11 @@ class _Collector:
         self.log = FlightLog(path)
         self.metadata = self.log.metadata
         self._checked: set[int] = set()
-        self._lists = {TOPIC_CYCLE: self.log.cycles, TOPIC_EVENT: self.log.events,
-                       TOPIC_SERVO_HEALTH: self.log.servo_health}
+        self._lists = {
+            TOPIC_CYCLE: self.log.cycles,
+            TOPIC_EVENT: self.log.events,
+            TOPIC_SERVO_HEALTH: self.log.servo_health,
+        }
         self._topics: set[str] = set()
 
     def take(self, channel: Channel, message: Message) -> None:
@@ -210,11 +214,14 @@ class _Collector:
             return
         version = channel.metadata.get("schema_version")
         if version is None:
-            raise LogError(f"{self.log.path}: channel {channel.topic} has no schema_version: "
-                           "not written by companion.record")
+            raise LogError(
+                f"{self.log.path}: channel {channel.topic} has no schema_version: not written by companion.record"
+            )
         if version != str(SCHEMA_VERSION):
-            raise LogError(f"{self.log.path} was written with record schema version {version}, "
-                           f"this reader understands {SCHEMA_VERSION}")
+            raise LogError(
+                f"{self.log.path} was written with record schema version {version}, "
+                f"this reader understands {SCHEMA_VERSION}"
+            )
 
     def result(self, *, truncated: bool, problem: Exception | None = None) -> FlightLog:
         log = self.log

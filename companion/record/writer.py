@@ -41,16 +41,16 @@ import platform
 import queue
 import threading
 import time
-from datetime import datetime, timezone
+from collections.abc import Mapping
+from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 from mcap import writer as _mcap_writer
 from mcap.writer import CompressionType, Writer
 
 from companion import __version__
 
-from .foxglove import FoxgloveEmitter
 from .cycle import (
     CONFIG_JSON_SCHEMA,
     CYCLE_JSON_SCHEMA,
@@ -63,6 +63,7 @@ from .cycle import (
     ServoHealth,
     dumps,
 )
+from .foxglove import FoxgloveEmitter
 
 TOPIC_CYCLE = "/companion/cycle"
 TOPIC_EVENT = "/companion/event"
@@ -279,7 +280,7 @@ class FlightLogWriter:
     # ------------------------------------------------------------------ internals
 
     def _meta(self, metadata: dict[str, Any], queue_size: int) -> dict[str, Any]:
-        start = datetime.fromtimestamp(self.start_epoch_ns / 1e9, timezone.utc)
+        start = datetime.fromtimestamp(self.start_epoch_ns / 1e9, UTC)
         meta: dict[str, Any] = {
             "software": "aerial-companion",
             "software_version": __version__,

@@ -40,18 +40,36 @@ def add_replay_parser(subparsers) -> argparse.ArgumentParser:
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     p.add_argument("logs", nargs="+", type=Path, metavar="LOG.mcap", help="flight log(s)")
-    p.add_argument("--transient", type=_nonneg, default=30.0,
-                   help="length of the transient [s], counted from the first cycle in state 'tracking'")  # fmt: skip
+    p.add_argument(
+        "--transient",
+        type=_nonneg,
+        default=30.0,
+        help="length of the transient [s], counted from the first cycle in state 'tracking'",
+    )
     p.add_argument("--json", action="store_true", help="print machine-readable JSON instead of text")
     p.add_argument("--plots", type=Path, default=None, metavar="DIR", help="write paper-style PNG figures here")
     p.add_argument("--html", type=Path, default=None, metavar="FILE", help="write a self-contained HTML report")
-    p.add_argument("--rerun", default=None, metavar="CONTROLLER",
-                   help="what-if: fly this compensator (kinematic, inverse_dynamics, smc, lsmc) in the lockstep "
-                        "simulator against the log and compare (one log only)")  # fmt: skip
-    p.add_argument("--gains", type=Path, default=None, metavar="FILE.toml",
-                   help="gains for --rerun: optional preset and gain overrides")  # fmt: skip
-    p.add_argument("--foxglove", type=Path, default=None, metavar="DIR",
-                   help="write a copy of each log with Foxglove /tf and /scene topics into DIR")  # fmt: skip
+    p.add_argument(
+        "--rerun",
+        default=None,
+        metavar="CONTROLLER",
+        help="what-if: fly this compensator (kinematic, inverse_dynamics, smc, lsmc) in the lockstep "
+        "simulator against the log and compare (one log only)",
+    )
+    p.add_argument(
+        "--gains",
+        type=Path,
+        default=None,
+        metavar="FILE.toml",
+        help="gains for --rerun: optional preset and gain overrides",
+    )
+    p.add_argument(
+        "--foxglove",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="write a copy of each log with Foxglove /tf and /scene topics into DIR",
+    )
     p.set_defaults(func=cmd_replay)
     return p
 
@@ -105,7 +123,9 @@ def cmd_replay(args: argparse.Namespace) -> int:
     if args.json:
         out = {"transient_s": args.transient, "logs": summaries}
         if traces is not None:
-            out["rerun"] = [{"label": tr.label, "metrics": tr.metrics, "metrics_true": tr.metrics_true} for tr in traces]
+            out["rerun"] = [
+                {"label": tr.label, "metrics": tr.metrics, "metrics_true": tr.metrics_true} for tr in traces
+            ]
         sys.stdout.write(orjson.dumps(out, option=orjson.OPT_INDENT_2 | orjson.OPT_SERIALIZE_NUMPY).decode() + "\n")
     else:
         print("\n\n".join(format_summary(s) for s in summaries))
@@ -135,8 +155,12 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 def _rerun_table(traces: list) -> str:
     head = f"{'run':58s} {'ISE':>9s} {'ISE after':>10s} {'RMS after':>10s} {'max after':>10s} {'TV':>9s}"
-    rows = [f"{tr.label:58s} {m['ise_total']:9.4f} {m['ise_post_total']:10.4f} {m['rms_post']:10.4f} "
-            f"{m['max_post']:10.4f} {m['chattering_tv']:9.1f}" for tr in traces for m in [tr.metrics]]  # fmt: skip
+    rows = [
+        f"{tr.label:58s} {m['ise_total']:9.4f} {m['ise_post_total']:10.4f} {m['rms_post']:10.4f} "
+        f"{m['max_post']:10.4f} {m['chattering_tv']:9.1f}"
+        for tr in traces
+        for m in [tr.metrics]
+    ]
     return "\n".join([head] + rows)
 
 
@@ -152,13 +176,31 @@ def _figures(args: argparse.Namespace, logs: list, summaries: list, traces: list
     tracked = [(s, s["metrics"]) for s in summaries if s["metrics"] is not None]
     if len(summaries) > 1 and tracked:
         labels = [f"{Path(s['file']).stem} {s['label']}" for s, _ in tracked]
-        across.append(("compare_ise", plots.png_bytes(plots.figure_ise_logs(
-            labels, [m for _, m in tracked], "ISE of the end-effector error across logs (cf. the paper's Figure 18)"))))
+        across.append(
+            (
+                "compare_ise",
+                plots.png_bytes(
+                    plots.figure_ise_logs(
+                        labels,
+                        [m for _, m in tracked],
+                        "ISE of the end-effector error across logs (cf. the paper's Figure 18)",
+                    )
+                ),
+            )
+        )
     if traces is not None:
         prefix = plots.slug(logs[0].path.stem)
-        rerun_figs.append((f"{prefix}_rerun_errors", plots.png_bytes(plots.figure_rerun(traces, "What-if: error norm"))))
-        rerun_figs.append((f"{prefix}_rerun_ise", plots.png_bytes(plots.figure_ise_logs(
-            [tr.label for tr in traces], [tr.metrics for tr in traces], "What-if: ISE"))))
+        rerun_figs.append(
+            (f"{prefix}_rerun_errors", plots.png_bytes(plots.figure_rerun(traces, "What-if: error norm")))
+        )
+        rerun_figs.append(
+            (
+                f"{prefix}_rerun_ise",
+                plots.png_bytes(
+                    plots.figure_ise_logs([tr.label for tr in traces], [tr.metrics for tr in traces], "What-if: ISE")
+                ),
+            )
+        )
     if args.plots:
         args.plots.mkdir(parents=True, exist_ok=True)
         pngs = [item for group in per_log for item in group] + across + rerun_figs

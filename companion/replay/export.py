@@ -62,7 +62,9 @@ def export_foxglove(src: str | Path, dst: str | Path, rate_hz: float = 20.0) -> 
             if isinstance(r, Schema) and r.id not in schemas:
                 schemas[r.id] = w.register_schema(r.name, r.encoding, r.data)
             elif isinstance(r, Channel) and r.id not in channels and r.topic not in fox:  # regenerated below
-                channels[r.id] = w.register_channel(r.topic, r.message_encoding, schemas.get(r.schema_id, 0), r.metadata)
+                channels[r.id] = w.register_channel(
+                    r.topic, r.message_encoding, schemas.get(r.schema_id, 0), r.metadata
+                )
                 topic_of[r.id] = r.topic
             elif isinstance(r, Metadata):
                 w.add_metadata(r.name, dict(r.metadata))

@@ -121,8 +121,11 @@ def _read_finished(path: Path) -> tuple[FlightLog, list[bytes]] | None:
         for c in summary.channels.values():
             if c.topic.startswith("/companion/") and c.metadata.get("schema_version") != str(SCHEMA_VERSION):
                 return None  # read_log words the error
-        messages = [m for index in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)
-                    for m in _chunk_messages(f, index.chunk_start_offset, index.chunk_length)]  # fmt: skip
+        messages = [
+            m
+            for index in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)
+            for m in _chunk_messages(f, index.chunk_start_offset, index.chunk_length)
+        ]
         if len(messages) != summary.statistics.message_count:
             return None  # messages outside chunks: not written by FlightLogWriter
         metadata = {r.name: dict(r.metadata) for r in reader.iter_metadata()}

@@ -13,15 +13,15 @@ from __future__ import annotations
 
 import io
 import re
+from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Callable, Iterator
 
 import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
-from matplotlib.figure import Figure  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.figure import Figure  # noqa: E402
 
 from companion.replay.loader import ReplayLog  # noqa: E402
 
@@ -89,8 +89,9 @@ def figure_ise_axes(s: dict, title: str) -> Figure:
     x = np.arange(4)
     w = 0.38
     ax.bar(x - w / 2, [*m["ise_xyz"], m["ise_total"]], w, color="tab:gray", label="whole run")
-    ax.bar(x + w / 2, [*m["ise_post_xyz"], m["ise_post_total"]], w, color="tab:blue",
-           label=f"after {s['transient_s']:g} s")  # fmt: skip
+    ax.bar(
+        x + w / 2, [*m["ise_post_xyz"], m["ise_post_total"]], w, color="tab:blue", label=f"after {s['transient_s']:g} s"
+    )
     ax.set_xticks(x, ["x", "y", "z", "total"])
     ax.set_ylabel("ISE [m² s]")
     ax.grid(axis="y", alpha=0.3)
@@ -117,8 +118,9 @@ def figure_rerun(traces: list, title: str) -> Figure:
     """Norm of the end-effector error of the flown run and the reruns over time."""
     fig, ax = plt.subplots(figsize=(7.0, 3.6))
     for k, tr in enumerate(traces):
-        ax.plot(tr.t, np.linalg.norm(tr.xi_tilde, axis=1), lw=1.0 if k else 1.3, color=None if k else "k",
-                label=tr.label)  # fmt: skip
+        ax.plot(
+            tr.t, np.linalg.norm(tr.xi_tilde, axis=1), lw=1.0 if k else 1.3, color=None if k else "k", label=tr.label
+        )
     ax.axvline(traces[0].metrics["transient_s"], color="0.6", ls=":", lw=1)
     ax.set_xlabel("t since the start of tracking [s]")
     ax.set_ylabel("|xi_d - xi| [m]")

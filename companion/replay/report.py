@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import base64
 import html
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
@@ -44,15 +44,35 @@ def _fmt(x: Any, fmt: str = "{:.4f}") -> str:
 
 def metrics_table(rows: list[tuple[str, dict | None]]) -> str:
     """Tracking figures, one row per (label, RunMetrics dict)."""
-    head = ["run", "ISE x", "ISE y", "ISE z", "ISE total [m²s]", "ISE after", "RMS after [m]", "max after [m]",
-            "max overall [m]", "TV mu_ref"]  # fmt: skip
+    head = [
+        "run",
+        "ISE x",
+        "ISE y",
+        "ISE z",
+        "ISE total [m²s]",
+        "ISE after",
+        "RMS after [m]",
+        "max after [m]",
+        "max overall [m]",
+        "TV mu_ref",
+    ]
     out = []
     for label, m in rows:
         if m is None:
             out.append([label] + ["-"] * (len(head) - 1))
             continue
-        out.append([label, *(f"{v:.4f}" for v in m["ise_xyz"]), f"{m['ise_total']:.4f}", f"{m['ise_post_total']:.4f}",
-                    _fmt(m["rms_post"]), _fmt(m["max_post"]), f"{m['max_all']:.4f}", f"{m['chattering_tv']:.2f}"])  # fmt: skip
+        out.append(
+            [
+                label,
+                *(f"{v:.4f}" for v in m["ise_xyz"]),
+                f"{m['ise_total']:.4f}",
+                f"{m['ise_post_total']:.4f}",
+                _fmt(m["rms_post"]),
+                _fmt(m["max_post"]),
+                f"{m['max_all']:.4f}",
+                f"{m['chattering_tv']:.2f}",
+            ]
+        )
     return _table(head, out)
 
 
@@ -65,21 +85,38 @@ def _log_section(s: dict, figures: list[tuple[str, bytes]]) -> str:
     parts.append(metrics_table(rows))
     if s["metrics"] is not None:
         m = s["metrics"]
-        parts.append(_table(["effort", *CHANNELS], [["peak", *(f"{v:.3f}" for v in m["effort_peak"])],
-                                                    ["RMS", *(f"{v:.3f}" for v in m["effort_rms"])]]))  # fmt: skip
-    timing = [[k, *(_fmt(None if d[q] is None else d[q] * 1e3, "{:.3f}") for q in ("p50", "p99", "max"))]
-              for k, d in s["timing"].items()]  # fmt: skip
+        parts.append(
+            _table(
+                ["effort", *CHANNELS],
+                [["peak", *(f"{v:.3f}" for v in m["effort_peak"])], ["RMS", *(f"{v:.3f}" for v in m["effort_rms"])]],
+            )
+        )
+    timing = [
+        [k, *(_fmt(None if d[q] is None else d[q] * 1e3, "{:.3f}") for q in ("p50", "p99", "max"))]
+        for k, d in s["timing"].items()
+    ]
     parts.append(_table(["loop timing [ms]", "p50", "p99", "max"], timing))
     if s["failsafes"] or s["errors"]:
-        parts.append(_table(["t [s]", "state", "reason", "trigger"],
-                            [[_fmt(e["t"], "{:.3f}"), e["state"], e["reason"], e["trigger"] or ""]
-                             for e in s["failsafes"] + s["errors"]]))  # fmt: skip
+        parts.append(
+            _table(
+                ["t [s]", "state", "reason", "trigger"],
+                [
+                    [_fmt(e["t"], "{:.3f}"), e["state"], e["reason"], e["trigger"] or ""]
+                    for e in s["failsafes"] + s["errors"]
+                ],
+            )
+        )
     parts += [img(png, name) for name, png in figures]
     return "\n".join(parts)
 
 
-def write_report(path: Path, summaries: list[dict], figures: list[list[tuple[str, bytes]]],
-                 comparison: list[tuple[str, bytes]] = (), rerun: dict | None = None) -> Path:  # fmt: skip
+def write_report(
+    path: Path,
+    summaries: list[dict],
+    figures: list[list[tuple[str, bytes]]],
+    comparison: list[tuple[str, bytes]] = (),
+    rerun: dict | None = None,
+) -> Path:
     """Write the report page.
 
     Parameters
@@ -95,13 +132,19 @@ def write_report(path: Path, summaries: list[dict], figures: list[list[tuple[str
     rerun : dict, optional
         ``{"traces": [(label, metrics dict)], "figures": [(name, PNG bytes)]}`` of a what-if rerun.
     """
-    now = datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
-    parts = ["<!DOCTYPE html>", '<html lang="en"><head><meta charset="utf-8">',
-             "<title>companion replay</title>", f"<style>{_STYLE}</style></head><body>",
-             "<h1>companion replay</h1>",
-             (f"<p>{len(summaries)} log(s); aerial-companion {html.escape(__version__)}; generated {now}. Errors "
-              "in m, ISE in m² s, efforts in the units of mu; 'after' = after the transient, counted from the first "
-              "tracking cycle.</p>")]  # fmt: skip
+    now = datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC")
+    parts = [
+        "<!DOCTYPE html>",
+        '<html lang="en"><head><meta charset="utf-8">',
+        "<title>companion replay</title>",
+        f"<style>{_STYLE}</style></head><body>",
+        "<h1>companion replay</h1>",
+        (
+            f"<p>{len(summaries)} log(s); aerial-companion {html.escape(__version__)}; generated {now}. Errors "
+            "in m, ISE in m² s, efforts in the units of mu; 'after' = after the transient, counted from the first "
+            "tracking cycle.</p>"
+        ),
+    ]
     if len(summaries) > 1:
         head, rows = comparison_rows(summaries)
         parts += ["<h2>Comparison</h2>", _table(head, rows)] + [img(png, n) for n, png in comparison]

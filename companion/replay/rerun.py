@@ -87,8 +87,9 @@ def load_gains(path: str | Path | None) -> tuple[str | None, dict[str, Any]]:
     return preset, dict(gains)
 
 
-def rerun(rl: ReplayLog, controller: str, gains_file: str | Path | None = None,
-          transient_s: float = 30.0) -> list[RunTrace]:  # fmt: skip
+def rerun(
+    rl: ReplayLog, controller: str, gains_file: str | Path | None = None, transient_s: float = 30.0
+) -> list[RunTrace]:
     """Fly ``controller`` against the log ``rl`` (loaded with ``loader.PLOT_FIELDS``).
 
     Returns
@@ -121,8 +122,11 @@ def rerun(rl: ReplayLog, controller: str, gains_file: str | Path | None = None,
 def _first_segment(rl: ReplayLog) -> np.ndarray:
     """Indices of the first run of tracking cycles with a finite error."""
     c = rl.columns
-    segs = [] if rl.n == 0 or "xi_tilde" not in c else \
-        tracking_segments((c["state"] == "tracking") & np.all(np.isfinite(c["xi_tilde"]), axis=1))  # fmt: skip
+    segs = (
+        []
+        if rl.n == 0 or "xi_tilde" not in c
+        else tracking_segments((c["state"] == "tracking") & np.all(np.isfinite(c["xi_tilde"]), axis=1))
+    )
     if not segs:
         raise RerunError(f"{rl.path}: no tracking cycles to compare a rerun with")
     return segs[0]
@@ -142,8 +146,11 @@ def _flown(rl: ReplayLog, transient_s: float) -> RunTrace:
 def _logged_controller(rl: ReplayLog) -> dict[str, Any]:
     cfg = rl.log.config or {}
     control = cfg.get("control") if isinstance(cfg.get("control"), dict) else cfg
-    return {"compensator": control.get("compensator"), "preset": control.get("preset", "default"),
-            "overrides": control.get("overrides", control.get("gains")) or {}}  # fmt: skip
+    return {
+        "compensator": control.get("compensator"),
+        "preset": control.get("preset", "default"),
+        "overrides": control.get("overrides", control.get("gains")) or {},
+    }
 
 
 def experiment_from_config(config: dict[str, Any]):
@@ -154,7 +161,9 @@ def experiment_from_config(config: dict[str, Any]):
     known = {f.name for f in fields(Experiment)}
     kw = {k: v for k, v in config.items() if k in known}
     if isinstance(kw.get("mismatch"), dict):
-        kw["mismatch"] = Mismatch(**{k: v for k, v in kw["mismatch"].items() if k in {f.name for f in fields(Mismatch)}})
+        kw["mismatch"] = Mismatch(
+            **{k: v for k, v in kw["mismatch"].items() if k in {f.name for f in fields(Mismatch)}}
+        )
     return Experiment(**kw)
 
 
@@ -162,14 +171,24 @@ def _rerun_lockstep(config: dict, controller: str, preset: str, gains: dict, tra
     from hil.lockstep import run_experiment
 
     try:
-        exp = replace(experiment_from_config(config), compensator=controller, preset=preset, overrides=gains,
-                      transient_s=transient_s)  # fmt: skip
+        exp = replace(
+            experiment_from_config(config),
+            compensator=controller,
+            preset=preset,
+            overrides=gains,
+            transient_s=transient_s,
+        )
     except (TypeError, ValueError) as e:
         raise RerunError(f"the log's config does not describe a lockstep experiment: {e}") from None
     res = run_experiment(exp)
     a = res.arrays
-    return RunTrace(f"rerun {exp.label} (sim, same experiment)", a["t"], a["xi_tilde"],
-                    res.metrics["measured"].to_dict(), res.metrics["true"].to_dict())  # fmt: skip
+    return RunTrace(
+        f"rerun {exp.label} (sim, same experiment)",
+        a["t"],
+        a["xi_tilde"],
+        res.metrics["measured"].to_dict(),
+        res.metrics["true"].to_dict(),
+    )
 
 
 class LoggedReference(Trajectory):
@@ -207,8 +226,15 @@ class LoggedReference(Trajectory):
         h = self.t[k + 1] - self.t[k]
         s = (tt - self.t[k]) / h
         p0, p1, m0, m1 = self.p[k], self.p[k + 1], h * self.v[k], h * self.v[k + 1]
-        pos = (2 * s**3 - 3 * s**2 + 1) * p0 + (s**3 - 2 * s**2 + s) * m0 + (-2 * s**3 + 3 * s**2) * p1 + (s**3 - s**2) * m1
-        vel = ((6 * s**2 - 6 * s) * p0 + (3 * s**2 - 4 * s + 1) * m0 + (6 * s - 6 * s**2) * p1 + (3 * s**2 - 2 * s) * m1) / h
+        pos = (
+            (2 * s**3 - 3 * s**2 + 1) * p0
+            + (s**3 - 2 * s**2 + s) * m0
+            + (-2 * s**3 + 3 * s**2) * p1
+            + (s**3 - s**2) * m1
+        )
+        vel = (
+            (6 * s**2 - 6 * s) * p0 + (3 * s**2 - 4 * s + 1) * m0 + (6 * s - 6 * s**2) * p1 + (3 * s**2 - 2 * s) * m1
+        ) / h
         acc = ((12 * s - 6) * p0 + (6 * s - 4) * m0 + (6 - 12 * s) * p1 + (6 * s - 2) * m1) / h**2
         return Reference(pos, vel, acc)
 
@@ -234,8 +260,12 @@ def fly(exp, trajectory: Trajectory, q0: np.ndarray, mu0: np.ndarray) -> dict[st
 
     cfg = exp.plant_config()
     plant = Plant(cfg)
-    ctl = make_controller(exp.compensator, nominal_params(cfg.true_params, exp.mismatch), preset=exp.preset,
-                          overrides=exp.overrides or None)  # fmt: skip
+    ctl = make_controller(
+        exp.compensator,
+        nominal_params(cfg.true_params, exp.mismatch),
+        preset=exp.preset,
+        overrides=exp.overrides or None,
+    )
     mission = Mission(trajectory, approach=False, station_time=0.0)
     mission.start(0.0)
     dt, n = 1.0 / exp.rate_hz, int(round(exp.duration() * exp.rate_hz))
@@ -249,16 +279,25 @@ def fly(exp, trajectory: Trajectory, q0: np.ndarray, mu0: np.ndarray) -> dict[st
         ref = mission.sample(t)
         out = ctl.step(State(q_now, m.mu, m.t_position), ref, dt)
         q_true, _ = plant.true_state()
-        for key, value in (("t", t), ("xi_d", ref.xi_d), ("xi", out.xi), ("xi_tilde", out.xi_tilde),
-                           ("xi_true", forward_kinematics(cfg.true_params, q_true)), ("q", m.q), ("mu", m.mu),
-                           ("mu_c", out.mu_c), ("mu_ref", out.mu_ref)):  # fmt: skip
+        for key, value in (
+            ("t", t),
+            ("xi_d", ref.xi_d),
+            ("xi", out.xi),
+            ("xi_tilde", out.xi_tilde),
+            ("xi_true", forward_kinematics(cfg.true_params, q_true)),
+            ("q", m.q),
+            ("mu", m.mu),
+            ("mu_c", out.mu_c),
+            ("mu_ref", out.mu_ref),
+        ):
             rows[key].append(np.array(value, dtype=float))
         plant.step(out.mu_ref, t, dt)
     return {k: np.array(v) for k, v in rows.items()}
 
 
-def _rerun_flight(rl: ReplayLog, logged: dict, controller: str, preset: str, gains: dict,
-                  transient_s: float) -> list[RunTrace]:  # fmt: skip
+def _rerun_flight(
+    rl: ReplayLog, logged: dict, controller: str, preset: str, gains: dict, transient_s: float
+) -> list[RunTrace]:
     from hil.lockstep import Experiment
 
     c, seg = rl.columns, _first_segment(rl)

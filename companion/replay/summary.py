@@ -76,8 +76,11 @@ def summarise(rl: ReplayLog, transient_s: float = 30.0) -> dict[str, Any]:
         "gaps": int(np.sum(dt > 1.5 * period)) if len(dt) else 0,
     }
     held = np.append(dt, median or 0.0)  # a cycle lasts until the next one; the last one a median period
-    out["states"] = {s: {"cycles": int(np.sum(states == s)), "time_s": float(held[states == s].sum())}
-                     for s in (*STATES, *sorted(set(states.tolist()) - set(STATES))) if np.any(states == s)}  # fmt: skip
+    out["states"] = {
+        s: {"cycles": int(np.sum(states == s)), "time_s": float(held[states == s].sum())}
+        for s in (*STATES, *sorted(set(states.tolist()) - set(STATES)))
+        if np.any(states == s)
+    }
     out["failsafes"] = [_event(e) for e in log.events if e.get("kind") == "failsafe"]
     out["errors"] = [_event(e) for e in log.events if e.get("kind") == "error"]
     out.update(tracking_figures(rl, transient_s))
@@ -129,8 +132,12 @@ def nominal_rate(rl: ReplayLog) -> float | None:
 
 
 def _event(e: dict) -> dict[str, Any]:
-    return {"t": e.get("t"), "state": e.get("state", ""), "reason": e.get("reason", ""),
-            "trigger": (e.get("detail") or {}).get("trigger")}  # fmt: skip
+    return {
+        "t": e.get("t"),
+        "state": e.get("state", ""),
+        "reason": e.get("reason", ""),
+        "trigger": (e.get("detail") or {}).get("trigger"),
+    }
 
 
 def _percentiles(x: np.ndarray) -> dict[str, float | None]:
@@ -169,28 +176,40 @@ def format_summary(s: dict[str, Any]) -> str:
         f" (nominal {_f(r['nominal_hz'], '{:g}')} Hz), period median {_f(_scaled(r['dt_median_s'], 1e3), '{:.2f}')}"
         f" ms, max {_f(_scaled(r['dt_max_s'], 1e3), '{:.2f}')} ms, {r['gaps']} gaps > 1.5 periods"
     )
-    lines.append("  states      " + (", ".join(f"{k} {v['time_s']:.2f} s ({v['cycles']})" for k, v in s["states"].items())
-                                 or "none"))  # fmt: skip
+    lines.append(
+        "  states      "
+        + (", ".join(f"{k} {v['time_s']:.2f} s ({v['cycles']})" for k, v in s["states"].items()) or "none")
+    )
     fs = s["failsafes"] + s["errors"]
     lines.append("  failsafes   " + ("none" if not fs else f"{len(s['failsafes'])} failsafe, {len(s['errors'])} error"))
-    lines += [f"    t = {_f(e['t'], '{:.3f}')} s: {e['reason']}" + (f" [{e['trigger']}]" if e["trigger"] else "") for e in fs]
+    lines += [
+        f"    t = {_f(e['t'], '{:.3f}')} s: {e['reason']}" + (f" [{e['trigger']}]" if e["trigger"] else "") for e in fs
+    ]
     tr, m = s["tracking"], s["metrics"]
     if m is None:
         lines.append("  tracking    no tracking cycles: no error figures")
     else:
-        lines.append(f"  tracking    from t = {tr['start_s']:.2f} s, {tr['time_s']:.2f} s in {tr['segments']} segment(s), "
-                     f"transient {s['transient_s']:g} s")  # fmt: skip
+        lines.append(
+            f"  tracking    from t = {tr['start_s']:.2f} s, {tr['time_s']:.2f} s in {tr['segments']} segment(s), "
+            f"transient {s['transient_s']:g} s"
+        )
         lines += _metric_lines(m, "measured")
         if s["metrics_true"] is not None:
             lines += _metric_lines(s["metrics_true"], "true (sim)")[:2]
         lines.append("  effort      peak " + " ".join(f"{k} {v:.3f}" for k, v in zip(CHANNELS, m["effort_peak"])))
         lines.append("              RMS  " + " ".join(f"{k} {v:.3f}" for k, v in zip(CHANNELS, m["effort_rms"])))
-        lines.append(f"  chattering  total variation of mu_ref {m['chattering_tv']:.2f} "
-                     f"(after the transient {m['chattering_tv_post']:.2f})")  # fmt: skip
+        lines.append(
+            f"  chattering  total variation of mu_ref {m['chattering_tv']:.2f} "
+            f"(after the transient {m['chattering_tv_post']:.2f})"
+        )
     tm = s["timing"]
-    lines.append(f"  timing      p50/p99/max: lateness {_ms(tm.get('lateness_s'))}, compute {_ms(tm.get('compute_s'))}, "
-                 f"io {_ms(tm.get('io_s'))}")  # fmt: skip
-    lines.append(f"  dropped     {_f(s['dropped'], '{}')} cycles" + (" (log never closed)" if s["dropped"] is None else ""))
+    lines.append(
+        f"  timing      p50/p99/max: lateness {_ms(tm.get('lateness_s'))}, compute {_ms(tm.get('compute_s'))}, "
+        f"io {_ms(tm.get('io_s'))}"
+    )
+    lines.append(
+        f"  dropped     {_f(s['dropped'], '{}')} cycles" + (" (log never closed)" if s["dropped"] is None else "")
+    )
     return "\n".join(lines)
 
 
@@ -198,10 +217,14 @@ def _metric_lines(m: dict, what: str) -> list[str]:
     ise = " ".join(f"{a} {v:.4f}" for a, v in zip("xyz", m["ise_xyz"]))
     post = " ".join(f"{a} {v:.4f}" for a, v in zip("xyz", m["ise_post_xyz"]))
     return [
-        (f"  ISE         {what}: {ise}, total {m['ise_total']:.4f} m^2 s; after transient {post}, "
-         f"total {m['ise_post_total']:.4f}"),
-        (f"  error       {what}: after transient RMS {_f(m['rms_post'])} m, max {_f(m['max_post'])} m; "
-         f"max overall {m['max_all']:.4f} m"),
+        (
+            f"  ISE         {what}: {ise}, total {m['ise_total']:.4f} m^2 s; after transient {post}, "
+            f"total {m['ise_post_total']:.4f}"
+        ),
+        (
+            f"  error       {what}: after transient RMS {_f(m['rms_post'])} m, max {_f(m['max_post'])} m; "
+            f"max overall {m['max_all']:.4f} m"
+        ),
     ]
 
 
@@ -218,7 +241,7 @@ COMPARISON_COLUMNS = (
     ("max after [m]", lambda s: s["metrics"] and s["metrics"]["max_post"], "{:.4f}"),
     ("TV mu_ref", lambda s: s["metrics"] and s["metrics"]["chattering_tv"], "{:.1f}"),
     ("lateness p99 [ms]", lambda s: _scaled((s["timing"].get("lateness_s") or {}).get("p99"), 1e3), "{:.3f}"),
-)  # fmt: skip
+)
 """(header, value of a summary, format) of the side-by-side table."""
 
 

@@ -41,9 +41,9 @@ import signal
 import sys
 import threading
 import time
-from datetime import datetime, timezone
+from collections.abc import Callable
+from datetime import UTC, datetime
 from pathlib import Path
-from typing import Callable
 
 from companion import __version__
 from companion.config import Config
@@ -169,8 +169,10 @@ class App:
             feeder.cancel()
             self.arm.close()
             return EXIT_OK  # stopped while still in standby: nothing was started
-        await asyncio.wait_for(self.flight.start_telemetry(cfg.flight_controller.telemetry_rate_hz),
-                               cfg.flight_controller.command_timeout_s)  # fmt: skip
+        await asyncio.wait_for(
+            self.flight.start_telemetry(cfg.flight_controller.telemetry_rate_hz),
+            cfg.flight_controller.command_timeout_s,
+        )
         first = await self._first_status(FIRST_TELEMETRY_TIMEOUT_S)
         on_ground = first.landed_state == "on_ground"
         changed = self.arm.configure(on_ground=on_ground)
@@ -188,14 +190,26 @@ class App:
             "arm_configured_on_ground": on_ground,
             "arm_configure_changes": list(changed),
         }
-        self.log = FlightLogWriter(self.log_path, blocking=False, queue_size=cfg.log.queue_size,
-                                   flush_interval_s=cfg.log.flush_interval_s, metadata=meta,
-                                   config=cfg.to_dict(), start_epoch_ns=t0_wall_ns)  # fmt: skip
+        self.log = FlightLogWriter(
+            self.log_path,
+            blocking=False,
+            queue_size=cfg.log.queue_size,
+            flush_interval_s=cfg.log.flush_interval_s,
+            metadata=meta,
+            config=cfg.to_dict(),
+            start_epoch_ns=t0_wall_ns,
+        )
         self.loop = ControlLoop(cfg, self.flight, self.arm, self.log, t0_ns=t0_ns, options=self.loop_options)
         self.loop.notifier = self.notifier
-        self.log.write_event(EventRecord(0.0, "info", "standby", f"companion {__version__} run starts "
-                                         f"({self.links} links, policy {cfg.arming.policy})",
-                                         {"arm_configure_changes": list(changed), "on_ground": on_ground}))  # fmt: skip
+        self.log.write_event(
+            EventRecord(
+                0.0,
+                "info",
+                "standby",
+                f"companion {__version__} run starts ({self.links} links, policy {cfg.arming.policy})",
+                {"arm_configure_changes": list(changed), "on_ground": on_ground},
+            )
+        )
         self.loop.start()
         feeder.cancel()  # from now on the control loop's own tick feeds systemd's watchdog
         self.log.write_event(EventRecord(0.0, "info", "standby", "control loop: " + "; ".join(self.loop.notes)))
@@ -226,8 +240,10 @@ class App:
                 return True
             if self._stop_ev.is_set():
                 break
-            self._set_status(f"standby: flight controller not found at {fc.url}, retrying every "
-                             f"{fc.connect_retry_s:g} s (attempt {attempt})")  # fmt: skip
+            self._set_status(
+                f"standby: flight controller not found at {fc.url}, retrying every "
+                f"{fc.connect_retry_s:g} s (attempt {attempt})"
+            )
             await self._until_stop(asyncio.sleep(0.01))
         return False
 
@@ -243,7 +259,7 @@ class App:
     async def _param(self, name: str) -> float | None:
         try:
             return await asyncio.wait_for(self.flight.read_param(name), self.cfg.flight_controller.command_timeout_s)
-        except (asyncio.TimeoutError, Exception):  # noqa: BLE001 - informational only
+        except (TimeoutError, Exception):  # noqa: BLE001 - informational only
             return None
 
     async def _supervise(self) -> int:
@@ -252,7 +268,7 @@ class App:
         while not self._stop_ev.is_set():
             try:
                 await asyncio.wait_for(self._stop_ev.wait(), 0.1)
-            except asyncio.TimeoutError:
+            except TimeoutError:
                 pass
             self._print_events()
             if self.loop.error is not None:
@@ -270,8 +286,11 @@ class App:
         cfg = self.cfg
         first = self.flight.latest()
         if first.armed or first.landed_state != "on_ground":
-            self._event("info", f"sitl policy: not flying by itself (vehicle {'armed' if first.armed else 'disarmed'}, "
-                                f"landed state {first.landed_state}); only the pilot may fly")  # fmt: skip
+            self._event(
+                "info",
+                f"sitl policy: not flying by itself (vehicle {'armed' if first.armed else 'disarmed'}, "
+                f"landed state {first.landed_state}); only the pilot may fly",
+            )
             return
         if not await self._wait_for(lambda s: s.state == "ready", READY_TIMEOUT_S):
             self._event("error", f"sitl policy: not ready after {READY_TIMEOUT_S:g} s ({self.loop.status.reason})")
@@ -285,8 +304,9 @@ class App:
                 self._event("error", f"sitl policy: could not arm within {ARM_RETRY_S:g} s")
                 return
             await asyncio.sleep(1.0)
-        if not await self._command(f"take off to {cfg.arming.takeoff_alt_m:g} m",
-                                   self.flight.takeoff(cfg.arming.takeoff_alt_m)):  # fmt: skip
+        if not await self._command(
+            f"take off to {cfg.arming.takeoff_alt_m:g} m", self.flight.takeoff(cfg.arming.takeoff_alt_m)
+        ):
             return
         if not await self._wait_for(lambda s: s.landed_state == "in_air" or s.state == "failsafe", TAKEOFF_TIMEOUT_S):
             self._event("error", f"sitl policy: not in the air {TAKEOFF_TIMEOUT_S:g} s after take-off")
@@ -302,7 +322,9 @@ class App:
         if not cfg.arming.land_at_end:
             return
         # the end of the mission, or a failsafe (hold in the air): either way the SITL flight lands
-        await self._wait_for(lambda s: (s.state == "holding" and s.hold_cause == "done") or s.state == "failsafe", math.inf)
+        await self._wait_for(
+            lambda s: (s.state == "holding" and s.hold_cause == "done") or s.state == "failsafe", math.inf
+        )
         why = "mission done" if self.loop.status.state == "holding" else f"failsafe: {self.loop.status.reason}"
         await self._command(f"land ({why})", self.flight.land())
 
@@ -315,8 +337,9 @@ class App:
         s = self.flight.latest()
         in_air = s.landed_state in ("in_air", "taking_off", "landing") or (s.landed_state == "unknown" and s.armed)
         if in_air:
-            self._event("info", f"shutdown ({reason}) in the air: streaming hold, requesting PX4 Hold mode, "
-                                "arm keeps torque")  # fmt: skip
+            self._event(
+                "info", f"shutdown ({reason}) in the air: streaming hold, requesting PX4 Hold mode, arm keeps torque"
+            )
             ok = await self._command("PX4 Hold mode", self.flight.hold_mode())
             if not ok:
                 code = max(code, EXIT_RUNTIME)
@@ -331,10 +354,20 @@ class App:
             after = "arm torque off" if disarmed else "armed: arm torque stays on"
         self._print_events()
         t = loop.t_now()
-        self.log.write_event(EventRecord(t, "info", loop.status.state, f"shutdown complete: {after}",
-                                         {"timing": loop.timing.summary(), "notes": loop.notes,
-                                          "arm_read_failures": loop.arm_read_failures,
-                                          "arm_read_failures_longest": loop.arm_read_failures_longest}))  # fmt: skip
+        self.log.write_event(
+            EventRecord(
+                t,
+                "info",
+                loop.status.state,
+                f"shutdown complete: {after}",
+                {
+                    "timing": loop.timing.summary(),
+                    "notes": loop.notes,
+                    "arm_read_failures": loop.arm_read_failures,
+                    "arm_read_failures_longest": loop.arm_read_failures_longest,
+                },
+            )
+        )
         try:
             self.arm.close()
             await asyncio.wait_for(self.flight.close(), self.cfg.flight_controller.command_timeout_s)
@@ -345,9 +378,11 @@ class App:
         except RuntimeError as err:
             print(f"companion run: {err}", file=sys.stderr)
             code = max(code, EXIT_RUNTIME)
-        summary = (f"timing: {loop.timing.summary_line()}; arm reads failed: {loop.arm_read_failures} "
-                   f"(longest run {loop.arm_read_failures_longest}); log {self.log_path} "
-                   f"({self.log.dropped} records dropped)")  # fmt: skip
+        summary = (
+            f"timing: {loop.timing.summary_line()}; arm reads failed: {loop.arm_read_failures} "
+            f"(longest run {loop.arm_read_failures_longest}); log {self.log_path} "
+            f"({self.log.dropped} records dropped)"
+        )
         self._set_status(f"stopped ({reason}): {after}; {summary}")
         return code
 
@@ -378,7 +413,7 @@ class App:
         timeout = self.cfg.flight_controller.command_timeout_s
         try:
             ok = bool(await asyncio.wait_for(coro, timeout))
-        except asyncio.TimeoutError:
+        except TimeoutError:
             ok, why = False, f"no ACK within {timeout:g} s"
         except Exception as err:  # noqa: BLE001 - MAVSDK raises its own errors: log them, do not die
             ok, why = False, f"{type(err).__name__}: {err}"
@@ -429,10 +464,12 @@ class App:
         ee = f"{st.ee_error_m:.3f} m" if math.isfinite(st.ee_error_m) else "-"
         tm = self.loop.timing
         p99 = tm.lateness.percentile(99) * 1e3
-        return (f"{state} | phase {st.phase or '-'} | fc: {st.flight_mode}, {'armed' if st.armed else 'disarmed'}, "
-                f"{st.landed_state}, telemetry age {age} | arm: {'ok' if st.arm_ok else 'NOT ANSWERING'}"
-                f"{'' if st.torque_on else ', torque off'} | ee error {ee} | lateness p99 {p99:.3f} ms, "
-                f"overruns {tm.overruns}")  # fmt: skip
+        return (
+            f"{state} | phase {st.phase or '-'} | fc: {st.flight_mode}, {'armed' if st.armed else 'disarmed'}, "
+            f"{st.landed_state}, telemetry age {age} | arm: {'ok' if st.arm_ok else 'NOT ANSWERING'}"
+            f"{'' if st.torque_on else ', torque off'} | ee error {ee} | lateness p99 {p99:.3f} ms, "
+            f"overruns {tm.overruns}"
+        )
 
     def _set_status(self, line: str) -> None:
         self.status = line
@@ -471,7 +508,7 @@ def _check_log_dir(directory: str) -> str:
 
 def _log_path(directory: str, t_wall_ns: int) -> Path:
     """``<dir>/<UTC start time>.mcap``, e.g. ``20250101T120000.123Z.mcap`` (a suffix if taken)."""
-    t = datetime.fromtimestamp(t_wall_ns / 1e9, timezone.utc)
+    t = datetime.fromtimestamp(t_wall_ns / 1e9, UTC)
     stem = t.strftime("%Y%m%dT%H%M%S") + f".{t.microsecond // 1000:03d}Z"
     path = Path(directory) / f"{stem}.mcap"
     n = 1

@@ -110,8 +110,8 @@ import numpy as np
 
 from companion.config import Config, controller_from_config
 from companion.control import State
-from companion.links.base import ArmLink, ArmSample, FlightLink, VehicleSample
 from companion.control.estimate import predict_q
+from companion.links.base import ArmLink, ArmSample, FlightLink, VehicleSample
 from companion.model import ModelParams, forward_kinematics
 from companion.record import CycleRecord, EventRecord, FlightLogWriter, ServoHealth
 from companion.runtime import safety
@@ -323,8 +323,10 @@ class ControlLoop:
             after = time.perf_counter() - t
             if o.gc_mode == "manual":
                 gc.disable()
-            self.notes.append(f"gc {o.gc_mode}: {gc.get_freeze_count()} objects frozen, full collection "
-                              f"{before * 1e3:.1f} ms before the freeze, {after * 1e3:.2f} ms after")  # fmt: skip
+            self.notes.append(
+                f"gc {o.gc_mode}: {gc.get_freeze_count()} objects frozen, full collection "
+                f"{before * 1e3:.1f} ms before the freeze, {after * 1e3:.2f} ms after"
+            )
         self._last_done_ns = time.perf_counter_ns()
         self._thread = threading.Thread(target=self._run, name="control", daemon=True)
         self._wd_thread = threading.Thread(target=self._watchdog, name="control-watchdog", daemon=True)
@@ -478,9 +480,16 @@ class ControlLoop:
         obs = safety.Observation(
             position_age_s=mono - v.t_position,
             attitude_age_s=mono - v.t_attitude,
-            nonfinite=safety.nonfinite_fields(position=v.position, velocity=v.velocity, yaw=v.yaw,
-                                              yaw_rate=v.yaw_rate, roll=v.roll, pitch=v.pitch,
-                                              joints=arm.q, joint_rates=arm.dq),  # fmt: skip
+            nonfinite=safety.nonfinite_fields(
+                position=v.position,
+                velocity=v.velocity,
+                yaw=v.yaw,
+                yaw_rate=v.yaw_rate,
+                roll=v.roll,
+                pitch=v.pitch,
+                joints=arm.q,
+                joint_rates=arm.dq,
+            ),
             servo_failures=self._servo_failures,
             servo_error=a.error,
             health_alarm=self._health_alarm,
@@ -491,17 +500,21 @@ class ControlLoop:
             stall_s=stalled * 1e-9,
         )
         triggers = safety.check(self.limits, obs)
-        healthy = (obs.position_age_s <= self.limits.telemetry_max_age_s
-                   and obs.attitude_age_s <= self.limits.telemetry_max_age_s
-                   and math.isfinite(v.t_status) and a.ok
-                   and not obs.nonfinite)  # fmt: skip (a field not received yet is NaN: standby waits for it)
+        healthy = (
+            obs.position_age_s <= self.limits.telemetry_max_age_s
+            and obs.attitude_age_s <= self.limits.telemetry_max_age_s
+            and math.isfinite(v.t_status)
+            and a.ok
+            and not obs.nonfinite
+        )  # a field not received yet is NaN: standby waits for it
         phase = ""
         ref = None
         if self.sm.state == "tracking" and self.mission is not None:
             ref = self.mission.sample(t)
             phase = ref.phase
-        state, events = self.sm.step(Inputs(t, healthy, v.armed, v.flight_mode, v.landed_state, phase, triggers,
-                                            self._shutdown))  # fmt: skip
+        state, events = self.sm.step(
+            Inputs(t, healthy, v.armed, v.flight_mode, v.landed_state, phase, triggers, self._shutdown)
+        )
         # 4. the command
         out = None
         mu_ref = np.zeros(7)
@@ -545,9 +558,13 @@ class ControlLoop:
         if v.flight_mode != self._prev_mode:
             if self._prev_mode != "unknown":
                 age = mono - v.t_mode
-                self._post_now(t, "info", f"flight mode {self._prev_mode} -> {v.flight_mode} (reported {age * 1e3:.1f} ms "
-                               "before this cycle's read)", {"t_mode_monotonic_s": v.t_mode, "from": self._prev_mode,
-                                                             "to": v.flight_mode})  # fmt: skip
+                self._post_now(
+                    t,
+                    "info",
+                    f"flight mode {self._prev_mode} -> {v.flight_mode} (reported {age * 1e3:.1f} ms "
+                    "before this cycle's read)",
+                    {"t_mode_monotonic_s": v.t_mode, "from": self._prev_mode, "to": v.flight_mode},
+                )
             self._prev_mode = v.flight_mode
         self._ground_arm(state, v, t, stowed)
         lateness = now - deadline
@@ -561,25 +578,45 @@ class ControlLoop:
             self._emit(self._posted.popleft())
         nan3 = np.full(3, np.nan)
         rec = CycleRecord(
-            cycle=cycle, t=t, state=state, phase=phase,
+            cycle=cycle,
+            t=t,
+            state=state,
+            phase=phase,
             xi_d=ref.xi_d.copy() if out is not None else nan3,
             xi_d_dot=ref.xi_d_dot.copy() if out is not None else nan3.copy(),
             xi=out.xi.copy() if out is not None else xi,
             xi_tilde=out.xi_tilde.copy() if out is not None else nan3.copy(),
-            q=q, mu=mu,
+            q=q,
+            mu=mu,
             mu_c=out.mu_c.copy() if out is not None else np.full(7, np.nan),
             mu_ref=mu_ref,
             diag={k_: np.array(d) for k_, d in out.diagnostics.items()} if out is not None else {},
             xi_tilt=_tilted_tip(self.params, q, v.roll, v.pitch),
-            lateness_s=lateness * 1e-9, compute_s=compute * 1e-9, io_s=(io_read + io_write) * 1e-9,
+            lateness_s=lateness * 1e-9,
+            compute_s=compute * 1e-9,
+            io_s=(io_read + io_write) * 1e-9,
             telemetry_age_s=obs.position_age_s,
-        )  # fmt: skip
+        )
         if self.log is not None:
             self.log.write_cycle(rec)
         ee_err = float(np.linalg.norm(out.xi_tilde)) if out is not None else float("nan")
-        self.status = LoopStatus(cycle, t, state, self.sm.reason, self.sm.hold_cause, phase, ee_err,
-                                 obs.position_age_s, v.flight_mode, v.armed, v.landed_state, a.ok, stowed,
-                                 self._torque_on, True)  # fmt: skip
+        self.status = LoopStatus(
+            cycle,
+            t,
+            state,
+            self.sm.reason,
+            self.sm.hold_cause,
+            phase,
+            ee_err,
+            obs.position_age_s,
+            v.flight_mode,
+            v.armed,
+            v.landed_state,
+            a.ok,
+            stowed,
+            self._torque_on,
+            True,
+        )
 
     def _idle(self, next_deadline: int) -> None:
         """Work that may wait: a due servo-health read, a young-generation collection."""
@@ -620,9 +657,14 @@ class ControlLoop:
         self._health_alarm = alarm
         if self.log is not None:
             self.log.write_servo_health(
-                ServoHealth(t, np.asarray(h.ids, dtype=int), np.asarray(h.temperature_c, dtype=float),
-                            np.asarray(h.voltage_v, dtype=float), np.asarray(h.load_pct, dtype=float),
-                            np.asarray(h.hardware_error, dtype=int))  # fmt: skip
+                ServoHealth(
+                    t,
+                    np.asarray(h.ids, dtype=int),
+                    np.asarray(h.temperature_c, dtype=float),
+                    np.asarray(h.voltage_v, dtype=float),
+                    np.asarray(h.load_pct, dtype=float),
+                    np.asarray(h.hardware_error, dtype=int),
+                )
             )
 
     def _ground_arm(self, state: str, v: VehicleSample, t: float, stowed: bool) -> None:

@@ -150,18 +150,27 @@ def check(limits: SafetyLimits, obs: Observation) -> tuple[Trigger, ...]:
     """
     out: list[Trigger] = []
     if obs.stall_s > 0.0:
-        out.append(Trigger("stalled_loop", f"stalled loop: no cycle for {obs.stall_s:.3f} s "
-                                           f"(limit {limits.loop_stall_s:g} s)"))  # fmt: skip
+        out.append(
+            Trigger("stalled_loop", f"stalled loop: no cycle for {obs.stall_s:.3f} s (limit {limits.loop_stall_s:g} s)")
+        )
     age = max(obs.position_age_s, obs.attitude_age_s)
     if not age <= limits.telemetry_max_age_s:  # NaN-safe
         which = "position" if obs.position_age_s >= obs.attitude_age_s else "attitude"
-        out.append(Trigger("stale_telemetry", f"telemetry stale: {which} {_age(age)} old "
-                                              f"(limit {limits.telemetry_max_age_s:g} s)"))  # fmt: skip
+        out.append(
+            Trigger(
+                "stale_telemetry", f"telemetry stale: {which} {_age(age)} old (limit {limits.telemetry_max_age_s:g} s)"
+            )
+        )
     if obs.nonfinite:
         out.append(Trigger("nonfinite", f"NaN/inf in {', '.join(obs.nonfinite)}"))
     if obs.servo_failures >= limits.servo_read_failures:
-        out.append(Trigger("servo_read", f"servo read failed {obs.servo_failures} times in a row "
-                                         f"(limit {limits.servo_read_failures}): {obs.servo_error or 'no detail'}"))  # fmt: skip
+        out.append(
+            Trigger(
+                "servo_read",
+                f"servo read failed {obs.servo_failures} times in a row "
+                f"(limit {limits.servo_read_failures}): {obs.servo_error or 'no detail'}",
+            )
+        )
     if obs.health_alarm:
         out.append(Trigger("servo_health", f"servo health alarm: {obs.health_alarm}"))
     if not obs.nonfinite:
@@ -197,8 +206,10 @@ def joint_limit_violation(limits: SafetyLimits, q: np.ndarray) -> str:
     """The first joint outside its software limits, as a reason ("" if none)."""
     for j in range(3):
         if not limits.joint_min[j] <= q[j] <= limits.joint_max[j]:
-            return (f"joint limit: joint {j + 1} at {q[j]:.3f} rad, allowed "
-                    f"{limits.joint_min[j]:.3f}..{limits.joint_max[j]:.3f} rad")  # fmt: skip
+            return (
+                f"joint limit: joint {j + 1} at {q[j]:.3f} rad, allowed "
+                f"{limits.joint_min[j]:.3f}..{limits.joint_max[j]:.3f} rad"
+            )
     return ""
 
 
@@ -208,8 +219,10 @@ def geofence_violation(limits: SafetyLimits, vehicle: np.ndarray, ee: np.ndarray
     for name, p in (("vehicle", vehicle), ("end-effector", ee)):
         for i, axis in enumerate("xyz"):
             if not lo[i] <= p[i] <= hi[i]:
-                return (f"geofence: {name} {axis} = {p[i]:.2f} m outside "
-                        f"{lo[i]:g}..{hi[i]:g} m (position {np.round(p, 2).tolist()} m from take-off)")  # fmt: skip
+                return (
+                    f"geofence: {name} {axis} = {p[i]:.2f} m outside "
+                    f"{lo[i]:g}..{hi[i]:g} m (position {np.round(p, 2).tolist()} m from take-off)"
+                )
     return ""
 
 
@@ -240,6 +253,8 @@ def health_alarm(limits: SafetyLimits, ids, temperature_c, voltage_v, hardware_e
         if not temperature_c[i] <= limits.max_temperature_c:
             return f"servo {sid}: temperature {temperature_c[i]:.0f} C above {limits.max_temperature_c:g} C"
         if not limits.min_voltage_v <= voltage_v[i] <= limits.max_voltage_v:
-            return (f"servo {sid}: input voltage {voltage_v[i]:.1f} V outside "
-                    f"{limits.min_voltage_v:g}..{limits.max_voltage_v:g} V")  # fmt: skip
+            return (
+                f"servo {sid}: input voltage {voltage_v[i]:.1f} V outside "
+                f"{limits.min_voltage_v:g}..{limits.max_voltage_v:g} V"
+            )
     return ""

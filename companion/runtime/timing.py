@@ -104,5 +104,7 @@ class LoopTiming:
         def ms(name: str) -> str:
             return "/".join(f"{s[f'{name}_{q}_s'] * 1e3:.3f}" for q in ("p50", "p99", "max"))
 
-        return (f"{self.cycles} cycles, {self.overruns} overruns; p50/p99/max [ms]: lateness {ms('lateness')}, "
-                f"compute {ms('compute')}, io {ms('io')}, idle work {ms('idle')}")  # fmt: skip
+        return (
+            f"{self.cycles} cycles, {self.overruns} overruns; p50/p99/max [ms]: lateness {ms('lateness')}, "
+            f"compute {ms('compute')}, io {ms('io')}, idle work {ms('idle')}"
+        )

@@ -20,7 +20,12 @@ from companion.trajectory.mission import Mission
 from companion.trajectory.multisine import Multisine
 from companion.trajectory.station import Station
 
-KINDS: dict[str, type[Trajectory]] = {"helix": Helix, "lemniscate": Lemniscate, "multisine": Multisine, "station": Station}
+KINDS: dict[str, type[Trajectory]] = {
+    "helix": Helix,
+    "lemniscate": Lemniscate,
+    "multisine": Multisine,
+    "station": Station,
+}
 """Trajectory classes by their config name (``kind``)."""
 
 MISSION_KEYS: dict[str, Any] = {"trajectory": None, "approach_speed": 0.5, "station_time": 10.0, "approach": True}

@@ -66,6 +66,6 @@ class Lemniscate(Trajectory):
         # analytic derivatives of the stated positions.
         pos = amp * np.array([c[0], s[1], s[2]])
         vel = amp * w * k * np.array([-s[0], c[1], c[2]])
-        acc = -(w * k) ** 2 * pos
+        acc = -((w * k) ** 2) * pos
         pos = pos + np.asarray(self.origin) + [0.0, 0.0, self.z_offset]
         return Reference(pos, vel, acc, "track")

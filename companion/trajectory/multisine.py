@@ -47,7 +47,9 @@ class Multisine(Trajectory):
     duration: float = 120.0
 
     def __post_init__(self) -> None:
-        validate(self, centre=vec3, amplitude=vec3, f_min=positive, f_max=positive, ramp=non_negative, duration=duration)
+        validate(
+            self, centre=vec3, amplitude=vec3, f_min=positive, f_max=positive, ramp=non_negative, duration=duration
+        )
         if not self.f_max > self.f_min:
             raise ValueError(f"f_max: must be > f_min ({self.f_min}), got {self.f_max}")
         if not (isinstance(self.n, int) and 1 <= self.n <= 50):
@@ -80,4 +82,8 @@ def _ramp(t: float, T: float) -> tuple[float, float, float]:
     if t <= 0.0:
         return 0.0, 0.0, 0.0
     u = t / T
-    return (10 * u**3 - 15 * u**4 + 6 * u**5, (30 * u**2 - 60 * u**3 + 30 * u**4) / T, (60 * u - 180 * u**2 + 120 * u**3) / T**2)
+    return (
+        10 * u**3 - 15 * u**4 + 6 * u**5,
+        (30 * u**2 - 60 * u**3 + 30 * u**4) / T,
+        (60 * u - 180 * u**2 + 120 * u**3) / T**2,
+    )

@@ -191,8 +191,14 @@ class Autopilot:
             self.params[k] = int(v) if self._param_kind[k] == "int" else float(v)
         self.home = home or Home()
         self.commander = Commander(
-            vehicle, self.params, self.t_boot, boot_ready_s=boot_ready_s, attitude_ready_s=attitude_ready_s,
-            failsafe_latency_s=failsafe_latency_s, notify=self._notify, record=self._record,
+            vehicle,
+            self.params,
+            self.t_boot,
+            boot_ready_s=boot_ready_s,
+            attitude_ready_s=attitude_ready_s,
+            failsafe_latency_s=failsafe_latency_s,
+            notify=self._notify,
+            record=self._record,
         )
         self.commander.home_amsl_m = self.home.alt_m
         self.vs: VehicleState = self.commander.vs
@@ -261,8 +267,14 @@ class Autopilot:
             last = None
             if sp is not None:
                 last = {
-                    "t": sp.t, "age": now - sp.t, "frame": sp.frame, "type_mask": sp.type_mask,
-                    "position": sp.position, "velocity": sp.velocity, "yaw": sp.yaw, "yaw_rate": sp.yaw_rate,
+                    "t": sp.t,
+                    "age": now - sp.t,
+                    "frame": sp.frame,
+                    "type_mask": sp.type_mask,
+                    "position": sp.position,
+                    "velocity": sp.velocity,
+                    "yaw": sp.yaw,
+                    "yaw_rate": sp.yaw_rate,
                     "raw": dict(sp.raw),
                 }
             return AutopilotState(
@@ -285,8 +297,11 @@ class Autopilot:
                 vehicle=c.vs,
                 reference_frd=c.reference_frd,
                 links={
-                    n: {"partner": ep.partner, "gcs_seen": ep.gcs_seen,
-                        "rates": {s.name: s.hz for s in ep.streams.values() if s.hz > 0}}
+                    n: {
+                        "partner": ep.partner,
+                        "gcs_seen": ep.gcs_seen,
+                        "rates": {s.name: s.hz for s in ep.streams.values() if s.hz > 0},
+                    }
                     for n, ep in self.links.items()
                 },
             )
@@ -357,15 +372,28 @@ class Autopilot:
                     if msg is not None:
                         ep.send(msg)
 
-    def handle(self, link: str | MavlinkEndpoint, msg, now: float | None = None, t_ns: int | None = None,
-               addr=None, t_monotonic: float | None = None) -> None:
+    def handle(
+        self,
+        link: str | MavlinkEndpoint,
+        msg,
+        now: float | None = None,
+        t_ns: int | None = None,
+        addr=None,
+        t_monotonic: float | None = None,
+    ) -> None:
         """Handle one decoded message as if it arrived on ``link`` (tests; the thread uses it too)."""
         ep = self.links[link] if isinstance(link, str) else link
         with self._lock:
             now = self.clock() if now is None else float(now)
             self._now = now
-            self._handle(ep, msg, now, time.perf_counter_ns() if t_ns is None else t_ns,
-                         time.monotonic() if t_monotonic is None else t_monotonic, addr)
+            self._handle(
+                ep,
+                msg,
+                now,
+                time.perf_counter_ns() if t_ns is None else t_ns,
+                time.monotonic() if t_monotonic is None else t_monotonic,
+                addr,
+            )
 
     # ================================================================================ thread
     def _run(self) -> None:
@@ -474,8 +502,11 @@ class Autopilot:
                 self.commander.setpoint.raw = {k: v for k, v in d.items() if k != "mavpackettype"}
                 self.commander.update_control(now)
             elif why.startswith("frame"):
-                self._notify(f"SET_POSITION_TARGET_LOCAL_NED coordinate frame {int(m.coordinate_frame)} unsupported",
-                             px4.SEVERITY_CRITICAL, rate_key="frame")
+                self._notify(
+                    f"SET_POSITION_TARGET_LOCAL_NED coordinate frame {int(m.coordinate_frame)} unsupported",
+                    px4.SEVERITY_CRITICAL,
+                    rate_key="frame",
+                )
         self.setpoint_arrivals.append((t_ns, d))
 
     def _on_command(self, ep: MavlinkEndpoint, m, now: float) -> None:
@@ -539,8 +570,15 @@ class Autopilot:
         ep.send(mavlink.MAVLink_command_ack_message(cmd, result, 0, 0, src[0], src[1]))
         for msg in after:
             ep.send(msg)
-        self._record("command", command=cmd, result=result, result_name=px4.RESULT_NAMES.get(result, str(result)),
-                     link=ep.name, src=src, params=tuple(p))
+        self._record(
+            "command",
+            command=cmd,
+            result=result,
+            result_name=px4.RESULT_NAMES.get(result, str(result)),
+            link=ep.name,
+            src=src,
+            params=tuple(p),
+        )
         c.update_control(now)
 
     # ================================================================================ outgoing
@@ -574,8 +612,11 @@ def _param_id(raw) -> str:
     return str(raw).split("\x00", 1)[0]
 
 
-_MSG_NAMES = {v.id: k.upper()[len("MAVLINK_"):-len("_MESSAGE")] for k, v in vars(mavlink).items()
-              if k.startswith("MAVLink_") and k.endswith("_message") and hasattr(v, "id")}
+_MSG_NAMES = {
+    v.id: k.upper()[len("MAVLINK_") : -len("_MESSAGE")]
+    for k, v in vars(mavlink).items()
+    if k.startswith("MAVLink_") and k.endswith("_message") and hasattr(v, "id")
+}
 
 
 def _msg_name(msg_id: int) -> str:

@@ -481,8 +481,12 @@ class Commander:
         fallback = MODES[_OBL_ACTIONS.get(action, "AUTO_LAND")]
         self.failsafe = Failsafe(now, "offboard control lost", fallback)
         self._notify("Failsafe activated", px4.SEVERITY_CRITICAL)
-        self._record("failsafe", reason="offboard control lost", fallback=fallback.name,
-                     setpoint_age=None if self.t_last_setpoint is None else now - self.t_last_setpoint)
+        self._record(
+            "failsafe",
+            reason="offboard control lost",
+            fallback=fallback.name,
+            setpoint_age=None if self.t_last_setpoint is None else now - self.t_last_setpoint,
+        )
         self._update_nav(now)
 
     def _mission_computer_check(self, now: float) -> None:
@@ -507,9 +511,11 @@ class Commander:
         ty = self._hold_yaw if yaw_target is None else yaw_target
         kxy, kz = self.p("MPC_XY_P"), self.p("MPC_Z_P")
         p = vs.position_ned
-        v = [kxy * (tp[0] - p[0]) if axes[0] else 0.0,
-             kxy * (tp[1] - p[1]) if axes[1] else 0.0,
-             kz * (tp[2] - p[2]) if axes[2] else 0.0]
+        v = [
+            kxy * (tp[0] - p[0]) if axes[0] else 0.0,
+            kxy * (tp[1] - p[1]) if axes[1] else 0.0,
+            kz * (tp[2] - p[2]) if axes[2] else 0.0,
+        ]
         r = self.p("MC_YAW_P") * wrap_pi(ty - vs.yaw)
         return v, r
 
@@ -534,8 +540,9 @@ class Commander:
                 return [0.0, 0.0, 0.0], 0.0
             if self._t_climb is None:
                 self._t_climb = now
-            v, r = self._hold_law(vs, (self._takeoff_xy[0], self._takeoff_xy[1], 0.0), self._takeoff_yaw,
-                                  axes=(True, True, False))
+            v, r = self._hold_law(
+                vs, (self._takeoff_xy[0], self._takeoff_xy[1], 0.0), self._takeoff_yaw, axes=(True, True, False)
+            )
             remaining = vs.position_ned[2] - self._takeoff_target_down
             ramp = self.p("MPC_TKO_SPEED") * min(1.0, (now - self._t_climb) / max(self.p("MPC_TKO_RAMP_T"), 1e-3))
             v[2] = -max(0.0, min(ramp, TAKEOFF_APPROACH_GAIN * remaining))

@@ -267,7 +267,9 @@ class ParamDef:
 PARAM_DEFS: dict[str, ParamDef] = {
     # the ones the product reads
     "COM_OF_LOSS_T": ParamDef(1.0, "float", "offboard-loss timeout [s]"),
-    "COM_OBL_RC_ACT": ParamDef(0, "int", "offboard-loss action: 0 Position, 1 Altitude, 2 Manual, 3 Return, 4 Land, 5 Hold"),
+    "COM_OBL_RC_ACT": ParamDef(
+        0, "int", "offboard-loss action: 0 Position, 1 Altitude, 2 Manual, 3 Return, 4 Land, 5 Hold"
+    ),
     "COM_RC_OVERRIDE": ParamDef(1, "int", "sticks take over: bit 0 in auto modes, bit 1 in offboard"),
     "MIS_TAKEOFF_ALT": ParamDef(2.5, "float", "take-off altitude above home [m]"),
     # the ones the simulation obeys

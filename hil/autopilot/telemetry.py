@@ -22,9 +22,21 @@ EARTH_RADIUS = 6371000.0
 G = 9.80665
 MAG_NED_GAUSS = (0.21, 0.01, 0.43)  # Zurich, roughly
 SENSOR_BITS = (
-    px4.S_GYRO | px4.S_ACCEL | px4.S_MAG | px4.S_BARO | px4.S_GPS | px4.S_RATE_CONTROL | px4.S_ATTITUDE_CONTROL
-    | px4.S_YAW_CONTROL | px4.S_Z_CONTROL | px4.S_XY_CONTROL | px4.S_MOTORS | px4.S_AHRS | px4.S_LOGGING
-    | px4.S_BATTERY | px4.S_PREARM
+    px4.S_GYRO
+    | px4.S_ACCEL
+    | px4.S_MAG
+    | px4.S_BARO
+    | px4.S_GPS
+    | px4.S_RATE_CONTROL
+    | px4.S_ATTITUDE_CONTROL
+    | px4.S_YAW_CONTROL
+    | px4.S_Z_CONTROL
+    | px4.S_XY_CONTROL
+    | px4.S_MOTORS
+    | px4.S_AHRS
+    | px4.S_LOGGING
+    | px4.S_BATTERY
+    | px4.S_PREARM
 )
 """SYS_STATUS present/enabled (RC_RECEIVER added when RC is present)."""
 
@@ -120,7 +132,11 @@ class Telemetry:
     def msg_heartbeat(self, now):
         c = self.cmd
         return mavlink.MAVLink_heartbeat_message(
-            self.mav_type, px4.MAV_AUTOPILOT_PX4, c.base_mode(), c.nav.custom_mode, c.system_status(),
+            self.mav_type,
+            px4.MAV_AUTOPILOT_PX4,
+            c.base_mode(),
+            c.nav.custom_mode,
+            c.system_status(),
             px4.MAVLINK_VERSION,
         )
 
@@ -129,8 +145,17 @@ class Telemetry:
         present = SENSOR_BITS | px4.S_RC
         enabled = SENSOR_BITS | (px4.S_RC if c.rc_present else 0)
         health = (
-            px4.S_GYRO | px4.S_ACCEL | px4.S_MAG | px4.S_BARO | px4.S_MOTORS | px4.S_LOGGING | px4.S_BATTERY
-            | px4.S_RATE_CONTROL | px4.S_ATTITUDE_CONTROL | px4.S_YAW_CONTROL | px4.S_Z_CONTROL
+            px4.S_GYRO
+            | px4.S_ACCEL
+            | px4.S_MAG
+            | px4.S_BARO
+            | px4.S_MOTORS
+            | px4.S_LOGGING
+            | px4.S_BATTERY
+            | px4.S_RATE_CONTROL
+            | px4.S_ATTITUDE_CONTROL
+            | px4.S_YAW_CONTROL
+            | px4.S_Z_CONTROL
         )
         if c.attitude_valid(now):
             health |= px4.S_AHRS
@@ -144,8 +169,19 @@ class Telemetry:
             health |= px4.S_PREARM
         b = self.battery
         return mavlink.MAVLink_sys_status_message(
-            present, enabled, health, 250, b.voltage_mv(), int(b.current_armed_a * 100) if c.armed else 50,
-            int(round(b.remaining * 100)), 0, 0, 0, 0, 0, 0,
+            present,
+            enabled,
+            health,
+            250,
+            b.voltage_mv(),
+            int(b.current_armed_a * 100) if c.armed else 50,
+            int(round(b.remaining * 100)),
+            0,
+            0,
+            0,
+            0,
+            0,
+            0,
         )
 
     def msg_extended_sys_state(self, now):
@@ -203,9 +239,20 @@ class Telemetry:
         vb = (c * vn + s * ve, -s * vn + c * ve, vd)  # yaw-only rotation into the body frame
         nan21 = [math.nan] * 21
         return mavlink.MAVLink_odometry_message(
-            self.boot_us(now), mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD, x, y, z,
-            list(euler_to_quaternion(*vs.attitude)), *vb, *vs.angular_rates, nan21, nan21, 0,
-            mavlink.MAV_ESTIMATOR_TYPE_AUTOPILOT, 100,
+            self.boot_us(now),
+            mavlink.MAV_FRAME_LOCAL_NED,
+            mavlink.MAV_FRAME_BODY_FRD,
+            x,
+            y,
+            z,
+            list(euler_to_quaternion(*vs.attitude)),
+            *vb,
+            *vs.angular_rates,
+            nan21,
+            nan21,
+            0,
+            mavlink.MAV_ESTIMATOR_TYPE_AUTOPILOT,
+            100,
         )
 
     def msg_highres_imu(self, now):
@@ -230,8 +277,16 @@ class Telemetry:
         vel = int(round(math.hypot(vn, ve) * 100.0))
         cog = int(round(math.degrees(math.atan2(ve, vn)) * 100.0)) % 36000 if vel > 10 else 65535
         return mavlink.MAVLink_gps_raw_int_message(
-            int(time.time() * 1e6), 3 if ok else 1, lat, lon, alt, 70 if ok else 9999, 100 if ok else 9999,
-            vel, cog, 12 if ok else 4,
+            int(time.time() * 1e6),
+            3 if ok else 1,
+            lat,
+            lon,
+            alt,
+            70 if ok else 9999,
+            100 if ok else 9999,
+            vel,
+            cog,
+            12 if ok else 4,
         )
 
     def msg_altitude(self, now):
@@ -258,15 +313,29 @@ class Telemetry:
         vs = self.ap.vs
         q = euler_to_quaternion(0.0, 0.0, vs.yaw)
         thrust = 0.0 if not c.armed else (0.1 if c.landed else 0.5)
-        return mavlink.MAVLink_attitude_target_message(self.boot_ms(now), 0, list(q), 0.0, 0.0, c.reference_ned[3], thrust)
+        return mavlink.MAVLink_attitude_target_message(
+            self.boot_ms(now), 0, list(q), 0.0, 0.0, c.reference_ned[3], thrust
+        )
 
     def msg_position_target_local_ned(self, now):
         c = self.cmd
         vn, ve, vd, r = c.reference_ned
         mask = px4.TM_POSITION | px4.TM_ACCELERATION | px4.TM_YAW
         return mavlink.MAVLink_position_target_local_ned_message(
-            self.boot_ms(now), px4.FRAME_LOCAL_NED, mask, math.nan, math.nan, math.nan, vn, ve, vd,
-            math.nan, math.nan, math.nan, math.nan, r,
+            self.boot_ms(now),
+            px4.FRAME_LOCAL_NED,
+            mask,
+            math.nan,
+            math.nan,
+            math.nan,
+            vn,
+            ve,
+            vd,
+            math.nan,
+            math.nan,
+            math.nan,
+            math.nan,
+            r,
         )
 
     def msg_timesync(self, now):
@@ -280,9 +349,14 @@ class Telemetry:
             flags |= mavlink.ESTIMATOR_CONST_POS_MODE
         if c.ready(now):
             flags &= ~mavlink.ESTIMATOR_CONST_POS_MODE
-            flags |= (mavlink.ESTIMATOR_VELOCITY_HORIZ | mavlink.ESTIMATOR_POS_HORIZ_REL | mavlink.ESTIMATOR_POS_HORIZ_ABS
-                      | mavlink.ESTIMATOR_PRED_POS_HORIZ_REL | mavlink.ESTIMATOR_PRED_POS_HORIZ_ABS
-                      | mavlink.ESTIMATOR_POS_VERT_AGL)
+            flags |= (
+                mavlink.ESTIMATOR_VELOCITY_HORIZ
+                | mavlink.ESTIMATOR_POS_HORIZ_REL
+                | mavlink.ESTIMATOR_POS_HORIZ_ABS
+                | mavlink.ESTIMATOR_PRED_POS_HORIZ_REL
+                | mavlink.ESTIMATOR_PRED_POS_HORIZ_ABS
+                | mavlink.ESTIMATOR_POS_VERT_AGL
+            )
         ratio = 0.05 if c.ready(now) else 1.5
         return mavlink.MAVLink_estimator_status_message(
             self.boot_us(now), flags, ratio, ratio, ratio, ratio, 0.0, 0.0, 0.3 if c.ready(now) else 50.0, 0.5
@@ -297,25 +371,45 @@ class Telemetry:
         cells = [b.cell_mv()] * b.cells + [65535] * (10 - b.cells)
         current = int(b.current_armed_a * 100) if c.armed else 50
         return mavlink.MAVLink_battery_status_message(
-            0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO, 32767, cells, current,
-            int((1.0 - b.remaining) * 5000), -1, int(round(b.remaining * 100)),
+            0,
+            mavlink.MAV_BATTERY_FUNCTION_ALL,
+            mavlink.MAV_BATTERY_TYPE_LIPO,
+            32767,
+            cells,
+            current,
+            int((1.0 - b.remaining) * 5000),
+            -1,
+            int(round(b.remaining * 100)),
         )
 
     # ------------------------------------------------------------------------------ on request only
     def msg_autopilot_version(self, now):
         caps = (
-            mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
-            | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+            mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
+            | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+            | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+            | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
             | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
             | mavlink.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
             | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
             | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
-            | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
+            | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+            | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
             | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY
         )
         version = (1 << 24) | (14 << 16) | (0 << 8) | 255  # 1.14.0, FIRMWARE_VERSION_TYPE_OFFICIAL
         return mavlink.MAVLink_autopilot_version_message(
-            caps, version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, 0x53494D5058340001,
+            caps,
+            version,
+            0,
+            0,
+            0,
+            [0] * 8,
+            [0] * 8,
+            [0] * 8,
+            0,
+            0,
+            0x53494D5058340001,
         )
 
     def msg_statustext(self, text: str, severity: int) -> list:
@@ -326,15 +420,33 @@ class Telemetry:
         """
         data = (text + "\t").encode("ascii", "replace")
         self._statustext_id = self._statustext_id % 65535 + 1
-        chunks = [data[i:i + 50] for i in range(0, len(data), 50)]
+        chunks = [data[i : i + 50] for i in range(0, len(data), 50)]
         if len(chunks[-1]) == 50 and len(chunks) > 1:
             chunks.append(b"")
-        return [mavlink.MAVLink_statustext_message(int(severity), c, self._statustext_id, i) for i, c in enumerate(chunks)]
+        return [
+            mavlink.MAVLink_statustext_message(int(severity), c, self._statustext_id, i) for i, c in enumerate(chunks)
+        ]
 
 
 STREAMABLE = (
-    "HEARTBEAT", "SYS_STATUS", "EXTENDED_SYS_STATE", "ATTITUDE", "ATTITUDE_QUATERNION", "LOCAL_POSITION_NED",
-    "GLOBAL_POSITION_INT", "HOME_POSITION", "ODOMETRY", "HIGHRES_IMU", "GPS_RAW_INT", "ALTITUDE", "VFR_HUD",
-    "ATTITUDE_TARGET", "POSITION_TARGET_LOCAL_NED", "TIMESYNC", "ESTIMATOR_STATUS", "SYSTEM_TIME", "BATTERY_STATUS",
+    "HEARTBEAT",
+    "SYS_STATUS",
+    "EXTENDED_SYS_STATE",
+    "ATTITUDE",
+    "ATTITUDE_QUATERNION",
+    "LOCAL_POSITION_NED",
+    "GLOBAL_POSITION_INT",
+    "HOME_POSITION",
+    "ODOMETRY",
+    "HIGHRES_IMU",
+    "GPS_RAW_INT",
+    "ALTITUDE",
+    "VFR_HUD",
+    "ATTITUDE_TARGET",
+    "POSITION_TARGET_LOCAL_NED",
+    "TIMESYNC",
+    "ESTIMATOR_STATUS",
+    "SYSTEM_TIME",
+    "BATTERY_STATUS",
 )
 """Messages that can be streamed (and so set by SET_MESSAGE_INTERVAL or sent once by REQUEST_MESSAGE)."""

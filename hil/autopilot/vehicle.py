@@ -82,9 +82,7 @@ class VehicleModel(Protocol):
     thread at any rate (it keeps the newest); ``state`` must be cheap.
     """
 
-    def set_velocity_reference_body_frd(
-        self, forward: float, right: float, down: float, yawspeed_rad_s: float
-    ) -> None:
+    def set_velocity_reference_body_frd(self, forward: float, right: float, down: float, yawspeed_rad_s: float) -> None:
         """Velocity references in the heading frame [m/s] and the yaw rate [rad/s], NED sign."""
 
     def state(self) -> VehicleState:
@@ -271,8 +269,9 @@ class PlantVehicle:
     Roll and pitch are 0: the plant's vehicle has no tilt.
     """
 
-    def __init__(self, plant, lock: threading.Lock | None = None, ground_up: float | None = None,
-                 ground_tolerance: float = 0.05) -> None:
+    def __init__(
+        self, plant, lock: threading.Lock | None = None, ground_up: float | None = None, ground_tolerance: float = 0.05
+    ) -> None:
         self.plant = plant
         self._lock = lock if lock is not None else threading.Lock()
         self._ref_lock = threading.Lock()

@@ -79,10 +79,8 @@ import math
 
 import numpy as np
 
-from hil.jit import HAVE_NUMBA, njit  # numba if installed (sim extra), else plain Python
-
-
 from companion.model.params import ModelParams
+from hil.jit import njit  # numba if installed (sim extra), else plain Python
 
 # ---------------------------------------------------------------- parameter vector
 # Layout of the float64 parameter vector ``par`` passed to the kernels.
@@ -663,9 +661,18 @@ def advance(
         Output: the effective reference of the last plant step.
     """
     ws = (
-        np.empty(8), np.empty((3, 7)), np.empty((7, 7)), np.empty((7, 7)), np.empty((7, 7)),
-        np.empty(7), np.empty(7), np.empty((4, 4)), np.empty(3), np.empty(7), np.empty(7),
-    )  # fmt: skip
+        np.empty(8),
+        np.empty((3, 7)),
+        np.empty((7, 7)),
+        np.empty((7, 7)),
+        np.empty((7, 7)),
+        np.empty(7),
+        np.empty(7),
+        np.empty((4, 4)),
+        np.empty(3),
+        np.empty(7),
+        np.empty(7),
+    )
     k1 = np.empty(14)
     k2 = np.empty(14)
     k3 = np.empty(14)
@@ -736,8 +743,29 @@ def warm_up() -> None:
     ones = np.ones(7)
     lim = np.full(3, 5.0)
     for scheme in (SCHEME_ROS2, SCHEME_RK4):
-        advance(x, 0.0, 1e-3, 1, cmd_t, cmd_v, 0, 1, z7, ones, lim, -lim, lim, np.zeros(3), par, aero,
-                scheme, hist_t, hist_x, ptr, ref)
+        advance(
+            x,
+            0.0,
+            1e-3,
+            1,
+            cmd_t,
+            cmd_v,
+            0,
+            1,
+            z7,
+            ones,
+            lim,
+            -lim,
+            lim,
+            np.zeros(3),
+            par,
+            aero,
+            scheme,
+            hist_t,
+            hist_x,
+            ptr,
+            ref,
+        )
     mu_dot(np.zeros(7), z7, z7, z7, par)
     wind_force(np.zeros(7), z7, np.zeros(3), par, aero, np.zeros(7))
     M = np.zeros((7, 7))

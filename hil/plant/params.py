@@ -120,7 +120,7 @@ class Mismatch:
                 raise ValueError(f"Mismatch.{f.name} must be a finite number > -1, got {v!r}")
 
     @classmethod
-    def zero(cls) -> "Mismatch":
+    def zero(cls) -> Mismatch:
         """No mismatch: the controllers get the plant's exact parameters."""
         return cls(0.0, 0.0, 0.0, 0.0, 0.0)
 
@@ -245,7 +245,7 @@ class PlantConfig:
             raise ValueError("PlantConfig.backend must be 'numba' or 'numpy'")
 
     @classmethod
-    def ideal(cls, **changes) -> "PlantConfig":
+    def ideal(cls, **changes) -> PlantConfig:
         """Plant for ``Mismatch.zero()``: dead time, steady-gain loss and transport delay off.
 
         The plant then has exactly the controllers' model structure. Wind and

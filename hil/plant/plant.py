@@ -213,12 +213,28 @@ class Plant:
         wind = self.wind.velocity
         if self._model is None:
             dyn.advance(
-                self._x, self._t, h, n_sub,
-                self._cmd_t, self._cmd_v, self._cmd_head, self._cmd_count,
-                self._delays, self._gains, self._vlim, self._qmin, self._qmax,
-                wind, self._par, self._aero, self._scheme_id,
-                self._hist_t, self._hist_x, self._hist_ptr, self._ref,
-            )  # fmt: skip
+                self._x,
+                self._t,
+                h,
+                n_sub,
+                self._cmd_t,
+                self._cmd_v,
+                self._cmd_head,
+                self._cmd_count,
+                self._delays,
+                self._gains,
+                self._vlim,
+                self._qmin,
+                self._qmax,
+                wind,
+                self._par,
+                self._aero,
+                self._scheme_id,
+                self._hist_t,
+                self._hist_x,
+                self._hist_ptr,
+                self._ref,
+            )
         else:
             self._advance_numpy(h, n_sub, wind)
         self._t = t_control + dt
@@ -262,9 +278,7 @@ class Plant:
         x = self._x
         for k in range(n_sub):
             t = self._t + k * h
-            dyn.delayed_command(
-                self._cmd_t, self._cmd_v, self._cmd_head, self._cmd_count, t, self._delays, raw
-            )
+            dyn.delayed_command(self._cmd_t, self._cmd_v, self._cmd_head, self._cmd_count, t, self._delays, raw)
             ref = self._gains * raw
             ref[4:] = np.clip(ref[4:], -self._vlim, self._vlim)
             qj = x[4:7]
