@@ -11,8 +11,8 @@ begins ticking and is expected to send READY=1, WATCHDOG=1 from its tick and
 STATUS= about once a second), ``stall(seconds)`` (the loop's own tick blocks for
 that long, starting within a cycle or two) and ``stop()``. Here it runs against
 `FixedRateLoop`, a minimal stand-in of the runtime's control thread; for the real
-runtime, ``ControlLoop.start``, ``ControlLoop.stall_for_test`` and ``ControlLoop.stop``
-fit (tests/ is on sys.path under pytest: ``from test_notify import NotifyCapture,
+runtime, ``ControlLoop.start``, a stalling arm link (``test_runtime_loop.StallingArmLink``) and
+``ControlLoop.stop`` fit (tests/ is on sys.path under pytest: ``from test_notify import NotifyCapture,
 check_watchdog_contract``).
 """
 

@@ -8,12 +8,10 @@ reference ("within one cycle of the link reporting it", DESIGN.md).
 from __future__ import annotations
 
 import asyncio
-import math
 import threading
 import time
 
 import numpy as np
-import pytest
 
 from companion.config import parse_config
 from companion.record import read_log
@@ -46,12 +44,40 @@ def make_cfg(tmp_path, policy: str = "pilot", trajectory: dict | None = None, **
     return parse_config(d, "test")
 
 
+class StallingArmLink:
+    """The simulated arm link, except that a read can be made to block (a stalled bus or thread).
+
+    `stall_next_read` makes the control thread's next ``read()`` sleep before it reads: the
+    cycle then completes nothing for that long, which is what the watchdog must catch.
+    """
+
+    def __init__(self, inner) -> None:
+        self._inner = inner
+        self._stall_s = 0.0
+        self.stalled_at: float | None = None
+        """``time.monotonic()`` when the stalled read began."""
+
+    def stall_next_read(self, seconds: float) -> None:
+        self._stall_s = float(seconds)
+
+    def read(self):
+        if self._stall_s:
+            s, self._stall_s = self._stall_s, 0.0
+            self.stalled_at = time.monotonic()
+            time.sleep(s)
+        return self._inner.read()
+
+    def __getattr__(self, name):
+        return getattr(self._inner, name)
+
+
 class Run:
-    """The App in a thread (asyncio.run), as the CLI runs it, against a SimWorld."""
+    """The App in a thread (asyncio.run), as the CLI runs it, against a SimWorld (arm: a `StallingArmLink`)."""
 
     def __init__(self, cfg, world: SimWorld) -> None:
         self.cfg, self.world = cfg, world
-        self.app = App(cfg, world.flight, world.arm, links="sim", print_status=False)
+        self.arm = StallingArmLink(world.arm)
+        self.app = App(cfg, world.flight, self.arm, links="sim", print_status=False)
         self.code: int | None = None
         self.statuses: list[str] = []
         self.app.on_status = self.statuses.append
@@ -314,7 +340,7 @@ def test_pilot_reentry_restarts_the_mission_from_the_approach(tmp_path):
 def test_stalled_loop_is_held_within_the_bound(tmp_path):
     run = start_tracking(tmp_path, track_s=1.5)
     world = run.world
-    run.app.loop.stall_for_test(1.0)
+    run.arm.stall_next_read(1.0)
     time.sleep(1.6)
     assert world.ap.mode == "offboard"
     assert run.stop() == 0
@@ -338,6 +364,7 @@ def test_stalled_loop_is_held_within_the_bound(tmp_path):
     assert during[0][0] - t_last <= PERIOD + STALL_S + STALL_S / 4 + 0.005
     ev = failsafe_event(log, "stalled_loop")
     assert "stalled loop" in ev["reason"]
+    assert run.arm.stalled_at is not None
     # the stalled cycle (its record's t is its start, before the block) entered failsafe; the next
     # cycle starts after the 1 s block
     k = next(i for i, c in enumerate(log.cycles) if c["t"] >= ev["t"])
@@ -398,55 +425,3 @@ def test_a_field_not_received_yet_keeps_standby_and_is_no_failsafe(tmp_path):
     assert log.cycles[0]["state"] == "standby"
     t_ready = next(c["t"] for c in log.cycles if c["state"] == "ready")
     assert t_ready > 0.5 and fs[0]["t"] > t_ready
-
-
-# ---------------------------------------------------------------------------------------- pure helpers
-
-
-def test_assemble_rotates_the_enu_velocity_into_the_yaw_frame():
-    from companion.links.base import ArmSample, VehicleSample
-    from companion.runtime.loop import _assemble
-
-    v = VehicleSample(
-        position=np.array([1.0, 2.0, 3.0]), velocity=np.array([0.0, 1.0, 0.5]), yaw=math.pi / 2, yaw_rate=0.1
-    )
-    a = ArmSample(np.array([0.1, 0.2, 0.3]), np.array([0.4, 0.5, 0.6]), 0.0)
-    q, mu = _assemble(v, a, home=np.array([1.0, 1.0, 0.5]))
-    assert np.allclose(q, [0.0, 1.0, 2.5, math.pi / 2, 0.1, 0.2, 0.3])
-    assert np.allclose(mu, [1.0, 0.0, 0.5, 0.1, 0.4, 0.5, 0.6])  # heading north, moving north: forward
-    v.velocity = np.array([1.0, 0.0, 0.0])  # moving east while heading north: to the right
-    assert np.allclose(_assemble(v, a, np.zeros(3))[1][:2], [0.0, -1.0])
-
-
-def test_tilted_tip():
-    from companion.model import ModelParams, forward_kinematics
-    from companion.runtime.loop import _tilted_tip
-
-    p = ModelParams()
-    q = np.array([1.0, -2.0, 3.0, 0.7, 0.2, -0.4, 0.3])
-    assert np.allclose(_tilted_tip(p, q, 0.0, 0.0), forward_kinematics(p, q))
-    assert np.allclose(_tilted_tip(p, q, math.nan, math.nan), forward_kinematics(p, q))
-    # 5 degrees of tilt move the tip by |tip - vehicle| * 0.087 (DESIGN.md: ~8 cm for a long arm)
-    b = np.linalg.norm(forward_kinematics(p, q) - q[:3])
-    d = np.linalg.norm(_tilted_tip(p, q, math.radians(5), 0.0) - forward_kinematics(p, q))
-    assert d == pytest.approx(2 * b * math.sin(math.radians(2.5)), rel=0.3)
-    # nose down (positive FLU pitch) swings a tip hanging below the vehicle backwards
-    q0 = np.zeros(7)
-    tip = _tilted_tip(p, q0, 0.0, math.radians(10))
-    assert tip[0] < forward_kinematics(p, q0)[0]
-
-
-def test_fence_clamp_and_stow(tmp_path):
-    from companion.runtime.loop import ControlLoop
-
-    cfg = make_cfg(tmp_path)
-    loop = ControlLoop(cfg, flight=None, arm=None)  # type: ignore[arg-type]
-    q = np.array([9.9, 0.0, 2.0, math.pi / 2, 0.0, 0.0, 0.0])  # 0.1 m from the east wall, heading north
-    # forward (north) is fine, right (east) is zeroed, left (west) is fine
-    assert np.allclose(loop._fence_clamp(np.array([1.0, -1.0, 0.2, 0.3]), q), [1.0, 0.0, 0.2, 0.3])
-    assert np.allclose(loop._fence_clamp(np.array([1.0, 1.0, 0.2, 0.3]), q), [1.0, 1.0, 0.2, 0.3])
-    q[2] = 0.6  # near the floor: no descent
-    assert np.allclose(loop._fence_clamp(np.array([0.0, 0.0, -0.5, 0.0]), q), [0.0, 0.0, 0.0, 0.0])
-    stow = np.asarray(cfg.arm.stow_rad)
-    cmd = loop._stow_command(stow + np.array([0.01, -1.0, 1.0]))
-    assert np.allclose(cmd, [-0.015, 0.5, -0.5])  # P law, saturated at STOW_SPEED

@@ -4,7 +4,7 @@ import asyncio
 import threading
 
 from test_notify import NotifyCapture, check_watchdog_contract
-from test_runtime_loop import make_cfg
+from test_runtime_loop import StallingArmLink, make_cfg
 
 from companion.notify import Notifier
 from companion.runtime.app import App
@@ -15,7 +15,8 @@ def test_runtime_feeds_systemd_from_its_control_loop(tmp_path):
     cap = NotifyCapture.in_dir(tmp_path)
     cfg = make_cfg(tmp_path)
     world = SimWorld(cfg, start_in_air=True)
-    app = App(cfg, world.flight, world.arm, links="sim", print_status=False)
+    arm = StallingArmLink(world.arm)
+    app = App(cfg, world.flight, arm, links="sim", print_status=False)
     app.notifier = Notifier.from_env(cap.env(WATCHDOG_USEC="400000"))  # ping every 0.2 s
     runner = {}
 
@@ -28,7 +29,7 @@ def test_runtime_feeds_systemd_from_its_control_loop(tmp_path):
             if app.loop is not None:
                 break
             threading.Event().wait(0.02)
-        app.loop.stall_for_test(seconds)
+        arm.stall_next_read(seconds)  # the control thread's next arm read blocks
 
     def stop():
         app.request_stop("test done")

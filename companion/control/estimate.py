@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
+
+from companion.model.kinematics import body_to_world
 
 
 def predict_q(q: np.ndarray, mu: np.ndarray, age_position: float, age_attitude: float) -> np.ndarray:
@@ -34,9 +34,9 @@ def predict_q(q: np.ndarray, mu: np.ndarray, age_position: float, age_attitude: 
     out = np.array(q, dtype=float)
     ap = max(age_position, 0.0)
     aa = max(age_attitude, 0.0)
-    c, s = math.cos(q[3]), math.sin(q[3])
-    out[0] += (c * mu[0] - s * mu[1]) * ap
-    out[1] += (s * mu[0] + c * mu[1]) * ap
+    east, north = body_to_world(q[3], mu[0], mu[1])
+    out[0] += east * ap
+    out[1] += north * ap
     out[2] += mu[2] * ap
     out[3] += mu[3] * aa
     return out

@@ -10,7 +10,15 @@ from companion.model.dynamics import (
     rigid_mass_matrix_mu,
     rigid_terms_q,
 )
-from companion.model.kinematics import forward_kinematics, jacobian, transform, transform_dot
+from companion.model.kinematics import (
+    body_to_world,
+    forward_kinematics,
+    jacobian,
+    transform,
+    transform_dot,
+    world_to_body,
+    yaw_rotation,
+)
 from companion.model.params import GRAVITY, ModelParams
 
 __all__ = [
@@ -21,6 +29,7 @@ __all__ = [
     "ModelTerms",
     "VelocityRefModel",
     "base_parameters",
+    "body_to_world",
     "forward_kinematics",
     "jacobian",
     "regressor",
@@ -28,4 +37,6 @@ __all__ = [
     "rigid_terms_q",
     "transform",
     "transform_dot",
+    "world_to_body",
+    "yaw_rotation",
 ]

@@ -24,6 +24,66 @@ import numpy as np
 from companion.model.params import ModelParams
 
 
+def yaw_rotation(psi: float) -> np.ndarray:
+    """R_z(psi), the yaw block of ``T(q)``: body (forward, left) to ENU (east, north).
+
+    The one place the yaw rotation is written; `body_to_world` and `world_to_body`
+    apply the same matrix to one vector without building it (the control cycle's path).
+
+    Parameters
+    ----------
+    psi : float
+        Yaw, ENU, counter-clockwise from east [rad].
+
+    Returns
+    -------
+    ndarray, shape (2, 2)
+        ``[[cos psi, -sin psi], [sin psi, cos psi]]`` [-].
+    """
+    c, s = math.cos(psi), math.sin(psi)
+    return np.array([[c, -s], [s, c]])
+
+
+def body_to_world(psi: float, forward: float, left: float) -> tuple[float, float]:
+    """``R_z(psi) [forward, left]``: a horizontal body-frame vector in ENU, as `yaw_rotation`.
+
+    Parameters
+    ----------
+    psi : float
+        Yaw [rad] (finite: ``math.cos`` raises on inf).
+    forward, left : float
+        Components along the yaw-rotated body axes (e.g. [m/s], [m]).
+
+    Returns
+    -------
+    east, north : float
+        The same vector in ENU, same unit. The products are those of
+        ``yaw_rotation(psi) @ [forward, left]``, bit for bit.
+    """
+    c, s = math.cos(psi), math.sin(psi)
+    return c * forward - s * left, s * forward + c * left
+
+
+def world_to_body(psi: float, east: float, north: float) -> tuple[float, float]:
+    """``R_z(psi)^T [east, north] = R_z(-psi) [east, north]``: an ENU horizontal vector in the body frame.
+
+    Parameters
+    ----------
+    psi : float
+        Yaw [rad] (finite).
+    east, north : float
+        ENU components (e.g. [m/s]).
+
+    Returns
+    -------
+    forward, left : float
+        The same vector along the yaw-rotated body axes, same unit (``cos(-psi) = cos psi``
+        and ``sin(-psi) = -sin psi`` exactly in IEEE libms, so this is
+        ``(c e + s n, -s e + c n)`` bit for bit).
+    """
+    return body_to_world(-psi, east, north)
+
+
 def transform(q: np.ndarray) -> np.ndarray:
     """T(q): maps ``mu`` to ``q_dot`` (eq. 3-4).
 
@@ -36,9 +96,8 @@ def transform(q: np.ndarray) -> np.ndarray:
     ndarray, shape (7, 7)
         ``blockdiag(R_z(psi)[2x2], 1, 1, I3)``.
     """
-    c, s = math.cos(q[3]), math.sin(q[3])
     T = np.eye(7)
-    T[0, 0], T[0, 1], T[1, 0], T[1, 1] = c, -s, s, c
+    T[0:2, 0:2] = yaw_rotation(q[3])
     return T
 
 
@@ -49,10 +108,12 @@ def transform_dot(q: np.ndarray, mu: np.ndarray) -> np.ndarray:
     -------
     ndarray, shape (7, 7)
     """
-    c, s = math.cos(q[3]), math.sin(q[3])
+    R = yaw_rotation(q[3])
     w = mu[3]
     Td = np.zeros((7, 7))
-    Td[0, 0], Td[0, 1], Td[1, 0], Td[1, 1] = -s * w, -c * w, c * w, -s * w
+    # d R_z / d psi = [R e2, -R e1] (R_z turned by a quarter turn), times psi_dot = omega
+    Td[0:2, 0] = w * R[:, 1]
+    Td[0:2, 1] = -w * R[:, 0]
     return Td
 
 
@@ -101,14 +162,12 @@ def jacobian(p: ModelParams, q: np.ndarray) -> np.ndarray:
     b = q[5] + q[6]
     ca, sa, cb, sb = math.cos(a), math.sin(a), math.cos(b), math.sin(b)
     cphi, sphi = math.cos(phi), math.sin(phi)
-    cpsi, spsi = math.cos(psi), math.sin(psi)
     rho = p.l2 * ca + p.l3 * cb
     drho_a = -p.l2 * sa - p.l3 * sb  # d rho / d q2
     drho_b = -p.l3 * sb  # d rho / d q3
     J = np.zeros((3, 7))
     # vehicle translation through R_z(psi): x_dot = cos psi u_l - sin psi u_m, ...
-    J[0, 0], J[0, 1] = cpsi, -spsi
-    J[1, 0], J[1, 1] = spsi, cpsi
+    J[0:2, 0:2] = yaw_rotation(psi)
     J[2, 2] = 1.0
     # yaw and joint 1 both turn the arm plane
     J[0, 3] = J[0, 4] = -rho * sphi

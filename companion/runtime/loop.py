@@ -46,22 +46,28 @@ the 2-vCPU x86 VM, shared with other jobs, LSMC in tracking against the simulate
 
 One cycle
 ---------
+``ControlLoop._cycle`` is a short sequence of named steps; the computing ones live in
+``companion.runtime.steps`` (pure wherever they can be, each tested on its own):
+
 1. ``FlightLink.latest()`` (never blocks) and one ``ArmLink.read()`` (the
    control thread owns the arm port);
-2. assemble ``q`` (position ENU relative to the take-off point, yaw, joints)
-   and ``mu`` (ENU velocity rotated by -yaw into forward/left, up, yaw rate,
-   joint rates: the inverse of ``T(q)``, DESIGN.md "Frames");
-3. safety checks (``companion.runtime.safety``) and the state machine;
-4. in ``tracking`` only: the mission reference and ``Controller.step``
-   (saturation inside); the vehicle part is then kept inside the geofence
-   (outward components zeroed within ``FENCE_MARGIN_M`` of a wall, which only
-   removes components, so the command stays saturated). Every other state sends *hold* (zero velocity and yaw
-   rate, Goal Velocity 0, controller reset), except that ``ready`` and
-   ``landed`` drive the joints to the stow pose (saturated P law) and
-   ``standby`` sends nothing at all;
+2. the state (``steps.measured_state``): ``q`` (position ENU relative to the take-off point,
+   yaw, joints) and ``mu`` (ENU velocity rotated by -yaw into forward/left, up, yaw rate,
+   joint rates: the inverse of ``T(q)``, DESIGN.md "Frames"), carried forward by the
+   telemetry's age;
+3. the safety observation and checks (``steps.observe``, ``companion.runtime.safety``) and
+   the state machine;
+4. the command (``steps.Commander``): in ``tracking`` only, the mission reference and
+   ``Controller.step`` (saturation inside); the vehicle part is then kept inside the geofence
+   (``safety.fence_clamp``: outward components zeroed within ``FENCE_MARGIN_M`` of a wall, which
+   only removes components, so the command stays saturated). Every other state sends *hold*
+   (zero velocity and yaw rate, Goal Velocity 0, controller reset), except that ``ready`` and
+   ``landed`` drive the joints to the stow pose (saturated P law) and ``standby`` sends
+   nothing at all;
 5. ``FlightLink.send_velocity(mu_ref[0:4])`` (FLU), then
    ``ArmLink.write_velocity(mu_ref[4:7])``;
-6. the ``CycleRecord`` to the ``FlightLogWriter`` (non-blocking queue), then,
+6. after the send: the torque policy on the ground (``steps.ArmPower``), the
+   ``CycleRecord`` (``steps.cycle_record``) to the ``FlightLogWriter`` (non-blocking queue), then,
    in the idle time before the next deadline, a due servo-health read
    (``arm.health_rate_hz``; postponed while the slack left is shorter than the
    longest recent health read, so it never costs a cycle) and, with
@@ -99,7 +105,6 @@ from __future__ import annotations
 import collections
 import dataclasses
 import gc
-import math
 import os
 import sys
 import threading
@@ -108,15 +113,27 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.config import Config, controller_from_config
-from companion.control import State
-from companion.control.estimate import predict_q
+from companion.config import Config
 from companion.links.base import ArmLink, ArmSample, FlightLink, VehicleSample
-from companion.model import ModelParams, forward_kinematics
-from companion.record import CycleRecord, EventRecord, FlightLogWriter, ServoHealth
+from companion.model import ModelParams
+from companion.record import EventRecord, FlightLogWriter, ServoHealth
 from companion.runtime import safety
 from companion.runtime.state_machine import Inputs, StateMachine
+from companion.runtime.steps import (
+    ArmPower,
+    ArmReads,
+    Commander,
+    CycleStep,
+    Home,
+    cycle_record,
+    is_stowed,
+    links_healthy,
+    measured_state,
+    observe,
+    tilted_tip,
+)
 from companion.runtime.timing import LoopTiming
+from companion.states import FlightMode, OpState
 
 SPIN_S = 300e-6
 """The control thread sleeps until this long before its deadline, then spins [s]."""
@@ -126,22 +143,10 @@ WATCHDOG_HOLD_PERIOD_S = 0.05
 """Period of the watchdog's hold setpoints during a stall [s] (20 Hz, as MAVSDK's offboard)."""
 WATCHDOG_HOLD_MAX_S = 5.0
 """The watchdog stops streaming hold after this long; PX4's offboard-loss failsafe follows [s]."""
-STOW_GAIN = 1.5
-"""Gain of the stow P law [1/s]."""
-STOW_SPEED = 0.5
-"""Joint speed limit of the stow P law [rad/s] (also capped by ``limits.joints_rad_s``)."""
-STOW_TOLERANCE = 0.05
-"""Joints within this of the stow pose count as stowed [rad]."""
-STOW_TIMEOUT_S = 5.0
-"""In ``landed``, torque goes off this long after landing even if the arm is not stowed [s]."""
-FENCE_MARGIN_M = 0.3
-"""Within this distance of a geofence wall, velocity towards the wall is zeroed [m]."""
 GC_FULL_PERIOD_S = 60.0
 """With ``gc_mode="manual"``: a full collection this often, in idle time [s]."""
 HEALTH_SLACK_S = 5e-4
 """Idle time kept free after a servo-health read before the next deadline [s]."""
-GROUND_SPEED_MAX = 0.2
-"""The take-off point is latched from positions on the ground slower than this [m/s]."""
 
 
 @dataclass(frozen=True)
@@ -179,19 +184,74 @@ class LoopStatus:
 
     cycle: int = -1
     t: float = 0.0
-    state: str = "standby"
+    state: str = OpState.STANDBY
     reason: str = "not started"
     hold_cause: str = ""
     phase: str = ""
     ee_error_m: float = float("nan")
     telemetry_age_s: float = float("inf")
-    flight_mode: str = "unknown"
+    flight_mode: str = FlightMode.UNKNOWN
     armed: bool = False
     landed_state: str = "unknown"
     arm_ok: bool = False
     stowed: bool = False
     torque_on: bool = True
     running: bool = False
+
+
+@dataclass(slots=True)
+class IdleSchedule:
+    """When the idle work after a cycle is due (`ControlLoop._idle`); times on ``perf_counter_ns``.
+
+    Attributes
+    ----------
+    health_period_ns : int
+        Period of the servo-health reads (``arm.health_rate_hz``).
+    next_health_ns : int
+        The next health read is due at this time.
+    health_est_ns : int
+        Decaying maximum of recent health-read durations (a read waits for this much slack).
+    gc_count : int
+        Cycles since the last manual collection.
+    next_gc1_ns, next_gc2_ns : int
+        The next generation-1 (once a second) and full (``GC_FULL_PERIOD_S``) collection.
+    """
+
+    health_period_ns: int
+    next_health_ns: int = 0
+    health_est_ns: int = 2_000_000
+    gc_count: int = 0
+    next_gc1_ns: int = 0
+    next_gc2_ns: int = 0
+
+
+@dataclass(slots=True)
+class WatchdogFlags:
+    """What the control thread and the watchdog thread tell each other (plain attribute writes).
+
+    Attributes
+    ----------
+    last_done_ns : int
+        ``perf_counter_ns`` when the newest cycle's commands were out.
+    stall_ns : int
+        Set by the watchdog when it sent hold (how long the loop was stalled); consumed by the
+        control thread, which then enters failsafe.
+    holds : int
+        Hold setpoints the watchdog sent.
+    streaming : bool
+        The last cycle streamed to the vehicle (not ``standby``): only then does the watchdog hold.
+    ground_op : bool
+        A multi-transaction bus sequence on the ground is running (not a stall).
+    ignore_next_stall : bool
+        The next cycle's lateness comes from that sequence: not a stalled loop.
+    """
+
+    last_done_ns: int = 0
+    stall_ns: int = 0
+    holds: int = 0
+    streaming: bool = False
+    ground_op: bool = False
+    ignore_next_stall: bool = False
 
 
 class ControlLoop:
@@ -226,10 +286,17 @@ class ControlLoop:
         What stopped the control thread, if it died.
     notes : list of str
         What the thread set up (priority, switch interval, gc), for the log.
-    arm_read_failures : int
-        Arm reads that failed, over the whole run.
-    arm_read_failures_longest : int
-        The longest run of consecutive failed arm reads.
+    events : deque of EventRecord
+        Events of the loop, newest last (the app prints them).
+    sm : StateMachine
+    commander : Commander
+        The mission and the controller.
+    reads : ArmReads
+        Arm-read failures and the servo-health alarm.
+    home : Home
+        The take-off point.
+    power : ArmPower
+        The arm's torque.
     """
 
     def __init__(
@@ -256,51 +323,38 @@ class ControlLoop:
         self.period_s = 1.0 / cfg.control.rate_hz
         self._period_ns = int(round(1e9 / cfg.control.rate_hz))
         self.limits = safety.SafetyLimits.from_config(cfg)
-        self.controller = controller_from_config(cfg, self.params)
-        self._stow = np.asarray(cfg.arm.stow_rad, dtype=float)
-        self._stow_speed = np.minimum(STOW_SPEED, np.asarray(cfg.limits.joints_rad_s, dtype=float))
-        self._fence_lo = np.asarray(cfg.geofence.min_m, dtype=float)
-        self._fence_hi = np.asarray(cfg.geofence.max_m, dtype=float)
         self.sm = StateMachine()
-        self.mission = None
+        self.commander = Commander(cfg, self.params)
+        self.reads = ArmReads()
+        self.home = Home()
+        self.power = ArmPower()
+        self._sched = IdleSchedule(
+            int(1e9 / cfg.arm.health_rate_hz), next_gc2_ns=time.perf_counter_ns() + int(GC_FULL_PERIOD_S * 1e9)
+        )
+        self._wd = WatchdogFlags()
         self.timing = LoopTiming()
         self.status = LoopStatus()
         self.error: BaseException | None = None
         self.notes: list[str] = []
         self.events: collections.deque[EventRecord] = collections.deque(maxlen=1000)
-        """Events of the loop, newest last (the app prints them)."""
-
         self._posted: collections.deque[EventRecord] = collections.deque()
         self._send_lock = threading.Lock()
         self._stop = threading.Event()
         self._shutdown = False
         self._thread: threading.Thread | None = None
         self._wd_thread: threading.Thread | None = None
-        self._last_done_ns = 0
-        self._wd_stall_ns = 0  # set by the watchdog when it sent hold; consumed by the control thread
-        self._wd_holds = 0
-        self._streaming = False  # the last cycle streamed to the vehicle (not standby)
-        self._stall_request_s = 0.0  # test hook
-        self._home = np.zeros(3)
-        self._home_latched = False
-        self._arm_good: ArmSample | None = None
-        self._servo_failures = 0
-        self.arm_read_failures = 0
-        self.arm_read_failures_longest = 0
-        self._health_alarm = ""
-        self._health_est_ns = 2_000_000
-        self._next_health_ns = 0
-        self._health_period_ns = int(1e9 / cfg.arm.health_rate_hz)
-        self._torque_on = True
-        self._t_landed: float | None = None
-        self._prev_state = "standby"
-        self._prev_mode = "unknown"
-        self._ground_op = False
-        self._ignore_next_stall = False
-        self._gc_count = 0
-        self._next_gc1_ns = 0
-        self._next_gc2_ns = time.perf_counter_ns() + int(GC_FULL_PERIOD_S * 1e9)
+        self._prev_mode = FlightMode.UNKNOWN
         self._old_switch: float | None = None
+
+    @property
+    def arm_read_failures(self) -> int:
+        """Arm reads that failed, over the whole run."""
+        return self.reads.failures
+
+    @property
+    def arm_read_failures_longest(self) -> int:
+        """The longest run of consecutive failed arm reads."""
+        return self.reads.longest_failures
 
     # ------------------------------------------------------------------ the caller's side
 
@@ -327,7 +381,7 @@ class ControlLoop:
                 f"gc {o.gc_mode}: {gc.get_freeze_count()} objects frozen, full collection "
                 f"{before * 1e3:.1f} ms before the freeze, {after * 1e3:.2f} ms after"
             )
-        self._last_done_ns = time.perf_counter_ns()
+        self._wd.last_done_ns = time.perf_counter_ns()
         self._thread = threading.Thread(target=self._run, name="control", daemon=True)
         self._wd_thread = threading.Thread(target=self._watchdog, name="control-watchdog", daemon=True)
         self._thread.start()
@@ -340,10 +394,6 @@ class ControlLoop:
     def post_event(self, event: EventRecord) -> None:
         """Queue an event from another thread; the control thread writes it to the log."""
         self._posted.append(event)
-
-    def stall_for_test(self, seconds: float) -> None:
-        """Test hook: the next cycle blocks in ``time.sleep(seconds)`` before reading the links."""
-        self._stall_request_s = float(seconds)
 
     def stop(self, *, torque_off: bool = False, timeout_s: float = 2.0) -> None:
         """Stop both threads, then (in the caller's thread) send the arm its last command.
@@ -362,16 +412,16 @@ class ControlLoop:
         if self._thread is not None and self._thread.is_alive():
             self.notes.append("control thread did not stop in time")
             return  # it still owns the arm port: do not touch it
-        if self._prev_state != "standby" and self._torque_on:
+        if self.commander.last_state != OpState.STANDBY and self.power.torque_on:
             self.arm.write_velocity(np.zeros(3))  # hold: the arm keeps its pose (Goal Velocity 0)
             if torque_off:
                 self.arm.torque_off()
-                self._torque_on = False
+                self.power.torque_on = False
         if self.options.gc_mode == "manual":
             gc.enable()
         if self._old_switch is not None:
             sys.setswitchinterval(self._old_switch)
-        self.status = _replace_status(self.status, running=False, torque_on=self._torque_on)
+        self.status = _replace_status(self.status, running=False, torque_on=self.power.torque_on)
 
     @property
     def running(self) -> bool:
@@ -398,6 +448,7 @@ class ControlLoop:
             stall_ns = 0
             stall_limit = int(self.limits.loop_stall_s * 1e9)
             clock = time.perf_counter_ns
+            wd = self._wd
             while not self._stop.is_set():
                 deadline = start + k * period
                 remaining = deadline - clock() - spin
@@ -407,7 +458,7 @@ class ControlLoop:
                     pass
                 now = clock()
                 late = now - deadline
-                ignore, self._ignore_next_stall = self._ignore_next_stall, False
+                ignore, wd.ignore_next_stall = wd.ignore_next_stall, False
                 if late > stall_limit and not ignore:
                     stall_ns = max(stall_ns, late)  # a stall between cycles (the watchdog sees those inside)
                 if late > period:  # overrun: count it, skip to the next deadline
@@ -435,10 +486,8 @@ class ControlLoop:
                 self.notes.append("control thread: normal priority (SCHED_FIFO not permitted)")
 
     def _cycle(self, cycle: int, deadline: int, now: int, stall_ns: int) -> None:
+        """One cycle (module docstring): read, compute, send, then everything that can wait."""
         clock = time.perf_counter_ns
-        if self._stall_request_s:
-            s, self._stall_request_s = self._stall_request_s, 0.0
-            time.sleep(s)
         t = (now - self.t0_ns) * 1e-9
         # 1. read the links
         io0 = clock()
@@ -447,116 +496,107 @@ class ControlLoop:
         io_read = clock() - io0
         c0 = clock()
         mono = clock() * 1e-9 + self._mono_offset_s
-        # 2. assemble q, mu
-        if a.ok:
-            self._servo_failures = 0
-            self._arm_good = a
-        else:
-            self._servo_failures += 1
-            self.arm_read_failures += 1
-            self.arm_read_failures_longest = max(self.arm_read_failures_longest, self._servo_failures)
-        arm = self._arm_good if self._arm_good is not None else a
-        if a.ok and any(a.hardware_error):
-            self._health_alarm = safety.hardware_error_alarm(self.cfg.arm.ids, a.hardware_error)
-        on_ground = v.landed_state == "on_ground"
-        in_air = v.landed_state == "in_air"
-        speed = math.hypot(*v.velocity)
-        if on_ground and speed < GROUND_SPEED_MAX and np.all(np.isfinite(v.position)):
-            if not self._home_latched:
-                self._post_now(t, "info", f"take-off point latched at {np.round(v.position, 2).tolist()} m (local ENU)")
-            self._home = v.position.copy()
-            self._home_latched = True
-        q, mu = _assemble(v, arm, self._home)
-        # carry position and yaw forward by their age, as the lockstep simulator does (only the
-        # receive age is known here; the autopilot's own latency is not)
-        if np.all(np.isfinite(q)) and np.all(np.isfinite(mu)):
-            q = predict_q(q, mu, mono - v.t_position, mono - v.t_attitude)
-        xi = forward_kinematics(self.params, q)
-        # 3. safety and state machine
-        wd = self._wd_stall_ns
-        if wd:
-            self._wd_stall_ns = 0
-        stalled = max(stall_ns, wd)
-        obs = safety.Observation(
-            position_age_s=mono - v.t_position,
-            attitude_age_s=mono - v.t_attitude,
-            nonfinite=safety.nonfinite_fields(
-                position=v.position,
-                velocity=v.velocity,
-                yaw=v.yaw,
-                yaw_rate=v.yaw_rate,
-                roll=v.roll,
-                pitch=v.pitch,
-                joints=arm.q,
-                joint_rates=arm.dq,
-            ),
-            servo_failures=self._servo_failures,
-            servo_error=a.error,
-            health_alarm=self._health_alarm,
-            in_air=in_air,
-            vehicle_position=q[0:3],
-            ee_position=xi,
-            joints=q[4:7],
-            stall_s=stalled * 1e-9,
-        )
-        triggers = safety.check(self.limits, obs)
-        healthy = (
-            obs.position_age_s <= self.limits.telemetry_max_age_s
-            and obs.attitude_age_s <= self.limits.telemetry_max_age_s
-            and math.isfinite(v.t_status)
-            and a.ok
-            and not obs.nonfinite
-        )  # a field not received yet is NaN: standby waits for it
-        phase = ""
-        ref = None
-        if self.sm.state == "tracking" and self.mission is not None:
-            ref = self.mission.sample(t)
-            phase = ref.phase
-        state, events = self.sm.step(
-            Inputs(t, healthy, v.armed, v.flight_mode, v.landed_state, phase, triggers, self._shutdown)
-        )
-        # 4. the command
-        out = None
-        mu_ref = np.zeros(7)
-        if state == "tracking":
-            if self.sm.entered_tracking or self.mission is None:
-                self.mission = self.cfg.trajectory.mission()
-                self.mission.start(t, xi)
-                self.controller.reset()
-                ref = None
-            if ref is None:
-                ref = self.mission.sample(t)
-            phase = ref.phase
-            t_sample = self.monotonic_to_t(v.t_position)
-            out = self.controller.step(State(q, mu, t_sample), ref, self.period_s)
-            mu_ref = out.mu_ref.copy()
-            mu_ref[0:4] = self._fence_clamp(mu_ref[0:4], q)  # only removes components: stays saturated
-        else:
-            if self._prev_state == "tracking":
-                self.controller.reset()
-            if state in ("ready", "landed") and self._torque_on:
-                mu_ref[4:7] = self._stow_command(q[4:7])
-            phase = ""
-        if not math.isfinite(float(mu_ref.sum())):  # never send NaN/inf (the controller already guards)
-            mu_ref = np.zeros(7)
-        stowed = bool(np.all(np.abs(q[4:7] - self._stow) <= STOW_TOLERANCE))
+        # 2.-4. the state, the safety observation, the state machine, the command (no I/O)
+        stalled = max(stall_ns, self._take_watchdog_stall())
+        s = self._compute(t, v, a, mono - v.t_position, mono - v.t_attitude, stalled * 1e-9)
         compute = clock() - c0
         # 5. send
         io1 = clock()
-        if state != "standby":
-            with self._send_lock:
-                if self._wd_stall_ns:  # the watchdog sent hold during this cycle: do not overwrite it
-                    mu_ref[:] = 0.0
-                self.flight.send_velocity(float(mu_ref[0]), float(mu_ref[1]), float(mu_ref[2]), float(mu_ref[3]))
-            if self._torque_on:
-                self.arm.write_velocity(mu_ref[4:7].copy())
+        self._send(s.state, s.mu_ref)
         io_write = clock() - io1
-        self._streaming = state != "standby"
-        self._last_done_ns = clock()
-        self._prev_state = state
-        # 6. bookkeeping (after the commands are out)
+        self._wd.streaming = s.state != OpState.STANDBY
+        self._wd.last_done_ns = clock()
+        # 6. after the commands are out
+        self._note_mode_change(t, v, mono)
+        self._ground_arm(s.state, v, t, s.stowed)
+        lateness = now - deadline
+        io = io_read + io_write
+        self.timing.add_cycle(lateness, compute, io)
+        for ev in s.events:
+            self._emit(ev)
+        while self._posted:
+            self._emit(self._posted.popleft())
+        rec = cycle_record(cycle, t, s, tilted_tip(self.params, s.q, v.roll, v.pitch), lateness, compute, io)
+        if self.log is not None:
+            self.log.write_cycle(rec)
+        self._publish_status(cycle, t, s, v, a)
+
+    def _take_watchdog_stall(self) -> int:
+        """The stall the watchdog saw since the last cycle [ns] (0: none), and clear it."""
+        wd = self._wd.stall_ns
+        if wd:
+            self._wd.stall_ns = 0
+        return wd
+
+    def _compute(
+        self, t: float, v: VehicleSample, a: ArmSample, age_position: float, age_attitude: float, stall_s: float
+    ) -> CycleStep:
+        """Steps 2-4 of a cycle, without I/O (only the take-off-point note goes to the log at once).
+
+        Parameters
+        ----------
+        t : float
+            Run time of the cycle [s].
+        v : VehicleSample
+        a : ArmSample
+            This cycle's reads.
+        age_position, age_attitude : float
+            Age of ``v``'s position/velocity and attitude at this cycle [s].
+        stall_s : float
+            How long the loop was stalled before this cycle [s] (0: it was not).
+        """
+        arm = self.reads.update(a, self.cfg.arm.ids)
+        if self.home.latch(v):
+            self._post_now(t, "info", f"take-off point latched at {np.round(v.position, 2).tolist()} m (local ENU)")
+        q, mu, xi = measured_state(self.params, v, arm, self.home.position, age_position, age_attitude)
+        obs = observe(v, a, arm, q, xi, self.reads, age_position, age_attitude, stall_s)
+        triggers = safety.check(self.limits, obs)
+        healthy = links_healthy(self.limits, obs, v, a)
+        ref = self.commander.reference(self.sm.state, t)
+        state, events = self.sm.step(
+            Inputs(
+                t,
+                healthy,
+                v.armed,
+                v.flight_mode,
+                v.landed_state,
+                ref.phase if ref is not None else "",
+                triggers,
+                self._shutdown,
+            )
+        )
+        mu_ref, ref, out = self.commander.command(
+            state,
+            self.sm.entered_tracking,
+            t,
+            q,
+            mu,
+            xi,
+            self.monotonic_to_t(v.t_position),
+            ref,
+            self.power.torque_on,
+        )
+        phase = ref.phase if out is not None else ""
+        stowed = is_stowed(q[4:7], self.commander.stow)
+        return CycleStep(state, events, q, mu, xi, obs, ref, out, mu_ref, phase, stowed)
+
+    def _send(self, state: OpState, mu_ref: np.ndarray) -> None:
+        """Step 5: the vehicle's setpoint, then the joints' (``standby`` sends nothing).
+
+        A hold the watchdog sent during this cycle is not overwritten: ``mu_ref`` is zeroed in place.
+        """
+        if state == OpState.STANDBY:
+            return
+        with self._send_lock:
+            if self._wd.stall_ns:
+                mu_ref[:] = 0.0
+            self.flight.send_velocity(float(mu_ref[0]), float(mu_ref[1]), float(mu_ref[2]), float(mu_ref[3]))
+        if self.power.torque_on:
+            self.arm.write_velocity(mu_ref[4:7].copy())
+
+    def _note_mode_change(self, t: float, v: VehicleSample, mono: float) -> None:
         if v.flight_mode != self._prev_mode:
-            if self._prev_mode != "unknown":
+            if self._prev_mode != FlightMode.UNKNOWN:
                 age = mono - v.t_mode
                 self._post_now(
                     t,
@@ -566,84 +606,54 @@ class ControlLoop:
                     {"t_mode_monotonic_s": v.t_mode, "from": self._prev_mode, "to": v.flight_mode},
                 )
             self._prev_mode = v.flight_mode
-        self._ground_arm(state, v, t, stowed)
-        lateness = now - deadline
-        self.timing.cycles += 1
-        self.timing.lateness.add(lateness)
-        self.timing.compute.add(compute)
-        self.timing.io.add(io_read + io_write)
-        for ev in events:
-            self._emit(ev)
-        while self._posted:
-            self._emit(self._posted.popleft())
-        nan3 = np.full(3, np.nan)
-        rec = CycleRecord(
-            cycle=cycle,
-            t=t,
-            state=state,
-            phase=phase,
-            xi_d=ref.xi_d.copy() if out is not None else nan3,
-            xi_d_dot=ref.xi_d_dot.copy() if out is not None else nan3.copy(),
-            xi=out.xi.copy() if out is not None else xi,
-            xi_tilde=out.xi_tilde.copy() if out is not None else nan3.copy(),
-            q=q,
-            mu=mu,
-            mu_c=out.mu_c.copy() if out is not None else np.full(7, np.nan),
-            mu_ref=mu_ref,
-            diag={k_: np.array(d) for k_, d in out.diagnostics.items()} if out is not None else {},
-            xi_tilt=_tilted_tip(self.params, q, v.roll, v.pitch),
-            lateness_s=lateness * 1e-9,
-            compute_s=compute * 1e-9,
-            io_s=(io_read + io_write) * 1e-9,
-            telemetry_age_s=obs.position_age_s,
-        )
-        if self.log is not None:
-            self.log.write_cycle(rec)
-        ee_err = float(np.linalg.norm(out.xi_tilde)) if out is not None else float("nan")
+
+    def _publish_status(self, cycle: int, t: float, s: CycleStep, v: VehicleSample, a: ArmSample) -> None:
+        ee_err = float(np.linalg.norm(s.out.xi_tilde)) if s.out is not None else float("nan")
         self.status = LoopStatus(
             cycle,
             t,
-            state,
+            s.state,
             self.sm.reason,
             self.sm.hold_cause,
-            phase,
+            s.phase,
             ee_err,
-            obs.position_age_s,
+            s.obs.position_age_s,
             v.flight_mode,
             v.armed,
             v.landed_state,
             a.ok,
-            stowed,
-            self._torque_on,
+            s.stowed,
+            self.power.torque_on,
             True,
         )
 
     def _idle(self, next_deadline: int) -> None:
         """Work that may wait: a due servo-health read, a young-generation collection."""
         clock = time.perf_counter_ns
+        sc = self._sched
         now = t_idle = clock()
-        if now >= self._next_health_ns and self._prev_state != "standby":
-            overdue = now - self._next_health_ns > self._health_period_ns
-            if overdue or next_deadline - now > self._health_est_ns + HEALTH_SLACK_S * 1e9:
+        if now >= sc.next_health_ns and self.commander.last_state != OpState.STANDBY:
+            overdue = now - sc.next_health_ns > sc.health_period_ns
+            if overdue or next_deadline - now > sc.health_est_ns + HEALTH_SLACK_S * 1e9:
                 self._read_health()
                 dur = clock() - now
-                self._health_est_ns = max(int(self._health_est_ns * 0.9), dur)
-                self._next_health_ns = now + self._health_period_ns
+                sc.health_est_ns = max(int(sc.health_est_ns * 0.9), dur)
+                sc.next_health_ns = now + sc.health_period_ns
         if self.options.gc_mode == "manual":
-            self._gc_count += 1
+            sc.gc_count += 1
             now = clock()
             half = self._period_ns // 2
-            if now >= self._next_gc2_ns and next_deadline - now > half:
+            if now >= sc.next_gc2_ns and next_deadline - now > half:
                 gc.collect(2)  # after gc.freeze() only what was allocated since start-up is traversed
-                self._next_gc2_ns = now + int(GC_FULL_PERIOD_S * 1e9)
-                self._gc_count = 0
-            elif now >= self._next_gc1_ns and next_deadline - now > half:
+                sc.next_gc2_ns = now + int(GC_FULL_PERIOD_S * 1e9)
+                sc.gc_count = 0
+            elif now >= sc.next_gc1_ns and next_deadline - now > half:
                 gc.collect(1)
-                self._next_gc1_ns = now + 1_000_000_000
-                self._gc_count = 0
-            elif self._gc_count >= self.options.gc_every and next_deadline - now > self._period_ns // 3:
+                sc.next_gc1_ns = now + 1_000_000_000
+                sc.gc_count = 0
+            elif sc.gc_count >= self.options.gc_every and next_deadline - now > self._period_ns // 3:
                 gc.collect(0)
-                self._gc_count = 0
+                sc.gc_count = 0
         self.timing.idle.add(clock() - t_idle)
 
     def _read_health(self) -> None:
@@ -652,9 +662,9 @@ class ControlLoop:
             return
         t = self.t_now()
         alarm = safety.health_alarm(self.limits, h.ids, h.temperature_c, h.voltage_v, h.hardware_error)
-        if alarm != self._health_alarm and not alarm:
-            self._post_now(t, "info", f"servo health alarm cleared (was: {self._health_alarm})")
-        self._health_alarm = alarm
+        if alarm != self.reads.health_alarm and not alarm:
+            self._post_now(t, "info", f"servo health alarm cleared (was: {self.reads.health_alarm})")
+        self.reads.health_alarm = alarm
         if self.log is not None:
             self.log.write_servo_health(
                 ServoHealth(
@@ -668,45 +678,24 @@ class ControlLoop:
             )
 
     def _ground_arm(self, state: str, v: VehicleSample, t: float, stowed: bool) -> None:
-        """Torque off once disarmed on the ground after a flight; back on when armed again."""
-        if state != "landed":
-            self._t_landed = None
-            return
-        if self._t_landed is None:
-            self._t_landed = t
-        on_ground = v.landed_state == "on_ground"
-        if self._torque_on and on_ground and not v.armed and (stowed or t - self._t_landed > STOW_TIMEOUT_S):
+        """Torque off once disarmed on the ground after a flight; back on when armed again (`ArmPower`)."""
+        action = self.power.decide(state, v, t, stowed)
+        if action == "off":
             self.arm.torque_off()
-            self._torque_on = False
+            self.power.torque_on = False
             self._post_now(t, "info", "arm torque off: disarmed on the ground" + ("" if stowed else " (not stowed)"))
-        elif not self._torque_on and v.armed and on_ground:
+        elif action == "on":
             # A bus sequence of several transactions, on the ground, not streaming anything that
             # matters: not a stalled loop (the watchdog and the lateness check look away).
-            self._ground_op = True
+            self._wd.ground_op = True
             try:
                 changed = self.arm.configure(on_ground=True)
             finally:
-                self._last_done_ns = time.perf_counter_ns()
-                self._ground_op = False
-                self._ignore_next_stall = True
-            self._torque_on = True
+                self._wd.last_done_ns = time.perf_counter_ns()
+                self._wd.ground_op = False
+                self._wd.ignore_next_stall = True
+            self.power.torque_on = True
             self._post_now(t, "info", "armed again: arm configured, torque on", {"changed": changed})
-
-    def _stow_command(self, qj: np.ndarray) -> np.ndarray:
-        """Saturated P law towards the stow pose [rad/s]."""
-        return np.clip(STOW_GAIN * (self._stow - qj), -self._stow_speed, self._stow_speed)
-
-    def _fence_clamp(self, cmd: np.ndarray, q: np.ndarray) -> np.ndarray:
-        """Zero the world-frame velocity components that point out of the geofence near a wall."""
-        c, s = math.cos(q[3]), math.sin(q[3])
-        w = np.array([c * cmd[0] - s * cmd[1], s * cmd[0] + c * cmd[1], cmd[2]])
-        p = q[0:3]
-        out_hi = (p >= self._fence_hi - FENCE_MARGIN_M) & (w > 0)
-        out_lo = (p <= self._fence_lo + FENCE_MARGIN_M) & (w < 0)
-        if not (out_hi.any() or out_lo.any()):
-            return cmd
-        w[out_hi | out_lo] = 0.0
-        return np.array([c * w[0] + s * w[1], -s * w[0] + c * w[1], w[2], cmd[3]])
 
     def _emit(self, ev: EventRecord) -> None:
         self.events.append(ev)
@@ -725,10 +714,11 @@ class ControlLoop:
         hold_period_ns = int(WATCHDOG_HOLD_PERIOD_S * 1e9)
         hold_max_ns = int(WATCHDOG_HOLD_MAX_S * 1e9)
         last_hold = 0
+        wd = self._wd
         while not self._stop.wait(poll):
             now = time.perf_counter_ns()
-            gap = now - self._last_done_ns
-            if gap <= stall_ns or not self._streaming or gap > hold_max_ns or self._ground_op:
+            gap = now - wd.last_done_ns
+            if gap <= stall_ns or not wd.streaming or gap > hold_max_ns or wd.ground_op:
                 continue
             if now - last_hold < hold_period_ns:
                 continue
@@ -738,56 +728,8 @@ class ControlLoop:
                 finally:
                     self._send_lock.release()
                 last_hold = now
-                self._wd_holds += 1
-                self._wd_stall_ns = max(gap, 1)
-
-
-# ---------------------------------------------------------------------- helpers (pure)
-
-
-def _assemble(v: VehicleSample, a: ArmSample, home: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """q = [x, y, z (ENU from the take-off point), psi, q1..q3]; mu = [u_l, u_m, u_n, omega, dq1..dq3].
-
-    The body velocities are the ENU velocity rotated by -psi (``mu = T(q)^-1 q_dot``).
-    """
-    q = np.empty(7)
-    mu = np.empty(7)
-    q[0:3] = v.position - home
-    q[3] = v.yaw
-    q[4:7] = a.q
-    if math.isfinite(v.yaw):
-        c, s = math.cos(v.yaw), math.sin(v.yaw)
-    else:
-        c = s = math.nan
-    vx, vy, vz = v.velocity
-    mu[0] = c * vx + s * vy
-    mu[1] = -s * vx + c * vy
-    mu[2] = vz
-    mu[3] = v.yaw_rate
-    mu[4:7] = a.dq
-    return q, mu
-
-
-def _tilted_tip(p: ModelParams, q: np.ndarray, roll: float, pitch: float) -> np.ndarray:
-    """End-effector position with the attitude's roll and pitch (FLU, R = Rz(psi) Ry(pitch) Rx(roll)).
-
-    The arm's tip in the yaw-rotated body frame is ``b = R_z(psi)^T (xi - p)`` of the
-    yaw-only kinematics; tilting the body rotates ``b`` by ``Ry(pitch) Rx(roll)``.
-    Non-finite roll/pitch (not received yet) count as level.
-    """
-    roll = roll if math.isfinite(roll) else 0.0
-    pitch = pitch if math.isfinite(pitch) else 0.0
-    qa = q.copy()
-    qa[0:4] = 0.0
-    b = forward_kinematics(p, qa)  # tip relative to the vehicle, yaw-rotated body frame
-    cr, sr, cp, sp = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch)
-    # Rx(roll) then Ry(pitch)
-    y1 = cr * b[1] - sr * b[2]
-    z1 = sr * b[1] + cr * b[2]
-    x2 = cp * b[0] + sp * z1
-    z2 = -sp * b[0] + cp * z1
-    c, s = math.cos(q[3]), math.sin(q[3])
-    return np.array([q[0] + c * x2 - s * y1, q[1] + s * x2 + c * y1, q[2] + z2])
+                wd.holds += 1
+                wd.stall_ns = max(gap, 1)
 
 
 def _replace_status(st: LoopStatus, **changes) -> LoopStatus:

@@ -7,6 +7,8 @@ joint limit, or a stalled loop. This module turns one cycle's observations
 (`check`); the state machine (``state_machine.py``) decides what to do with
 them. Every trigger carries a one-line reason for the log.
 
+It also holds `fence_clamp`, the geofence applied to the tracking command.
+
 Frames: positions are ENU relative to the take-off point [m], joint angles in
 radians, like the rest of ``companion``.
 """
@@ -17,6 +19,11 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+
+from companion.model.kinematics import body_to_world, world_to_body
+
+FENCE_MARGIN_M = 0.3
+"""Within this distance of a geofence wall, velocity towards the wall is zeroed (`fence_clamp`) [m]."""
 
 TRIGGERS = (
     "stalled_loop",
@@ -224,6 +231,41 @@ def geofence_violation(limits: SafetyLimits, vehicle: np.ndarray, ee: np.ndarray
                     f"{lo[i]:g}..{hi[i]:g} m (position {np.round(p, 2).tolist()} m from take-off)"
                 )
     return ""
+
+
+def fence_clamp(
+    cmd: np.ndarray, q: np.ndarray, fence_min: np.ndarray, fence_max: np.ndarray, margin: float = FENCE_MARGIN_M
+) -> np.ndarray:
+    """Zero the world-frame velocity components that point out of the geofence near a wall.
+
+    Only removes components, so a saturated command stays saturated.
+
+    Parameters
+    ----------
+    cmd : ndarray, shape (4,)
+        ``[forward, left, up, yaw rate]`` in the yaw-rotated body frame [m/s, rad/s].
+    q : ndarray, shape (7,)
+        The state; ``q[0:3]`` ENU from the take-off point [m], ``q[3]`` the yaw [rad].
+    fence_min, fence_max : ndarray, shape (3,)
+        The geofence box, ENU from the take-off point [m].
+    margin : float
+        Distance from a wall within which outward components are zeroed [m].
+
+    Returns
+    -------
+    ndarray, shape (4,)
+        ``cmd`` itself when nothing is clamped, else a new array [m/s, rad/s].
+    """
+    east, north = body_to_world(q[3], cmd[0], cmd[1])
+    w = np.array([east, north, cmd[2]])
+    p = q[0:3]
+    out_hi = (p >= fence_max - margin) & (w > 0)
+    out_lo = (p <= fence_min + margin) & (w < 0)
+    if not (out_hi.any() or out_lo.any()):
+        return cmd
+    w[out_hi | out_lo] = 0.0
+    forward, left = world_to_body(q[3], w[0], w[1])
+    return np.array([forward, left, w[2], cmd[3]])
 
 
 def hardware_error_alarm(ids, hardware_error) -> str:

@@ -87,6 +87,13 @@ class LoopTiming:
     overruns: int = 0
     cycles: int = 0
 
+    def add_cycle(self, lateness_ns: int, compute_ns: int, io_ns: int) -> None:
+        """Count one cycle: its start lateness, compute time and link time [ns]."""
+        self.cycles += 1
+        self.lateness.add(lateness_ns)
+        self.compute.add(compute_ns)
+        self.io.add(io_ns)
+
     def summary(self) -> dict[str, float]:
         """p50 / p99 / max of each histogram [s], the overrun and cycle counts."""
         out: dict[str, float] = {"cycles": self.cycles, "overruns": self.overruns}
