@@ -11,8 +11,9 @@ import sys
 from pathlib import Path
 
 from companion import __version__
+from companion.states import ExitCode
 
-EXIT_CONFIG = 2
+EXIT_CONFIG = ExitCode.CONFIG
 
 
 def _positive(x: str) -> float:

@@ -35,6 +35,7 @@ import numpy as np
 
 from companion.control import COMPENSATORS, PRESETS, Controller, VelocityLimits, gains_for, make_controller
 from companion.model import ModelParams, VelocityRefModel
+from companion.states import ExitCode
 from companion.trajectory import Mission, make_mission
 
 EXAMPLES = ("airframe", "sitl")
@@ -71,7 +72,7 @@ class ConfigError(ValueError):
         2: the process exit code the CLI uses.
     """
 
-    exit_code = 2
+    exit_code = ExitCode.CONFIG
 
     def __init__(self, source: str, key: str, problem: str) -> None:
         self.source, self.key, self.problem = source, key, problem

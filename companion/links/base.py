@@ -20,22 +20,12 @@ from typing import Protocol
 
 import numpy as np
 
-# Flight modes as the runtime sees them (PX4 custom modes mapped by the link).
-MODES = (
-    "offboard",
-    "hold",
-    "position",
-    "altitude",
-    "manual",
-    "takeoff",
-    "land",
-    "return",
-    "mission",
-    "other",
-    "unknown",
-)
-# Landed states (MAVLink MAV_LANDED_STATE mapped by the link).
-LANDED_STATES = ("unknown", "on_ground", "in_air", "taking_off", "landing")
+from companion.states import FlightMode, LandedState
+
+# Flight modes as the runtime sees them (PX4 custom modes mapped by the link), and landed states
+# (MAVLink MAV_LANDED_STATE mapped by the link): the values of companion.states' enums.
+MODES: tuple[str, ...] = tuple(m.value for m in FlightMode)
+LANDED_STATES: tuple[str, ...] = tuple(s.value for s in LandedState)
 
 
 @dataclass

@@ -24,11 +24,14 @@ from typing import Any
 import numpy as np
 import orjson
 
+from companion.states import OpState
+
 SCHEMA_VERSION = 1
 """Version of the record layout written into every log (channel metadata, meta message)."""
 
-STATES = ("standby", "ready", "tracking", "holding", "failsafe", "landed")
-"""The operational states (DESIGN.md, "Operational decisions"); every log uses these names."""
+STATES: tuple[str, ...] = tuple(s.value for s in OpState)
+"""The operational states (DESIGN.md, "Operational decisions"; ``companion.states.OpState``); every log
+uses these names."""
 
 PHASES = ("approach", "track", "station", "done", "")
 """Trajectory phases; ``""`` when no trajectory is running."""

@@ -17,8 +17,9 @@ from pathlib import Path
 import orjson
 
 from companion.record import LogError
+from companion.states import ExitCode
 
-EXIT_OK, EXIT_BAD = 0, 2
+EXIT_OK, EXIT_BAD = ExitCode.OK, ExitCode.CONFIG
 
 
 def _nonneg(x: str) -> float:

@@ -51,8 +51,9 @@ from companion.links.base import ArmLink, ArmLinkError, FlightLink, VehicleSampl
 from companion.notify import Notifier
 from companion.record import EventRecord, FlightLogWriter
 from companion.runtime.loop import ControlLoop, LoopOptions, LoopStatus
+from companion.states import ExitCode
 
-EXIT_OK, EXIT_RUNTIME, EXIT_CONFIG = 0, 1, 2
+EXIT_OK, EXIT_RUNTIME, EXIT_CONFIG = ExitCode.OK, ExitCode.RUNTIME, ExitCode.CONFIG
 
 STATUS_PERIOD_S = 1.0
 """Status line period [s]."""

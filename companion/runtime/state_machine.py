@@ -54,11 +54,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from companion.record import EventRecord
+from companion.record import STATES, EventRecord
 from companion.runtime.safety import Trigger
+from companion.states import FlightMode, LandedState, OpState
 
-STATES = ("standby", "ready", "tracking", "holding", "failsafe", "landed")
-"""Same names and order as ``companion.record.STATES``."""
+__all__ = ["STATES", "Inputs", "StateMachine"]
 
 
 @dataclass(frozen=True)
@@ -100,7 +100,7 @@ class StateMachine:
 
     Attributes
     ----------
-    state : str
+    state : OpState
         Current state, one of `STATES`; starts in ``"standby"``.
     reason : str
         Why the current state was entered.
@@ -115,7 +115,7 @@ class StateMachine:
     """
 
     def __init__(self) -> None:
-        self.state = "standby"
+        self.state: OpState = OpState.STANDBY
         self.reason = "start-up: links not yet healthy"
         self.hold_cause = ""
         self.entered_tracking = False
@@ -124,7 +124,7 @@ class StateMachine:
         self._entry_pending = False  # fresh entry into offboard seen since tracking was last left
         self._active: frozenset[str] = frozenset()  # names of the triggers active in the last step
 
-    def step(self, inp: Inputs) -> tuple[str, list[EventRecord]]:
+    def step(self, inp: Inputs) -> tuple[OpState, list[EventRecord]]:
         """Advance one cycle.
 
         Parameters
@@ -133,96 +133,96 @@ class StateMachine:
 
         Returns
         -------
-        state : str
+        state : OpState
             The state for this cycle.
         events : list of EventRecord
             The transition (if any) and newly fired triggers, with reasons.
         """
         events: list[EventRecord] = []
         self.entered_tracking = False
-        if self.state == "standby" and not inp.links_healthy:
+        if self.state == OpState.STANDBY and not inp.links_healthy:
             return self.state, events
 
         mode = inp.flight_mode
-        if mode != "offboard":
+        if mode != FlightMode.OFFBOARD:
             self._entry_pending = False
-        elif self._prev_mode is not None and self._prev_mode != "offboard":
+        elif self._prev_mode is not None and self._prev_mode != FlightMode.OFFBOARD:
             self._entry_pending = True  # a fresh transition into offboard
         self._prev_mode = mode
-        if inp.landed_state == "in_air":
+        if inp.landed_state == LandedState.IN_AIR:
             self.has_flown = True
 
         new, reason, cause = self._decide(inp)
         names = frozenset(tr.name for tr in inp.triggers)
-        if new == "failsafe" and self.state == "failsafe":
+        if new == OpState.FAILSAFE and self.state == OpState.FAILSAFE:
             for tr in inp.triggers:
                 if tr.name not in self._active:
-                    events.append(EventRecord(inp.t, "failsafe", "failsafe", tr.reason, {"trigger": tr.name}))
+                    events.append(EventRecord(inp.t, "failsafe", OpState.FAILSAFE, tr.reason, {"trigger": tr.name}))
         self._active = names
         if new != self.state:
             detail: dict = {"from": self.state}
-            if new == "failsafe":
+            if new == OpState.FAILSAFE:
                 detail["triggers"] = [tr.name for tr in inp.triggers]
-            kind = "failsafe" if new == "failsafe" else "state"
+            kind = "failsafe" if new == OpState.FAILSAFE else "state"
             events.append(EventRecord(inp.t, kind, new, reason, detail))
-            if new == "tracking":
+            if new == OpState.TRACKING:
                 self.entered_tracking = True
-            if self.state == "tracking" or new in ("holding", "failsafe"):
+            if self.state == OpState.TRACKING or new in (OpState.HOLDING, OpState.FAILSAFE):
                 self._entry_pending = False  # a re-entry must come after this
             self.state, self.reason = new, reason
-        self.hold_cause = cause if new == "holding" else ""
+        self.hold_cause = cause if new == OpState.HOLDING else ""
         return self.state, events
 
     # ------------------------------------------------------------------ the rules
 
-    def _decide(self, inp: Inputs) -> tuple[str, str, str]:
+    def _decide(self, inp: Inputs) -> tuple[OpState, str, str]:
         """(new state, reason, hold cause) by precedence; the state stays if nothing applies."""
         s = self.state
         if inp.triggers:
-            return "failsafe", inp.triggers[0].reason, ""
-        on_ground = inp.landed_state == "on_ground"
-        in_air = inp.landed_state == "in_air"
-        offboard = inp.flight_mode == "offboard"
+            return OpState.FAILSAFE, inp.triggers[0].reason, ""
+        on_ground = inp.landed_state == LandedState.ON_GROUND
+        in_air = inp.landed_state == LandedState.IN_AIR
+        offboard = inp.flight_mode == FlightMode.OFFBOARD
         can_track = inp.links_healthy and inp.armed and in_air and offboard and not inp.shutdown
         re_entry = can_track and self._entry_pending
         track_reason = "armed, in air, offboard entered, no failsafe condition: tracking (mission restarts)"
 
-        if s == "failsafe":
+        if s == OpState.FAILSAFE:
             if re_entry:
-                return "tracking", "offboard re-entered after failsafe, no trigger active: " + track_reason, ""
+                return OpState.TRACKING, "offboard re-entered after failsafe, no trigger active: " + track_reason, ""
             if on_ground and not inp.armed:
-                after = "landed" if self.has_flown else "ready"
+                after = OpState.LANDED if self.has_flown else OpState.READY
                 return after, "failsafe cleared: disarmed on the ground, no trigger active", ""
             return s, self.reason, ""
 
-        if s == "tracking":
+        if s == OpState.TRACKING:
             if inp.shutdown:
-                return "holding", "shutdown requested", "shutdown"
+                return OpState.HOLDING, "shutdown requested", "shutdown"
             if not offboard:
-                return "holding", f"pilot left offboard (flight mode {inp.flight_mode})", "pilot"
+                return OpState.HOLDING, f"pilot left offboard (flight mode {inp.flight_mode})", "pilot"
             if inp.phase == "done":
-                return "holding", "mission done (station keeping ended)", "done"
+                return OpState.HOLDING, "mission done (station keeping ended)", "done"
             if not (inp.armed and in_air):
                 why = "disarmed" if not inp.armed else f"landed state {inp.landed_state}"
-                return "holding", f"tracking conditions lost: {why}", "conditions"
+                return OpState.HOLDING, f"tracking conditions lost: {why}", "conditions"
             return s, self.reason, ""
 
-        if s == "holding":
+        if s == OpState.HOLDING:
             if on_ground:
-                return "landed", "on the ground after a flight", ""
+                return OpState.LANDED, "on the ground after a flight", ""
             if re_entry:
-                return "tracking", "offboard re-entered after hold: " + track_reason, ""
+                return OpState.TRACKING, "offboard re-entered after hold: " + track_reason, ""
             return s, self.reason, self.hold_cause
 
         # standby (now healthy), ready, landed
         if re_entry:
-            return "tracking", track_reason, ""
+            return OpState.TRACKING, track_reason, ""
         if self.has_flown and on_ground:
-            if s == "landed":
+            if s == OpState.LANDED:
                 return s, self.reason, ""
-            return "landed", "on the ground after a flight", ""
-        if s == "ready":
+            return OpState.LANDED, "on the ground after a flight", ""
+        if s == OpState.READY:
             return s, self.reason, ""
-        if s == "landed":
-            return "ready", f"airborne again (landed state {inp.landed_state}): ready for offboard", ""
-        return "ready", "links healthy: ready (streaming hold, arm stowed)", ""
+        if s == OpState.LANDED:
+            return OpState.READY, f"airborne again (landed state {inp.landed_state}): ready for offboard", ""
+        return OpState.READY, "links healthy: ready (streaming hold, arm stowed)", ""
