@@ -343,7 +343,7 @@ class ControlLoop:
         self._shutdown = False
         self._thread: threading.Thread | None = None
         self._wd_thread: threading.Thread | None = None
-        self._prev_mode = FlightMode.UNKNOWN
+        self._prev_mode: str = FlightMode.UNKNOWN
         self._old_switch: float | None = None
 
     @property
@@ -576,7 +576,7 @@ class ControlLoop:
             ref,
             self.power.torque_on,
         )
-        phase = ref.phase if out is not None else ""
+        phase = ref.phase if out is not None and ref is not None else ""
         stowed = is_stowed(q[4:7], self.commander.stow)
         return CycleStep(state, events, q, mu, xi, obs, ref, out, mu_ref, phase, stowed)
 

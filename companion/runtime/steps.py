@@ -484,20 +484,26 @@ def cycle_record(
     """
     out, ref = s.out, s.ref
     nan3 = np.full(3, np.nan)
+    if out is not None and ref is not None:  # tracking
+        xi_d, xi_d_dot, xi, xi_tilde = ref.xi_d.copy(), ref.xi_d_dot.copy(), out.xi.copy(), out.xi_tilde.copy()
+        mu_c, diag = out.mu_c.copy(), {k_: np.array(d) for k_, d in out.diagnostics.items()}
+    else:
+        xi_d, xi_d_dot, xi, xi_tilde = nan3, nan3.copy(), s.xi, nan3.copy()
+        mu_c, diag = np.full(7, np.nan), {}
     return CycleRecord(
         cycle=cycle,
         t=t,
         state=s.state,
         phase=s.phase,
-        xi_d=ref.xi_d.copy() if out is not None else nan3,
-        xi_d_dot=ref.xi_d_dot.copy() if out is not None else nan3.copy(),
-        xi=out.xi.copy() if out is not None else s.xi,
-        xi_tilde=out.xi_tilde.copy() if out is not None else nan3.copy(),
+        xi_d=xi_d,
+        xi_d_dot=xi_d_dot,
+        xi=xi,
+        xi_tilde=xi_tilde,
         q=s.q,
         mu=s.mu,
-        mu_c=out.mu_c.copy() if out is not None else np.full(7, np.nan),
+        mu_c=mu_c,
         mu_ref=s.mu_ref,
-        diag={k_: np.array(d) for k_, d in out.diagnostics.items()} if out is not None else {},
+        diag=diag,
         xi_tilt=xi_tilt,
         lateness_s=lateness_ns * 1e-9,
         compute_s=compute_ns * 1e-9,
