@@ -595,6 +595,7 @@ class ControlLoop:
             self.arm.write_velocity(mu_ref[4:7].copy())
 
     def _note_mode_change(self, t: float, v: VehicleSample, mono: float) -> None:
+        """An info event when the reported flight mode changed (with how long ago the link learnt of it)."""
         if v.flight_mode != self._prev_mode:
             if self._prev_mode != FlightMode.UNKNOWN:
                 age = mono - v.t_mode
