@@ -346,7 +346,14 @@ def test_stalled_loop_is_held_within_the_bound(tmp_path):
     assert run.stop() == 0
     log = run.log()
     sent = list(world.flight.sent)
-    gaps = [(sent[i][0], sent[i + 1][0]) for i in range(len(sent) - 1) if sent[i + 1][0] - sent[i][0] > 0.03]
+    t_stall = run.arm.stalled_at
+    assert t_stall is not None, "the arm read never stalled"
+    # the gap around the stalled read (a loaded machine can show shorter gaps before it)
+    gaps = [
+        (sent[i][0], sent[i + 1][0])
+        for i in range(len(sent) - 1)
+        if sent[i + 1][0] - sent[i][0] > 0.03 and sent[i][0] <= t_stall <= sent[i + 1][0]
+    ]
     assert gaps, "no stall seen in the setpoint stream"
     t_last = gaps[0][0]  # the last setpoint of the control thread before it blocked
     last = next(s for s in sent if s[0] == t_last)
@@ -364,7 +371,6 @@ def test_stalled_loop_is_held_within_the_bound(tmp_path):
     assert during[0][0] - t_last <= PERIOD + STALL_S + STALL_S / 4 + 0.005
     ev = failsafe_event(log, "stalled_loop")
     assert "stalled loop" in ev["reason"]
-    assert run.arm.stalled_at is not None
     # the stalled cycle (its record's t is its start, before the block) entered failsafe; the next
     # cycle starts after the 1 s block
     k = next(i for i, c in enumerate(log.cycles) if c["t"] >= ev["t"])
