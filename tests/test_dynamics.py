@@ -23,7 +23,7 @@ from companion.model import (
     rigid_mass_matrix_mu,
     rigid_terms_q,
 )
-from companion.model.dynamics import N_BASE
+from companion.model.dynamics import N_BASE, loop_gains, zero_pose_inertia
 
 DEFAULT = ModelParams()
 
@@ -260,7 +260,7 @@ def test_armature_bounds_the_joint_loop_bandwidth():
         np.testing.assert_allclose(Mq - Mq0, np.diag([0.0, 0.0, 0.0, 0.0, *p.armature]), rtol=0, atol=1e-15)
         np.testing.assert_array_equal(Cq, Cq0)
         np.testing.assert_array_equal(Gq, Gq0)
-        assert np.all(p.Kv[4:] / np.diag(Mq)[4:] <= p.Kv[4:] / np.array(p.armature))
+        assert np.all(loop_gains(p)[4:] / np.diag(Mq)[4:] <= loop_gains(p)[4:] / np.array(p.armature))
 
 
 def test_mass_matrix_derivative_minus_two_c_is_skew():
@@ -382,15 +382,15 @@ def test_velocity_ref_model_from_params():
         model = VelocityRefModel.from_params(p)
         q, mu, mu_dot = _random_q(rng), rng.uniform(-2, 2, 7), rng.uniform(-3, 3, 7)
         Y = regressor(q, mu, mu_dot, p.g)
-        expected = (Y @ base_parameters(p)) / p.Kv + mu
+        expected = (Y @ base_parameters(p)) / loop_gains(p) + mu
         np.testing.assert_allclose(model.mu_ref(q, mu, mu_dot), expected, atol=1e-10)
         Mmu, Cmu, Gmu_h = _mu_terms(p, q, mu)
         t = model.terms(q, mu)
-        np.testing.assert_allclose(t.M, Mmu / p.Kv[:, None], atol=1e-12)
-        np.testing.assert_allclose(t.c, (Cmu @ mu) / p.Kv + mu, atol=1e-10)
-        np.testing.assert_allclose(t.G, Gmu_h / p.Kv, atol=1e-10)
+        np.testing.assert_allclose(t.M, Mmu / loop_gains(p)[:, None], atol=1e-12)
+        np.testing.assert_allclose(t.c, (Cmu @ mu) / loop_gains(p) + mu, atol=1e-10)
+        np.testing.assert_allclose(t.G, Gmu_h / loop_gains(p), atol=1e-10)
         # Mmu is symmetric, M = Kv^-1 Mmu is not when the Kv entries differ
-        np.testing.assert_allclose(p.Kv[:, None] * t.M, (p.Kv[:, None] * t.M).T, atol=1e-12)
+        np.testing.assert_allclose(loop_gains(p)[:, None] * t.M, (loop_gains(p)[:, None] * t.M).T, atol=1e-12)
 
 
 def test_velocity_ref_m_is_not_symmetric_with_distinct_gains():
@@ -402,7 +402,7 @@ def test_from_table_equals_from_params():
     rng = np.random.default_rng(5)
     for _ in range(20):
         p = _random_params(rng)
-        table = base_parameters(p)[None, :] / p.Kv[:, None]  # pi[i, j] = theta_j / Kv_i
+        table = base_parameters(p)[None, :] / loop_gains(p)[:, None]  # pi[i, j] = theta_j / Kv_i
         a = VelocityRefModel.from_params(p)
         b = VelocityRefModel.from_table(table, p.g)
         np.testing.assert_array_equal(a.pi, b.pi)
@@ -447,7 +447,7 @@ def test_terms_at_rest():
         np.testing.assert_allclose(t.c, 0.0, atol=1e-15)
         np.testing.assert_allclose(t.G[:4], 0.0, atol=1e-15)
         _, _, Gq = rigid_terms_q(p, q, np.zeros(7))
-        np.testing.assert_allclose(t.G[4:], Gq[4:] / p.Kv[4:], atol=1e-12)
+        np.testing.assert_allclose(t.G[4:], Gq[4:] / loop_gains(p)[4:], atol=1e-12)
 
 
 def _stacked_regressor() -> np.ndarray:
@@ -530,9 +530,9 @@ def test_model_params_validation_names_the_field(changes, field):
 def test_model_params_default_kv_from_bandwidth():
     # Vehicle Kv = bandwidth x zero-pose inertia; joints from kv_joints.
     p = DEFAULT
-    inertia = p.zero_pose_inertia()
-    np.testing.assert_allclose(p.Kv[:4], np.array(p.vehicle_bandwidth) * inertia[:4])
-    np.testing.assert_allclose(p.Kv[4:], p.kv_joints)
+    inertia = zero_pose_inertia(p)
+    np.testing.assert_allclose(loop_gains(p)[:4], np.array(p.vehicle_bandwidth) * inertia[:4])
+    np.testing.assert_allclose(loop_gains(p)[4:], p.kv_joints)
     np.testing.assert_allclose(inertia[:3], p.m_total)
 
 

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from companion.identification import identify, load_table, structural_mask, table_to_toml
-from companion.model import BASE_PARAMETERS, VelocityRefModel, base_parameters
+from companion.model import BASE_PARAMETERS, VelocityRefModel, base_parameters, loop_gains
 from hil.lockstep import Experiment, run_experiment
 from hil.plant import Mismatch, nominal_params
 from hil.world import free_udp_port
@@ -28,7 +28,7 @@ def flight():
     a = res.arrays
     lat = np.array([np.median(a["position_age_s"])] * 3 + [np.median(a["attitude_age_s"])] + [0.0] * 3)
     ident = identify(res.arrays["t"], res.arrays["q"], res.arrays["mu"], res.arrays["mu_ref"], prior, latency_s=lat)
-    pi_true = base_parameters(true)[None, :] / true.Kv[:, None]
+    pi_true = base_parameters(true)[None, :] / loop_gains(true)[:, None]
     return ident, pi_true, prior, res.arrays["q"]
 
 

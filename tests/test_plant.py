@@ -15,7 +15,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from companion.model import ModelParams, VelocityRefModel, jacobian, rigid_mass_matrix_mu
+from companion.model import (
+    ModelParams,
+    VelocityRefModel,
+    jacobian,
+    loop_gains,
+    rigid_mass_matrix_mu,
+    zero_pose_inertia,
+)
 from hil.plant import Mismatch, Plant, PlantConfig, nominal_params, px4_fit_params
 from hil.plant import dynamics as dyn
 from hil.plant.fit import STEP_CASES, hover_hold_command, load_trace, step_response
@@ -62,7 +69,7 @@ def test_compiled_rigid_terms_match_companion_model() -> None:
     p = px4_fit_params()
     par = dyn.pack_params(p)
     model = VelocityRefModel.from_params(p)
-    kv = p.Kv
+    kv = loop_gains(p)
     rng = np.random.default_rng(3)
     M = np.zeros((7, 7))
     h = np.zeros(7)
@@ -91,7 +98,7 @@ def test_external_force_enters_as_generalised_force() -> None:
         q, mu = _random_state(rng)
         ref, f = rng.uniform(-1, 1, 7), rng.uniform(-2, 2, 7)
         np.testing.assert_allclose(
-            dyn.mu_dot(q, mu, ref, f, par), model.mu_dot(q, mu, ref + f / p.Kv), rtol=1e-10, atol=1e-10
+            dyn.mu_dot(q, mu, ref, f, par), model.mu_dot(q, mu, ref + f / loop_gains(p)), rtol=1e-10, atol=1e-10
         )
 
 
@@ -297,7 +304,7 @@ def test_zero_mismatch_gives_the_true_parameters_exactly() -> None:
     for true in (px4_fit_params(), px4_fit_params(kv=(5.0, 5.0, 12.0, 0.2, 3.0, 3.0, 1.0))):
         nom = nominal_params(true, Mismatch.zero())
         assert nom == true
-        np.testing.assert_array_equal(nom.Kv, true.Kv)
+        np.testing.assert_array_equal(loop_gains(nom), loop_gains(true))
         np.testing.assert_array_equal(VelocityRefModel.from_params(nom).pi, VelocityRefModel.from_params(true).pi)
 
 
@@ -306,7 +313,7 @@ def test_default_mismatch_signs() -> None:
     nom = nominal_params(true)
     assert nom.m0 == pytest.approx(1.3 * true.m0) and nom.m3 == pytest.approx(1.3 * true.m3)
     assert nom.I0 == pytest.approx(1.3 * true.I0)
-    np.testing.assert_allclose(nom.Kv, 0.7 * true.Kv)
+    np.testing.assert_allclose(loop_gains(nom), 0.7 * loop_gains(true))
     assert nom.c2 == pytest.approx(1.2 * true.c2) and nom.c3 == pytest.approx(1.2 * true.c3)
     assert nom.c1 == true.c1 and nom.l2 == true.l2 and nom.armature == true.armature
     with pytest.raises(ValueError):
@@ -315,7 +322,7 @@ def test_default_mismatch_signs() -> None:
 
 def test_true_vehicle_loops_are_the_px4_fit() -> None:
     p = px4_fit_params()
-    tau = p.zero_pose_inertia()[:4] / p.Kv[:4]
+    tau = zero_pose_inertia(p)[:4] / loop_gains(p)[:4]
     np.testing.assert_allclose(tau, [0.49, 0.49, 0.237, 0.36], rtol=1e-12)
 
 

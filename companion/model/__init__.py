@@ -6,9 +6,11 @@ from companion.model.dynamics import (
     ModelTerms,
     VelocityRefModel,
     base_parameters,
+    loop_gains,
     regressor,
     rigid_mass_matrix_mu,
     rigid_terms_q,
+    zero_pose_inertia,
 )
 from companion.model.kinematics import forward_kinematics, jacobian, transform, transform_dot
 from companion.model.params import GRAVITY, ModelParams
@@ -23,9 +25,11 @@ __all__ = [
     "base_parameters",
     "forward_kinematics",
     "jacobian",
+    "loop_gains",
     "regressor",
     "rigid_mass_matrix_mu",
     "rigid_terms_q",
     "transform",
     "transform_dot",
+    "zero_pose_inertia",
 ]

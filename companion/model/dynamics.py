@@ -245,6 +245,43 @@ def rigid_mass_matrix_mu(p: ModelParams, q: np.ndarray) -> np.ndarray:
     return P.T @ np.tensordot(theta, Mb, 1) @ P + np.tensordot(theta, _ARMATURE_Q, 1)
 
 
+def zero_pose_inertia(p: ModelParams) -> np.ndarray:
+    """Diagonal of the rigid mass matrix in ``mu`` at q1 = q2 = q3 = 0.
+
+    Parameters
+    ----------
+    p : ModelParams
+
+    Returns
+    -------
+    ndarray, shape (7,)
+        [kg, kg, kg, kg m^2, kg m^2, kg m^2, kg m^2].
+    """
+    return np.diag(rigid_mass_matrix_mu(p, np.zeros(7))).copy()
+
+
+def loop_gains(p: ModelParams) -> np.ndarray:
+    """Diagonal of the low-level loop gain ``Kv`` of ``p``, channel order of ``mu``.
+
+    ``p.kv`` when given; otherwise the vehicle entries are bandwidth x zero-pose
+    inertia (``p.vehicle_bandwidth`` [1/s] x `zero_pose_inertia`, so the
+    bandwidths hold exactly at the zero pose) and the joint entries ``p.kv_joints``.
+
+    Parameters
+    ----------
+    p : ModelParams
+
+    Returns
+    -------
+    ndarray, shape (7,)
+        Forward, lateral, vertical [N s/m], yaw, joints 1-3 [N m s/rad] (a new array).
+    """
+    if p.kv is not None:
+        return np.asarray(p.kv, dtype=float).copy()
+    bw = np.asarray(p.vehicle_bandwidth, dtype=float)
+    return np.concatenate([bw * zero_pose_inertia(p)[:4], np.asarray(p.kv_joints, dtype=float)])
+
+
 def _mu_basis(q: np.ndarray, mu: np.ndarray, g: float):
     """Per-parameter Mmu, Cmu mu and (Gmu - f_hover), shapes (12,7,7), (12,7), (12,7)."""
     Mb, Db, Gb = _w_basis(q, g, hover=True)
@@ -335,7 +372,7 @@ class VelocityRefModel:
     @classmethod
     def from_params(cls, p: ModelParams) -> VelocityRefModel:
         """Model of physical parameters ``p``: ``pi = theta(p) / Kv``."""
-        return cls(base_parameters(p)[None, :] / p.Kv[:, None], p.g)
+        return cls(base_parameters(p)[None, :] / loop_gains(p)[:, None], p.g)
 
     @classmethod
     def from_table(cls, pi: np.ndarray, g: float = 9.81) -> VelocityRefModel:

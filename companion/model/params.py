@@ -57,7 +57,7 @@ is the loop bandwidth.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -78,6 +78,10 @@ class ModelParams:
     the link's centre of mass in the link frame (x along the link, y the
     joint-2/3 axis, z completing the right-handed frame). Link 1 is
     symmetric about the vertical axis, so only its axial inertia enters.
+
+    A plain record: it validates its fields and holds no derived quantity;
+    the loop gains ``Kv`` and the zero-pose inertia are computed from it in
+    ``companion.model.dynamics`` (``loop_gains``, ``zero_pose_inertia``).
 
     Attributes
     ----------
@@ -101,9 +105,9 @@ class ModelParams:
         Reflected rotor inertia of the servos of joints 1-3 [kg m^2].
     kv : tuple of float, shape (7,)
         Low-level loop gains, channel order of ``mu``: forward, lateral,
-        vertical [N s/m], yaw, joints 1-3 [N m s/rad]. ``None`` (default)
-        derives the vehicle entries from ``vehicle_bandwidth`` and takes the
-        joint entries from ``kv_joints``.
+        vertical [N s/m], yaw, joints 1-3 [N m s/rad]. ``None`` (default):
+        ``companion.model.dynamics.loop_gains`` derives the vehicle entries
+        from ``vehicle_bandwidth`` and takes the joint entries from ``kv_joints``.
     vehicle_bandwidth : tuple of float, shape (4,)
         Vehicle loop bandwidths [1/s] used when ``kv`` is not given.
     kv_joints : tuple of float, shape (3,)
@@ -132,7 +136,6 @@ class ModelParams:
     vehicle_bandwidth: tuple[float, ...] = DEFAULT_VEHICLE_BANDWIDTH
     kv_joints: tuple[float, ...] = DEFAULT_KV_JOINTS
     g: float = GRAVITY
-    _kv_array: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         for name in ("l1", "l2", "l3", "m0", "I0", "g"):
@@ -152,35 +155,16 @@ class ModelParams:
                 raise ValueError("ModelParams.vehicle_bandwidth must be 4 positive numbers")
             if kj.shape != (3,) or np.any(kj <= 0):
                 raise ValueError("ModelParams.kv_joints must be 3 positive numbers")
-            kv = np.concatenate([bw * self.zero_pose_inertia()[:4], kj])
         else:
             kv = np.asarray(self.kv, dtype=float)
             if kv.shape != (7,) or np.any(kv <= 0):
                 raise ValueError("ModelParams.kv must be 7 positive numbers")
-        object.__setattr__(self, "_kv_array", kv)
 
     @property
     def m_total(self) -> float:
         """Total mass, vehicle and arm [kg]."""
         return self.m0 + self.m1 + self.m2 + self.m3
 
-    @property
-    def Kv(self) -> np.ndarray:
-        """Diagonal of the low-level loop gain, shape (7,)."""
-        return self._kv_array.copy()
-
-    def zero_pose_inertia(self) -> np.ndarray:
-        """Diagonal of the rigid mass matrix in ``mu`` at q1 = q2 = q3 = 0.
-
-        Returns
-        -------
-        ndarray, shape (7,)
-            [kg, kg, kg, kg m^2, kg m^2, kg m^2, kg m^2].
-        """
-        from companion.model.dynamics import rigid_mass_matrix_mu  # local: avoids a cycle
-
-        return np.diag(rigid_mass_matrix_mu(self, np.zeros(7))).copy()
-
     def with_(self, **changes) -> ModelParams:
-        """Copy with some fields changed (``kv`` is re-derived unless given)."""
+        """Copy with some fields changed (``loop_gains`` re-derives ``Kv`` unless ``kv`` is given)."""
         return replace(self, **changes)

@@ -79,6 +79,7 @@ import math
 
 import numpy as np
 
+from companion.model.dynamics import loop_gains
 from companion.model.params import ModelParams
 from hil.jit import njit  # numba if installed (sim extra), else plain Python
 
@@ -122,7 +123,7 @@ def pack_params(p: ModelParams) -> np.ndarray:
     par[P_I2X : P_I2Z + 1] = p.I2
     par[P_I3X : P_I3Z + 1] = p.I3
     par[P_G] = p.g
-    par[P_KV : P_KV + 7] = p.Kv
+    par[P_KV : P_KV + 7] = loop_gains(p)
     par[P_IA : P_IA + 3] = getattr(p, "armature", (0.0, 0.0, 0.0))
     return par
 

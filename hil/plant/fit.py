@@ -29,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
+from companion.model.dynamics import loop_gains
 from hil.plant import dynamics as dyn
 from hil.plant.params import PlantConfig
 from hil.sensors import SensorConfig
@@ -93,7 +94,7 @@ def hover_hold_command(cfg: PlantConfig, q0: np.ndarray) -> np.ndarray:
     h = np.zeros(7)
     dyn.rigid_terms(np.asarray(q0, dtype=float), np.zeros(7), par, M, h)
     cmd = np.zeros(7)
-    cmd[4:] = h[4:] / cfg.true_params.Kv[4:]
+    cmd[4:] = h[4:] / loop_gains(cfg.true_params)[4:]
     return cmd
 
 

@@ -35,6 +35,7 @@ from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
 
+from companion.model.dynamics import loop_gains
 from companion.model.params import ModelParams
 from hil.sensors import SensorConfig
 from hil.wind import DragConfig, WindConfig
@@ -150,7 +151,7 @@ def nominal_params(true: ModelParams, mismatch: Mismatch | None = None) -> Model
     if mm.is_zero():
         return replace(true)
     fm, fi, fc = 1.0 + mm.mass, 1.0 + mm.inertia, 1.0 + mm.com
-    kv = true.Kv
+    kv = loop_gains(true)
     kv[:4] *= 1.0 + mm.kv_vehicle
     kv[4:] *= 1.0 + mm.kv_joints
     return replace(

@@ -28,7 +28,7 @@ import math
 
 import numpy as np
 
-from companion.model.dynamics import VelocityRefModel, rigid_mass_matrix_mu
+from companion.model.dynamics import VelocityRefModel, loop_gains, rigid_mass_matrix_mu
 from hil.plant import dynamics as dyn
 from hil.plant.params import PlantConfig
 from hil.sensors import Measurement, Sensors
@@ -48,7 +48,7 @@ def stiffness(cfg: PlantConfig, n_poses: int = 400) -> float:
     handle (RK4 is stable for ``h lambda < 2.79``).
     """
     p = cfg.true_params
-    kv = p.Kv
+    kv = loop_gains(p)
     qmin, qmax = cfg.joint_limit_arrays()
     rng = np.random.default_rng(12345)
     poses = [np.zeros(3)]
@@ -108,7 +108,7 @@ class Plant:
             self.scheme = c.integrator
         self._scheme_id = dyn.SCHEME_RK4 if self.scheme == "rk4" else dyn.SCHEME_ROS2
         self._model = VelocityRefModel.from_params(c.true_params) if c.backend == "numpy" else None
-        self._kv = c.true_params.Kv
+        self._kv = loop_gains(c.true_params)
         n_hist = int(math.ceil(_STATE_HISTORY_S * c.rate_hz)) + 16
         self._hist_t = np.zeros(n_hist)
         self._hist_x = np.zeros((n_hist, 14))
