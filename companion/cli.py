@@ -1,18 +1,67 @@
 """Command line: ``companion run`` (the onboard process), ``companion compare`` (simulated paper experiment).
 
 Exit codes: 0 success, 1 failure at run time, 2 bad arguments or
-configuration (a restart cannot mend them).
+configuration (a restart cannot mend them), or a missing extra.
+
+The only module of ``companion`` that imports ``hil`` (the simulated world):
+it hands ``sitl``, ``compare``, ``run --sim`` and ``replay --rerun`` to it. A
+command that needs the ``sim`` extra (``SIM_EXTRA``) checks for it first and
+says so in one line, exit 2, before doing any work.
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import sys
 from pathlib import Path
 
 from companion import __version__
 
 EXIT_CONFIG = 2
+
+SIM_EXTRA = "pip install 'aerial-companion[sim]'"
+"""How to install the ``sim`` extra (pyproject.toml): pymavlink, matplotlib, numba."""
+
+
+def _installed(module: str) -> bool:
+    """Whether ``module`` can be imported (found, not imported)."""
+    try:
+        return importlib.util.find_spec(module) is not None
+    except (ImportError, ValueError):
+        return False
+
+
+def missing_extra(command: str, modules: tuple[str, ...]) -> int | None:
+    """EXIT_CONFIG after one line on stderr if a module of the ``sim`` extra that ``command`` needs is missing.
+
+    Parameters
+    ----------
+    command : str
+        What needs it, e.g. ``"compare"`` or ``"replay --plots"``.
+    modules : tuple of str
+        The top-level modules it imports from the extra.
+
+    Returns
+    -------
+    int or None
+        ``EXIT_CONFIG`` when one is missing (the message is printed), else None.
+    """
+    missing = [m for m in modules if not _installed(m)]
+    if not missing:
+        return None
+    print(f"companion {command} needs the sim extra ({', '.join(missing)} missing): {SIM_EXTRA}", file=sys.stderr)
+    return EXIT_CONFIG
+
+
+def _note_slow_plant(command: str) -> None:
+    """One line on stderr when numba is missing: the plant runs as plain Python (``hil.jit``)."""
+    if not _installed("numba"):
+        print(
+            f"companion {command}: numba is not installed, the simulated plant runs as plain Python "
+            f"(about 100x slower): {SIM_EXTRA}",
+            file=sys.stderr,
+        )
 
 
 def _positive(x: str) -> float:
@@ -146,6 +195,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         return err.exit_code
     world = None
     if args.sim:
+        _note_slow_plant("run --sim")
         from hil.links import SimWorld
 
         world = SimWorld(cfg)
@@ -169,6 +219,10 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
+    code = missing_extra("compare", ("matplotlib",) if (args.report is not None or not args.no_plots) else ())
+    if code is not None:
+        return code
+    _note_slow_plant("compare")
     from hil.compare import parse_variants, print_table, run_comparison, scaled_mismatch, write_outputs
     from hil.lockstep import Experiment
 
@@ -211,6 +265,58 @@ def cmd_compare(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_sitl(args: argparse.Namespace) -> int:
+    """``companion sitl``: fly (``hil.sitl.run_sitl``), then summarise the flight log it returns."""
+    code = missing_extra("sitl", ("pymavlink",))
+    if code is not None:
+        return code
+    _note_slow_plant("sitl")
+    from hil.sitl import HOST_STALLED, run_sitl
+
+    run = run_sitl(
+        str(args.config) if args.config else None,
+        seed=args.seed,
+        wind_kmh=args.wind,
+        px4_url=args.px4,
+        timeout_s=args.timeout,
+    )
+    if run.log_path is None:
+        return run.exit_code
+    from companion.replay.summary import format_summary, summarise_file
+
+    print(f"\nsitl: flight log {run.log_path}")
+    summary = summarise_file(run.log_path)
+    print(format_summary(summary))
+    if summary["failsafes"]:
+        first = summary["failsafes"][0]
+        print(f"sitl: FAILED: the flight failed safe at t = {first['t']:.2f} s: {first['reason']}", file=sys.stderr)
+        if run.host.startswith(HOST_STALLED):
+            print(
+                f"sitl: {HOST_STALLED}: the failsafe may be this machine's, not the flight software's. Rerun "
+                "on a quieter machine, or fly the lockstep simulation (`companion run --sim`), which does not "
+                "depend on the machine keeping time.",
+                file=sys.stderr,
+            )
+        return 1
+    return run.exit_code
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    """``companion replay``; ``--rerun`` flies in the simulator (``hil.rerun``)."""
+    plots = [flag for flag, on in (("--plots", args.plots), ("--html", args.html)) if on is not None]
+    if plots:
+        code = missing_extra(f"replay {' '.join(plots)}", ("matplotlib",))
+        if code is not None:
+            return code
+    from companion.replay.cli import cmd_replay as replay
+
+    rerun = None
+    if args.rerun is not None:
+        _note_slow_plant("replay --rerun")
+        from hil.rerun import rerun
+    return replay(args, rerun=rerun)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = build_parser()
     args = ap.parse_args(argv)
@@ -222,22 +328,12 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == "run":
         return cmd_run(args)
     if args.command == "sitl":
-        from hil.sitl import run_sitl
-
-        return run_sitl(
-            str(args.config) if args.config else None,
-            seed=args.seed,
-            wind_kmh=args.wind,
-            px4_url=args.px4,
-            timeout_s=args.timeout,
-        )
+        return cmd_sitl(args)
     if args.command == "check":
         from companion.check import run_check
 
         return run_check(str(args.config), timeout_s=args.timeout)
     if args.command == "replay":
-        from companion.replay.cli import cmd_replay
-
         return cmd_replay(args)
     if args.command == "identify":
         from companion.identification import cmd_identify

@@ -22,14 +22,6 @@ from hil.plant import Mismatch
 
 DEFAULT_MISMATCH = Mismatch()
 
-# The paper's figures: trajectory and error per experiment, then LSMC's
-# control signals and joint velocities, then the ISE bars.
-PAPER_FIGURES = {
-    "kinematic": (8, 9),
-    "inverse_dynamics": (10, 11),
-    "smc": (12, 13),
-    "lsmc": (14, 15),
-}
 PAPER_MAX_ERROR = {"kinematic": 1.0, "inverse_dynamics": 0.4, "smc": 0.4, "lsmc": 0.4}
 """Largest end-effector errors the paper reports (section 4.1-4.4) [m]."""
 

@@ -1,8 +1,10 @@
 """Lockstep simulation: the controller and the plant advance together in one process.
 
 The same controller objects and the same per-cycle record as the onboard
-runtime, as fast as the machine allows. Used by ``companion compare``, the
-tests and the benchmarks.
+runtime, as fast as the machine allows. The one simulation loop
+(`run_experiment`): ``companion compare`` (``hil.compare``), ``companion
+replay --rerun`` (``hil.rerun``), the identification flights, the tests and
+the benchmarks all fly it.
 
 Examples
 --------
@@ -25,9 +27,9 @@ import numpy as np
 
 from companion.control import State, make_controller
 from companion.control.estimate import predict_q
+from companion.metrics import RunMetrics, compute_metrics
 from companion.model import forward_kinematics
 from companion.record import CycleRecord, EventRecord, FlightLogWriter
-from companion.replay import RunMetrics, compute_metrics
 from companion.trajectory import Lemniscate, Mission, Trajectory, make_trajectory
 from hil.plant import Mismatch, Plant, PlantConfig, nominal_params
 from hil.sensors import SensorConfig
@@ -198,6 +200,9 @@ def run_experiment(
     progress: Callable[[float], None] | None = None,
     config_for_log: dict | None = None,
     model=None,
+    trajectory: Trajectory | None = None,
+    q0: np.ndarray | None = None,
+    mu0: np.ndarray | None = None,
 ) -> RunResult:
     """Fly ``exp`` in lockstep.
 
@@ -213,6 +218,13 @@ def run_experiment(
     model : VelocityRefModel, optional
         The compensators' model instead of the nominal parameters' (e.g. one
         identified from a log).
+    trajectory : Trajectory, optional
+        Fly this reference instead of ``exp.trajectory()`` (e.g. a
+        ``companion.trajectory.logged.LoggedReference``); the run still lasts
+        ``exp.duration()``, and a log's config channel still describes ``exp``.
+    q0, mu0 : ndarray, shape (7,), optional
+        Initial configuration [m, rad] and velocities [m/s, rad/s] of the plant
+        instead of `initial_state` and rest.
 
     Returns
     -------
@@ -222,13 +234,14 @@ def run_experiment(
     plant = Plant(cfg)
     nominal = nominal_params(cfg.true_params, exp.mismatch)
     ctl = make_controller(exp.compensator, nominal, preset=exp.preset, overrides=exp.overrides or None, model=model)
-    traj = exp.trajectory()
+    traj = exp.trajectory() if trajectory is None else trajectory
     mission = Mission(traj, approach=False, station_time=0.0)
     mission.start(0.0)
     dt = 1.0 / exp.rate_hz
     n = int(round(exp.duration() * exp.rate_hz))
-    q0 = initial_state(exp, cfg.true_params)
-    plant.reset(q0, np.zeros(7), t0=0.0, seed=exp.seed)
+    q0 = initial_state(exp, cfg.true_params) if q0 is None else np.asarray(q0, dtype=float)
+    mu0 = np.zeros(7) if mu0 is None else np.asarray(mu0, dtype=float)
+    plant.reset(q0, mu0, t0=0.0, seed=exp.seed)
     ctl.reset()
 
     arr = {k: np.empty((n, 3)) for k in ("xi_d", "xi", "xi_true", "xi_tilde", "xi_tilde_true")}

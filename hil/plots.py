@@ -10,7 +10,14 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from hil.compare import PAPER_FIGURES  # noqa: E402
+PAPER_FIGURES = {
+    "kinematic": (8, 9),
+    "inverse_dynamics": (10, 11),
+    "smc": (12, 13),
+    "lsmc": (14, 15),
+}
+"""The paper's figure numbers (trajectory, error) of each experiment; then come the control signals
+and joint velocities (16, 17) and the ISE bars (18)."""
 
 _TITLES = {"kinematic": "Kinematic", "inverse_dynamics": "Inverse dynamics", "smc": "SMC", "lsmc": "LAMDA (LSMC)"}
 _MU = ["u_l [m/s]", "u_m [m/s]", "u_n [m/s]", "omega [rad/s]", "dq1 [rad/s]", "dq2 [rad/s]", "dq3 [rad/s]"]

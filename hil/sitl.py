@@ -7,7 +7,8 @@ the arm port differ (taken from the world's endpoints file). The SITL
 arming policy arms, takes off and enters offboard once; the configured
 trajectory is flown (default: the paper's lemniscate at 5x for 60 s) with
 the onboard process's own status line as the progress display; at the end
-it lands, both processes are stopped and the flight log is summarised.
+it lands and both processes are stopped. `run_sitl` returns the flight log's
+path; ``companion sitl`` (``companion.cli``) summarises it.
 
 With ``--px4 URL`` a real PX4 SITL takes the simulated autopilot's place
 (nothing of ours speaks MAVLink); the emulated arm is kept, with the bus
@@ -27,6 +28,7 @@ import tempfile
 import threading
 import time
 import tomllib
+from dataclasses import dataclass
 from pathlib import Path
 
 ENDPOINT_TIMEOUT_S = 30.0
@@ -126,6 +128,26 @@ def host_report(
     return line
 
 
+@dataclass(frozen=True)
+class SitlRun:
+    """Outcome of one SITL dry run, before its log is read.
+
+    Attributes
+    ----------
+    exit_code : int
+        0 the mission was tracked and the vehicle landed, 1 it was not (or the
+        world failed, or no log was written), 2 a bad config.
+    log_path : Path or None
+        The flight log the onboard process wrote (None: none was written).
+    host : str
+        `host_report`'s line on how well this machine kept time ("" if unknown).
+    """
+
+    exit_code: int
+    log_path: Path | None = None
+    host: str = ""
+
+
 def run_sitl(
     config: str | None,
     *,
@@ -134,8 +156,8 @@ def run_sitl(
     px4_url: str | None = None,
     timeout_s: float | None = None,
     quiet: bool = False,
-) -> int:
-    """Fly one SITL dry run; returns the exit code (0: tracked, landed and summarised)."""
+) -> SitlRun:
+    """Fly one SITL dry run; the exit code so far and the flight log's path (summarised by the caller)."""
     from companion.config import ConfigError, example_path, load_config
 
     cfg_path = Path(config) if config else example_path("sitl")
@@ -143,7 +165,7 @@ def run_sitl(
         cfg = load_config(cfg_path)
     except ConfigError as e:
         print(e, file=sys.stderr)
-        return 2
+        return SitlRun(2)
     tmp = Path(tempfile.mkdtemp(prefix="companion-sitl-"))
     endpoints = tmp / "world.json"
     world_stats = tmp / "world_stats.json"
@@ -210,7 +232,7 @@ def run_sitl(
         print(f"sitl: flight {status} after {time.monotonic() - t_start:.0f} s; stopping the onboard process")
     except RuntimeError as e:
         print(f"sitl: {e}", file=sys.stderr)
-        return 1
+        return SitlRun(1)
     finally:
         if onboard is not None and onboard.poll() is None:
             onboard.send_signal(signal.SIGTERM)
@@ -237,21 +259,5 @@ def run_sitl(
     new = sorted(set(log_dir.glob("*.mcap")) - before, key=os.path.getmtime)
     if not new:
         print("sitl: no flight log was written", file=sys.stderr)
-        return 1
-    from companion.replay.summary import format_summary, summarise_file
-
-    print(f"\nsitl: flight log {new[-1]}")
-    summary = summarise_file(new[-1])
-    print(format_summary(summary))
-    if summary["failsafes"]:
-        first = summary["failsafes"][0]
-        print(f"sitl: FAILED: the flight failed safe at t = {first['t']:.2f} s: {first['reason']}", file=sys.stderr)
-        if host.startswith(HOST_STALLED):
-            print(
-                f"sitl: {HOST_STALLED}: the failsafe may be this machine's, not the flight software's. Rerun "
-                "on a quieter machine, or fly the lockstep simulation (`companion run --sim`), which does not "
-                "depend on the machine keeping time.",
-                file=sys.stderr,
-            )
-        return 1
-    return 0 if (tracked and landed) else 1
+        return SitlRun(1, None, host)
+    return SitlRun(0 if (tracked and landed) else 1, new[-1], host)

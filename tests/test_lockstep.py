@@ -8,8 +8,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from companion.metrics import compute_metrics
 from companion.record import read_log
-from companion.replay import compute_metrics
 from hil.lockstep import Experiment, run_experiment
 from hil.plant import Mismatch
 

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from companion.replay import compute_metrics, ise
+from companion.metrics import compute_metrics, ise
 
 
 def test_ise_of_a_constant_and_a_ramp_by_hand():

@@ -18,9 +18,9 @@ from mcap.records import Chunk, Message
 from mcap.stream_reader import breakup_chunk
 from mcap.writer import Writer
 
+from companion.cli import main
+from companion.metrics import compute_metrics, compute_metrics_segments
 from companion.record import TOPIC_CYCLE, CycleRecord, EventRecord, FlightLogWriter, read_log
-from companion.replay import compute_metrics, compute_metrics_segments
-from companion.replay.cli import main
 from companion.replay.loader import PLOT_FIELDS, cut_columns, load_log
 from companion.replay.summary import summarise
 from hil.lockstep import Experiment, run_experiment
@@ -122,7 +122,7 @@ def fingerprint(path: Path) -> tuple[str, int]:
 
 
 def run_cli(capsys, *argv) -> tuple[int, str, str]:
-    code = main([str(a) for a in argv])
+    code = main(["replay", *(str(a) for a in argv)])
     out, err = capsys.readouterr()
     return code, out, err
 

@@ -8,8 +8,10 @@ import pytest
 from test_replay import LOCKSTEP, flight_like_log, run_cli
 
 from companion.replay.loader import PLOT_FIELDS, load_log
-from companion.replay.rerun import LoggedReference, RerunError, fly, load_gains, rerun
+from companion.replay.rerun import RerunError, load_gains
+from companion.trajectory.logged import LoggedReference
 from hil.lockstep import Experiment, initial_state, run_experiment
+from hil.rerun import rerun
 
 
 @pytest.fixture(scope="module")
@@ -97,12 +99,41 @@ def test_a_log_without_tracking_cannot_be_rerun(lockstep, tmp_path):
         rerun(load_log(path, PLOT_FIELDS), "lsmc")
 
 
-def test_fly_is_the_lockstep_loop():
+def test_the_loop_given_the_experiments_own_trajectory_and_start_is_the_loop():
+    # what a rerun passes (a trajectory and an initial state) changes nothing else in the loop
     exp = Experiment(compensator="smc", time_scale=5.0, duration_s=3.0)
     ref = run_experiment(exp)
-    got = fly(exp, exp.trajectory(), initial_state(exp, exp.plant_config().true_params), np.zeros(7))
-    for k, v in got.items():
+    q0 = initial_state(exp, exp.plant_config().true_params)
+    got = run_experiment(exp, trajectory=exp.trajectory(), q0=q0, mu0=np.zeros(7))
+    assert got.arrays.keys() == ref.arrays.keys()
+    for k, v in got.arrays.items():
         assert np.array_equal(v, ref.arrays[k]), k
+    # and they are used: another start gives another run
+    moved = run_experiment(exp, trajectory=exp.trajectory(), q0=q0 + [0.1, 0, 0, 0, 0, 0, 0], mu0=np.zeros(7))
+    assert not np.array_equal(moved.arrays["q"], ref.arrays["q"])
+
+
+def test_rerun_of_a_flight_log_is_the_lockstep_loop_along_the_logged_reference(lockstep, tmp_path):
+    # the rows of a flight-log rerun are exactly run_experiment's along the reference and from the state
+    # read back from the log, at the logged rate: one loop serves compare and replay --rerun
+    res, _ = lockstep
+    path = flight_like_log(tmp_path / "flight.mcap", res, n_ready=150, n_track=500)
+    rl = load_log(path, PLOT_FIELDS)
+    _, *sims = rerun(rl, "smc", transient_s=2.0)
+    c = rl.columns
+    seg = np.flatnonzero(c["state"] == "tracking")
+    t = c["t"][seg] - c["t"][seg[0]]
+    ref = LoggedReference(t, c["xi_d"][seg], c["xi_d_dot"][seg])
+    assert [s.label for s in sims] == [
+        "flown controller lsmc[default] (sim, logged reference)",
+        "rerun smc[default] (sim, logged reference)",
+    ]
+    for sim, compensator in zip(sims, ("lsmc", "smc"), strict=True):
+        exp = Experiment(compensator=compensator, rate_hz=100.0, duration_s=ref.duration, transient_s=2.0)
+        want = run_experiment(exp, trajectory=ref, q0=c["q"][seg[0]], mu0=np.nan_to_num(c["mu"][seg[0]]))
+        assert np.array_equal(sim.t, want.arrays["t"]) and np.array_equal(sim.xi_tilde, want.arrays["xi_tilde"])
+        assert sim.metrics == want.metrics["measured"].to_dict()
+        assert sim.metrics_true == want.metrics["true"].to_dict()
 
 
 def test_logged_reference_interpolates_position_velocity_and_acceleration():
@@ -119,5 +150,5 @@ def test_logged_reference_interpolates_position_velocity_and_acceleration():
             assert np.allclose(got.xi_d_ddot, want.xi_d_ddot, atol=1e-3)
     end = ref.sample(10.0)
     assert np.array_equal(end.xi_d, samples[-1].xi_d) and not end.xi_d_dot.any()
-    with pytest.raises(RerunError):
+    with pytest.raises(ValueError, match="needs >= 2 increasing samples"):
         LoggedReference(ts[:1], np.zeros((1, 3)), np.zeros((1, 3)))

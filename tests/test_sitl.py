@@ -9,7 +9,7 @@ import numpy as np
 
 from companion.record import read_log
 from companion.replay.loader import PLOT_FIELDS, load_log
-from companion.replay.rerun import rerun
+from hil.rerun import rerun
 from hil.sitl import HOST_STALLED, host_report
 
 

@@ -2,6 +2,6 @@
 
 import sys
 
-from companion.replay.cli import main
+from companion.cli import main
 
-sys.exit(main())
+sys.exit(main(["replay", *sys.argv[1:]]))

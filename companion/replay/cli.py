@@ -4,14 +4,17 @@ Exit codes: 0 done (a truncated log is replayed up to its cut, with a
 warning on stderr), 2 a file that is not a readable flight log, or bad
 arguments (one line on stderr naming the problem). Inputs are never written.
 
-Wired into ``companion.cli`` with `add_replay_parser` and `cmd_replay`;
-``python -m companion.replay`` runs the same stand-alone.
+Wired into ``companion.cli`` with `add_replay_parser` and `cmd_replay`,
+which is handed the simulator's ``rerun`` (``hil.rerun``) for ``--rerun``:
+``companion`` does not import ``hil``. ``python -m companion.replay`` is
+``companion replay``.
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import orjson
@@ -70,7 +73,6 @@ def add_replay_parser(subparsers) -> argparse.ArgumentParser:
         metavar="DIR",
         help="write a copy of each log with Foxglove /tf and /scene topics into DIR",
     )
-    p.set_defaults(func=cmd_replay)
     return p
 
 
@@ -91,14 +93,25 @@ def _check_args(args: argparse.Namespace) -> str | None:
     return None
 
 
-def cmd_replay(args: argparse.Namespace) -> int:
-    """Run ``companion replay``; returns the exit code."""
+def cmd_replay(args: argparse.Namespace, rerun: Callable[..., list] | None = None) -> int:
+    """Run ``companion replay``; returns the exit code.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        From the parser of `add_replay_parser`.
+    rerun : callable, optional
+        ``hil.rerun.rerun`` (``(log, controller, gains_file, transient_s) -> list of RunTrace``),
+        needed when ``args.rerun`` is set.
+    """
     from companion.replay.loader import PLOT_FIELDS, SUMMARY_FIELDS, load_log
     from companion.replay.summary import format_comparison, format_summary, summarise
 
     problem = _check_args(args)
     if problem:
         return _fail(problem)
+    if args.rerun is not None and rerun is None:
+        return _fail("--rerun needs the simulator's rerun (hil.rerun): run it as `companion replay --rerun`")
     fields = PLOT_FIELDS if (args.plots or args.html or args.rerun) else SUMMARY_FIELDS
     logs, summaries = [], []
     for path in args.logs:
@@ -113,7 +126,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
     traces = None
     if args.rerun is not None:
-        from companion.replay.rerun import RerunError, rerun
+        from companion.replay.rerun import RerunError
 
         try:
             traces = rerun(logs[0], args.rerun, args.gains, args.transient)
@@ -211,11 +224,3 @@ def _figures(args: argparse.Namespace, logs: list, summaries: list, traces: list
         rerun = None if traces is None else {"traces": [(tr.label, tr.metrics) for tr in traces], "figures": rerun_figs}
         write_report(args.html, summaries, per_log, across, rerun)
         print(f"companion replay: wrote {args.html}", file=sys.stderr)
-
-
-def main(argv: list[str] | None = None) -> int:
-    """Stand-alone entry point (``python -m companion.replay``)."""
-    ap = argparse.ArgumentParser(prog="companion")
-    add_replay_parser(ap.add_subparsers(dest="command", required=True))
-    args = ap.parse_args(["replay", *(sys.argv[1:] if argv is None else argv)])
-    return args.func(args)

@@ -1,7 +1,7 @@
 """The figures of one logged run, and their text form (``companion replay``).
 
 Tracking figures (ISE, RMS/max error, effort, chattering) come from
-`companion.replay.metrics`, the same functions ``companion compare`` uses, over
+`companion.metrics`, the same functions ``companion compare`` uses, over
 the cycles in state ``tracking`` with a finite error. The transient window
 counts from the first tracking cycle (a lockstep log tracks from its first
 cycle, so its figures are exactly the run's ``metrics["measured"]``).
@@ -14,9 +14,9 @@ from typing import Any
 
 import numpy as np
 
+from companion.metrics import compute_metrics_segments, tracking_segments
 from companion.record import STATES
 from companion.replay.loader import SUMMARY_FIELDS, ReplayLog, load_log
-from companion.replay.metrics import compute_metrics_segments, tracking_segments
 
 CHANNELS = ("u_l", "u_m", "u_n", "omega", "dq1", "dq2", "dq3")
 """Names of the seven entries of mu (m/s for the first three, rad/s for the rest)."""

@@ -1,7 +1,8 @@
 """Tracking metrics over logged cycles (pure numpy).
 
-The same functions serve ``companion compare`` (lockstep runs) and log
-replay, so a replayed log reproduces a run's figures exactly.
+The same functions serve ``companion compare`` (lockstep runs, ``hil``) and log
+replay (``companion.replay``), so a replayed log reproduces a run's figures
+exactly. Below both: it imports neither.
 """
 
 from __future__ import annotations
