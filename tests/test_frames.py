@@ -40,16 +40,16 @@ def test_climbing_is_enu_up():
 def test_position_example():
     # 1 m north, 2 m east, 3 m above the origin: NED (1, 2, -3) -> ENU (2, 1, 3).
     np.testing.assert_allclose(frames.ned_to_enu((1.0, 2.0, -3.0)), (2.0, 1.0, 3.0))
-    # And back: ENU (2, 1, 3) -> NED (north 1, east 2, down -3).
-    np.testing.assert_allclose(frames.enu_to_ned((2.0, 1.0, 3.0)), (1.0, 2.0, -3.0))
+    # And back with the same map (its own inverse): ENU (2, 1, 3) -> NED (north 1, east 2, down -3).
+    np.testing.assert_allclose(frames.ned_to_enu((2.0, 1.0, 3.0)), (1.0, 2.0, -3.0))
 
 
 def test_vector_round_trips():
     rng = np.random.default_rng(1)
     for v in rng.normal(size=(20, 3)):
-        np.testing.assert_allclose(frames.enu_to_ned(frames.ned_to_enu(v)), v)
-        np.testing.assert_allclose(frames.ned_to_enu(frames.enu_to_ned(v)), v)
-        np.testing.assert_allclose(frames.frd_to_flu(frames.flu_to_frd(v)), v)
+        np.testing.assert_array_equal(frames.ned_to_enu(frames.ned_to_enu(v)), v)
+        body = frames.body_flu_to_frd_rad(*v, 0.0)[:3]
+        np.testing.assert_array_equal(frames.body_flu_to_frd_rad(*body, 0.0)[:3], v)
 
 
 # ------------------------------------------------------------------------------------------
@@ -82,20 +82,22 @@ def test_heading_west_and_south():
 
 def test_yaw_round_trips():
     for psi in np.linspace(-3.1, 3.1, 41):
-        assert frames.yaw_enu_to_ned(frames.yaw_ned_to_enu(psi)) == pytest.approx(psi, abs=1e-12)
-        assert frames.yaw_ned_to_enu(frames.yaw_enu_to_ned(psi)) == pytest.approx(psi, abs=1e-12)
-        assert frames.yaw_deg_ned_to_enu(frames.yaw_enu_to_deg_ned(psi)) == pytest.approx(psi, abs=1e-12)
+        # the same reflection turns ENU back into NED
+        assert frames.yaw_ned_to_enu(frames.yaw_ned_to_enu(psi)) == pytest.approx(psi, abs=1e-12)
+        psi_ned_deg = math.degrees(frames.yaw_ned_to_enu(psi))
+        assert frames.yaw_deg_ned_to_enu(psi_ned_deg) == pytest.approx(psi, abs=1e-12)
 
 
 def test_turning_right():
     # Turning right (clockwise seen from above) at 30 deg/s: NED yawspeed +30 deg/s
     # (about +down, clockwise seen from above is positive). ENU yaw rate is about +up,
     # counter-clockwise positive: -30 deg/s = -0.5236 rad/s.
-    assert frames.yaw_rate_deg_ned_to_enu(30.0) == pytest.approx(-0.5235987756)
     assert frames.yaw_rate_ned_to_enu(math.radians(30.0)) == pytest.approx(-0.5235987756)
-    # Back: -0.5236 rad/s ENU -> +30 deg/s NED.
-    assert frames.yaw_rate_enu_to_deg_ned(-math.radians(30.0)) == pytest.approx(30.0)
-    assert frames.yaw_rate_enu_to_ned(0.25) == -0.25
+    # Back (the same sign flip): -0.5236 rad/s ENU -> +30 deg/s NED.
+    assert math.degrees(frames.yaw_rate_ned_to_enu(-math.radians(30.0))) == pytest.approx(30.0)
+    assert frames.yaw_rate_ned_to_enu(0.25) == -0.25
+    # A yaw-rate command goes out with the same sign flip (body_flu_to_frd_rad).
+    assert frames.body_flu_to_frd_rad(0.0, 0.0, 0.0, 0.25)[3] == frames.yaw_rate_ned_to_enu(0.25)
 
 
 def test_yaw_rate_agrees_with_yaw_map():
@@ -134,29 +136,26 @@ def test_wrap_angle_at_pi():
 
 def test_body_left_is_negative_right():
     # A body-left command of 1 m/s: FRD right = -left = -1 (MAVSDK / PX4 right).
-    assert frames.body_flu_to_frd(0.0, 1.0, 0.0, 0.0) == (0.0, -1.0, -0.0, -0.0)
+    assert frames.body_flu_to_frd_rad(0.0, 1.0, 0.0, 0.0) == (0.0, -1.0, -0.0, -0.0)
 
 
 def test_body_command_example():
     # forward 1, left 0.5, up 0.2, yaw rate +0.1 rad/s (counter-clockwise):
-    # FRD forward 1, right -0.5, down -0.2, yawspeed -degrees(0.1) = -5.7296 deg/s.
-    f, r, d, y = frames.body_flu_to_frd(1.0, 0.5, 0.2, 0.1)
-    assert (f, r, d) == (1.0, -0.5, -0.2)
-    assert y == pytest.approx(-5.729577951)
-    # The wire form of SET_POSITION_TARGET_LOCAL_NED keeps rad/s: yaw_rate -0.1.
+    # FRD forward 1, right -0.5, down -0.2, yaw rate -0.1 rad/s (clockwise positive).
+    # The wire form of SET_POSITION_TARGET_LOCAL_NED keeps rad/s.
     assert frames.body_flu_to_frd_rad(1.0, 0.5, 0.2, 0.1) == (1.0, -0.5, -0.2, -0.1)
 
 
 def test_body_round_trip():
     for cmd in [(1.0, 0.5, 0.2, 0.1), (-2.0, -0.3, 1.5, -1.2), (0.0, 0.0, 0.0, 0.0)]:
-        back = frames.body_frd_to_flu(*frames.body_flu_to_frd(*cmd))
+        back = frames.body_flu_to_frd_rad(*frames.body_flu_to_frd_rad(*cmd))  # its own inverse
         np.testing.assert_allclose(back, cmd, atol=1e-12)
 
 
 def test_climb_command_goes_down_negative():
     # Up 0.5 m/s in FLU: FRD down = -0.5 (moving against +down), the same sign as
     # the NED climb of test_climbing_is_enu_up.
-    assert frames.body_flu_to_frd(0.0, 0.0, 0.5, 0.0)[2] == -0.5
+    assert frames.body_flu_to_frd_rad(0.0, 0.0, 0.5, 0.0)[2] == -0.5
 
 
 # ------------------------------------------------------------------------------------------
@@ -264,6 +263,3 @@ def test_mavsdk_enums():
     assert frames.mavsdk_landed_state_to_landed(LandedState.TAKING_OFF) == "taking_off"
     for ls in LandedState:
         assert frames.mavsdk_landed_state_to_landed(ls) in LANDED_STATES
-    # MAV_LANDED_STATE numbers (EXTENDED_SYS_STATE) agree with MAVSDK's enum values.
-    for ls in LandedState:
-        assert frames.mav_landed_state_to_landed(int(ls)) == frames.mavsdk_landed_state_to_landed(ls)

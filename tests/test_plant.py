@@ -25,7 +25,7 @@ from companion.model import (
 )
 from hil.plant import Mismatch, Plant, PlantConfig, nominal_params, px4_fit_params
 from hil.plant import dynamics as dyn
-from hil.plant.fit import STEP_CASES, hover_hold_command, load_trace, step_response
+from hil.plant.fit import STEP_CASES, hover_hold_command, rms_vs_trace, step_response
 from hil.sensors import SensorConfig
 from hil.wind import DragConfig, WindConfig, arm_point_jacobian, drag_generalised_force
 
@@ -213,9 +213,7 @@ def test_step_response_matches_px4_trace(name: str, record_property) -> None:
     yaw rate 30 deg/s (NED; omega = -30 deg/s in ENU, compared with -radians(response)):
     RMS difference over the trace < 0.1 of the step."""
     case = STEP_CASES[name]
-    t, y = load_trace(TRACES / case.file)
-    sim = step_response(PlantConfig(), case.channel, case.step, t)
-    rms = float(np.sqrt(np.mean((sim - case.to_mu * y) ** 2)) / abs(case.step))
+    rms = rms_vs_trace(PlantConfig(), case, TRACES)
     STEP_RMS[name] = rms
     record_property(f"rms_{name}_fraction_of_step", rms)
     print(f"\nPX4 step '{name}': RMS difference {rms:.4f} of the step ({rms * abs(case.step):.4f} in mu units)")

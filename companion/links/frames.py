@@ -10,11 +10,13 @@ units"); everything here is a pure function.
 Summary of the conventions:
 
 - position / velocity: ``(x_E, y_N, z_U) = (y_NED, x_NED, -z_NED)``
-  (the map is its own inverse);
-- yaw: ``psi_ENU = wrap(pi/2 - psi_NED)`` (and back, the same formula);
+  (the map is its own inverse: `ned_to_enu` also turns ENU into NED);
+- yaw: ``psi_ENU = wrap(pi/2 - psi_NED)`` (and back, the same formula:
+  `yaw_ned_to_enu` also turns ENU into NED);
 - yaw rate: ``r_ENU = -r_NED`` (a turn to the right, clockwise seen from
   above, is positive in NED and negative in ENU);
-- body frame: ``(forward, right, down) = (forward, -left, -up)``;
+- body frame: ``(forward, right, down) = (forward, -left, -up)`` (its own
+  inverse too);
 - roll and pitch: FRD and FLU share the forward axis, and their lateral and
   vertical axes are both flipped, so ``roll_FLU = roll_FRD`` and
   ``pitch_FLU = -pitch_FRD`` (nose up is negative pitch about the left axis,
@@ -32,31 +34,19 @@ from companion.links.base import LANDED_STATES, MODES
 
 __all__ = [
     "PX4_MAIN_MODES",
-    "PX4_AUTO_SUB_MODES",
     "wrap_angle",
     "ned_to_enu",
-    "enu_to_ned",
     "yaw_ned_to_enu",
-    "yaw_enu_to_ned",
     "yaw_deg_ned_to_enu",
-    "yaw_enu_to_deg_ned",
     "yaw_rate_ned_to_enu",
-    "yaw_rate_enu_to_ned",
-    "yaw_rate_deg_ned_to_enu",
-    "yaw_rate_enu_to_deg_ned",
     "roll_pitch_frd_to_flu",
-    "body_flu_to_frd",
     "body_flu_to_frd_rad",
-    "body_frd_to_flu",
-    "frd_to_flu",
-    "flu_to_frd",
     "px4_custom_mode",
     "split_px4_custom_mode",
     "decode_px4_mode",
     "mode_to_px4",
     "mavsdk_flight_mode_to_mode",
     "mavsdk_landed_state_to_landed",
-    "mav_landed_state_to_landed",
 ]
 
 _TWO_PI = 2.0 * math.pi
@@ -72,18 +62,6 @@ PX4_MAIN_MODES = {
     "STABILIZED": 7,
     "RATTITUDE": 8,
 }
-# PX4 AUTO sub-modes (PX4_CUSTOM_SUB_MODE_AUTO_*).
-PX4_AUTO_SUB_MODES = {
-    "READY": 1,
-    "TAKEOFF": 2,
-    "LOITER": 3,  # what MAVSDK and QGroundControl call "Hold"
-    "MISSION": 4,
-    "RTL": 5,
-    "LAND": 6,
-    "FOLLOW_TARGET": 8,
-    "PRECLAND": 9,
-}
-
 # (main, sub) -> product mode; main modes whose sub-mode does not matter use sub None.
 _PX4_TO_MODE = {
     (1, None): "manual",
@@ -148,23 +126,6 @@ def ned_to_enu(v) -> np.ndarray:
     return np.array([e, n, -d])
 
 
-def enu_to_ned(v) -> np.ndarray:
-    """An ENU vector in NED (the inverse of :func:`ned_to_enu`, the same swap).
-
-    Parameters
-    ----------
-    v : array_like, shape (3,)
-        (east, north, up).
-
-    Returns
-    -------
-    ndarray, shape (3,)
-        (north, east, down) = (v[1], v[0], -v[2]).
-    """
-    e, n, u = (float(x) for x in v)
-    return np.array([n, e, -u])
-
-
 def yaw_ned_to_enu(psi_ned: float) -> float:
     """Heading from NED (clockwise from north) to ENU (counter-clockwise from east).
 
@@ -179,22 +140,6 @@ def yaw_ned_to_enu(psi_ned: float) -> float:
         ENU yaw ``wrap(pi/2 - psi_ned)`` in [-pi, pi) [rad].
     """
     return wrap_angle(0.5 * math.pi - float(psi_ned))
-
-
-def yaw_enu_to_ned(psi_enu: float) -> float:
-    """Heading from ENU to NED (the same reflection as :func:`yaw_ned_to_enu`).
-
-    Parameters
-    ----------
-    psi_enu : float
-        ENU yaw [rad].
-
-    Returns
-    -------
-    float
-        NED yaw ``wrap(pi/2 - psi_enu)`` in [-pi, pi) [rad].
-    """
-    return wrap_angle(0.5 * math.pi - float(psi_enu))
 
 
 def yaw_deg_ned_to_enu(psi_ned_deg: float) -> float:
@@ -213,22 +158,6 @@ def yaw_deg_ned_to_enu(psi_ned_deg: float) -> float:
     return yaw_ned_to_enu(math.radians(float(psi_ned_deg)))
 
 
-def yaw_enu_to_deg_ned(psi_enu: float) -> float:
-    """ENU yaw [rad] to NED yaw in degrees, in [-180, 180).
-
-    Parameters
-    ----------
-    psi_enu : float
-        ENU yaw [rad].
-
-    Returns
-    -------
-    float
-        NED yaw [deg].
-    """
-    return math.degrees(yaw_enu_to_ned(psi_enu))
-
-
 def yaw_rate_ned_to_enu(r_ned: float) -> float:
     """Yaw rate about NED down (clockwise positive) to ENU up (counter-clockwise positive).
 
@@ -243,54 +172,6 @@ def yaw_rate_ned_to_enu(r_ned: float) -> float:
         ``-r_ned`` [rad/s].
     """
     return -float(r_ned)
-
-
-def yaw_rate_enu_to_ned(r_enu: float) -> float:
-    """Yaw rate, ENU sign to NED sign (``-r``), both rad/s.
-
-    Parameters
-    ----------
-    r_enu : float
-        Yaw rate, ENU sign [rad/s].
-
-    Returns
-    -------
-    float
-        ``-r_enu`` [rad/s].
-    """
-    return -float(r_enu)
-
-
-def yaw_rate_deg_ned_to_enu(r_ned_deg: float) -> float:
-    """Yaw rate in deg/s with NED sign to rad/s with ENU sign.
-
-    Parameters
-    ----------
-    r_ned_deg : float
-        Yaw rate, NED sign [deg/s].
-
-    Returns
-    -------
-    float
-        ``-radians(r_ned_deg)`` [rad/s].
-    """
-    return -math.radians(float(r_ned_deg))
-
-
-def yaw_rate_enu_to_deg_ned(r_enu: float) -> float:
-    """Yaw rate in rad/s with ENU sign to deg/s with NED sign (MAVSDK's ``yawspeed_deg_s``).
-
-    Parameters
-    ----------
-    r_enu : float
-        Yaw rate, ENU sign [rad/s].
-
-    Returns
-    -------
-    float
-        ``-degrees(r_enu)`` [deg/s].
-    """
-    return -math.degrees(float(r_enu))
 
 
 def roll_pitch_frd_to_flu(roll_frd: float, pitch_frd: float) -> tuple[float, float]:
@@ -312,31 +193,14 @@ def roll_pitch_frd_to_flu(roll_frd: float, pitch_frd: float) -> tuple[float, flo
     return float(roll_frd), -float(pitch_frd)
 
 
-def body_flu_to_frd(forward: float, left: float, up: float, yaw_rate_enu: float) -> tuple[float, float, float, float]:
-    """A body velocity command in FLU / rad/s to MAVSDK's FRD / deg/s (VelocityBodyYawspeed).
-
-    Parameters
-    ----------
-    forward, left, up : float
-        Body velocity (FLU, yaw-rotated body frame) [m/s].
-    yaw_rate_enu : float
-        Yaw rate, counter-clockwise positive [rad/s].
-
-    Returns
-    -------
-    tuple of float
-        ``(forward, right, down, yawspeed_deg_s)`` with ``right = -left``,
-        ``down = -up``, ``yawspeed_deg_s = -degrees(yaw_rate_enu)`` (clockwise
-        positive, deg/s). Note that SET_POSITION_TARGET_LOCAL_NED wants the yaw
-        rate in rad/s: use :func:`body_flu_to_frd_rad` for the wire.
-    """
-    return float(forward), -float(left), -float(up), -math.degrees(float(yaw_rate_enu))
-
-
 def body_flu_to_frd_rad(
     forward: float, left: float, up: float, yaw_rate_enu: float
 ) -> tuple[float, float, float, float]:
-    """Like :func:`body_flu_to_frd`, but the yaw rate stays in rad/s (NED sign).
+    """A body velocity command in FLU / rad/s to FRD / rad/s with the NED yaw-rate sign.
+
+    The map is its own inverse. The yaw rate stays in rad/s, as on the wire
+    (MAVSDK's offboard ``VelocityBodyYawspeed`` would want deg/s; the product
+    sends the MAVLink message itself).
 
     Parameters
     ----------
@@ -352,60 +216,6 @@ def body_flu_to_frd_rad(
         in MAV_FRAME_BODY_NED carries in vx, vy, vz [m/s] and yaw_rate [rad/s].
     """
     return float(forward), -float(left), -float(up), -float(yaw_rate_enu)
-
-
-def body_frd_to_flu(
-    forward: float, right: float, down: float, yawspeed_deg_s: float
-) -> tuple[float, float, float, float]:
-    """Inverse of :func:`body_flu_to_frd`.
-
-    Parameters
-    ----------
-    forward, right, down : float
-        Body velocity (FRD) [m/s].
-    yawspeed_deg_s : float
-        Yaw rate, clockwise positive [deg/s].
-
-    Returns
-    -------
-    tuple of float
-        ``(forward, left, up, yaw_rate_enu)`` [m/s, rad/s].
-    """
-    return float(forward), -float(right), -float(down), -math.radians(float(yawspeed_deg_s))
-
-
-def flu_to_frd(v) -> np.ndarray:
-    """A body-frame vector from FLU to FRD: (x, y, z) -> (x, -y, -z).
-
-    Parameters
-    ----------
-    v : array_like, shape (3,)
-        (forward, left, up).
-
-    Returns
-    -------
-    ndarray, shape (3,)
-        (forward, right, down).
-    """
-    x, y, z = (float(a) for a in v)
-    return np.array([x, -y, -z])
-
-
-def frd_to_flu(v) -> np.ndarray:
-    """A body-frame vector from FRD to FLU (the same flip as :func:`flu_to_frd`).
-
-    Parameters
-    ----------
-    v : array_like, shape (3,)
-        (forward, right, down).
-
-    Returns
-    -------
-    ndarray, shape (3,)
-        (forward, left, up).
-    """
-    x, y, z = (float(a) for a in v)
-    return np.array([x, -y, -z])
 
 
 def px4_custom_mode(main: int, sub: int = 0) -> int:
@@ -554,26 +364,6 @@ def mavsdk_landed_state_to_landed(landed_state) -> str:
     """
     name = getattr(landed_state, "name", landed_state)
     return _MAVSDK_LANDED.get(str(name), "unknown")
-
-
-# MAVLink MAV_LANDED_STATE: 0 UNDEFINED, 1 ON_GROUND, 2 IN_AIR, 3 TAKEOFF, 4 LANDING.
-_MAV_LANDED = {0: "unknown", 1: "on_ground", 2: "in_air", 3: "taking_off", 4: "landing"}
-
-
-def mav_landed_state_to_landed(value: int) -> str:
-    """MAVLink ``MAV_LANDED_STATE`` (EXTENDED_SYS_STATE.landed_state) to one of ``LANDED_STATES``.
-
-    Parameters
-    ----------
-    value : int
-        0 UNDEFINED, 1 ON_GROUND, 2 IN_AIR, 3 TAKEOFF, 4 LANDING.
-
-    Returns
-    -------
-    str
-        One of ``LANDED_STATES``.
-    """
-    return _MAV_LANDED.get(int(value), "unknown")
 
 
 assert set(_PX4_TO_MODE.values()) <= set(MODES)

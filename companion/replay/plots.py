@@ -162,10 +162,3 @@ def png_bytes(fig: Figure) -> bytes:
     fig.savefig(buf, format="png", dpi=DPI)
     plt.close(fig)
     return buf.getvalue()
-
-
-def write_png(fig: Figure, path: Path) -> Path:
-    """Render ``fig`` to ``path`` and close it."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_bytes(png_bytes(fig))
-    return path

@@ -213,11 +213,6 @@ def encode_custom_mode(main: int, sub: int = 0) -> int:
     return ((int(main) & 0xFF) << 16) | ((int(sub) & 0xFF) << 24)
 
 
-def decode_custom_mode(custom_mode: int) -> tuple[int, int]:
-    """``(main, sub)`` from a PX4 ``custom_mode``."""
-    return (int(custom_mode) >> 16) & 0xFF, (int(custom_mode) >> 24) & 0xFF
-
-
 def mode_from_custom(main: int, sub: int) -> Px4Mode | None:
     """The mode a DO_SET_MODE(custom, main, sub) asks for, as PX4's commander maps it.
 

@@ -20,7 +20,7 @@ the dead times and steady gains fixed at the measured values (forward and
 lateral 0.12 s / 0.80, vertical 0.07 s / 0.92, yaw 0.05 s / 0.94), the time
 constants that minimise the RMS difference between the plant's step response
 (zero pose, arm held, no wind) and the traces over the recorded 5.5 s are
-forward 0.49 s, vertical 0.237 s, yaw 0.36 s (``hil.plant.fit``, rounded); lateral
+forward 0.49 s, vertical 0.237 s, yaw 0.36 s (``hil.plant.fit.rms_vs_trace``, rounded); lateral
 has no trace and takes the forward value. The README of the traces quotes
 0.59 s for forward with a free dead time (0.11 s) and gain (0.81); with the
 dead time at 0.12 s and the 5-second gain at 0.80 the best first-order fit
