@@ -310,11 +310,12 @@ def cmd_replay(args: argparse.Namespace) -> int:
             return code
     from companion.replay.cli import cmd_replay as replay
 
-    rerun = None
-    if args.rerun is not None:
-        _note_slow_plant("replay --rerun")
-        from hil.rerun import rerun
-    return replay(args, rerun=rerun)
+    if args.rerun is None:
+        return replay(args)
+    _note_slow_plant("replay --rerun")
+    from hil import rerun
+
+    return replay(args, rerun=rerun.rerun)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -167,7 +167,8 @@ def _flown(rl: ReplayLog, transient_s: float) -> RunTrace:
 
 def _logged_controller(rl: ReplayLog) -> dict[str, Any]:
     cfg = rl.log.config or {}
-    control = cfg.get("control") if isinstance(cfg.get("control"), dict) else cfg
+    section = cfg.get("control")
+    control: dict[str, Any] = section if isinstance(section, dict) else cfg
     return {
         "compensator": control.get("compensator"),
         "preset": control.get("preset", "default"),
