@@ -6,9 +6,11 @@ from companion.model.dynamics import (
     ModelTerms,
     VelocityRefModel,
     base_parameters,
+    loop_gains,
     regressor,
     rigid_mass_matrix_mu,
     rigid_terms_q,
+    zero_pose_inertia,
 )
 from companion.model.kinematics import (
     body_to_world,
@@ -32,6 +34,7 @@ __all__ = [
     "body_to_world",
     "forward_kinematics",
     "jacobian",
+    "loop_gains",
     "regressor",
     "rigid_mass_matrix_mu",
     "rigid_terms_q",
@@ -39,4 +42,5 @@ __all__ = [
     "transform_dot",
     "world_to_body",
     "yaw_rotation",
+    "zero_pose_inertia",
 ]

@@ -29,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
+from companion.model.dynamics import loop_gains
 from hil.plant import dynamics as dyn
 from hil.plant.params import PlantConfig
 from hil.sensors import SensorConfig
@@ -93,7 +94,7 @@ def hover_hold_command(cfg: PlantConfig, q0: np.ndarray) -> np.ndarray:
     h = np.zeros(7)
     dyn.rigid_terms(np.asarray(q0, dtype=float), np.zeros(7), par, M, h)
     cmd = np.zeros(7)
-    cmd[4:] = h[4:] / cfg.true_params.Kv[4:]
+    cmd[4:] = h[4:] / loop_gains(cfg.true_params)[4:]
     return cmd
 
 
@@ -157,44 +158,3 @@ def rms_vs_trace(cfg: PlantConfig, case: StepCase, trace_dir: str | Path) -> flo
     t, y = load_trace(Path(trace_dir) / case.file)
     sim = step_response(cfg, case.channel, case.step, t)
     return float(np.sqrt(np.mean((sim - case.to_mu * y) ** 2)) / abs(case.step))
-
-
-def fit_time_constants(trace_dir: str | Path, cfg: PlantConfig | None = None, tol: float = 1e-3) -> dict[str, float]:
-    """Vehicle loop time constants minimising :func:`rms_vs_trace`, dead times and gains fixed.
-
-    Golden-section search per channel on tau in [0.05, 1.5] s; the other
-    channels keep ``cfg``'s bandwidths (they barely couple at the zero pose).
-
-    Returns
-    -------
-    dict
-        ``{"forward": tau, "down": tau, "yaw": tau}`` [s].
-    """
-    cfg = cfg if cfg is not None else PlantConfig()
-    bw0 = np.asarray(cfg.true_params.vehicle_bandwidth, dtype=float)
-    out = {}
-    for name, case in STEP_CASES.items():
-
-        def cost(tau: float) -> float:
-            bw = bw0.copy()
-            bw[case.channel] = 1.0 / tau
-            if case.channel == 0:
-                bw[1] = 1.0 / tau
-            c = replace(cfg, true_params=cfg.true_params.with_(vehicle_bandwidth=tuple(bw), kv=None))
-            return rms_vs_trace(c, case, trace_dir)
-
-        a, b = 0.05, 1.5
-        gr = (math.sqrt(5.0) - 1.0) / 2.0
-        c1, c2 = b - gr * (b - a), a + gr * (b - a)
-        f1, f2 = cost(c1), cost(c2)
-        while b - a > tol:
-            if f1 < f2:
-                b, c2, f2 = c2, c1, f1
-                c1 = b - gr * (b - a)
-                f1 = cost(c1)
-            else:
-                a, c1, f1 = c1, c2, f2
-                c2 = a + gr * (b - a)
-                f2 = cost(c2)
-        out[name] = 0.5 * (a + b)
-    return out

@@ -20,7 +20,7 @@ the dead times and steady gains fixed at the measured values (forward and
 lateral 0.12 s / 0.80, vertical 0.07 s / 0.92, yaw 0.05 s / 0.94), the time
 constants that minimise the RMS difference between the plant's step response
 (zero pose, arm held, no wind) and the traces over the recorded 5.5 s are
-forward 0.49 s, vertical 0.237 s, yaw 0.36 s (``hil.plant.fit``, rounded); lateral
+forward 0.49 s, vertical 0.237 s, yaw 0.36 s (``hil.plant.fit.rms_vs_trace``, rounded); lateral
 has no trace and takes the forward value. The README of the traces quotes
 0.59 s for forward with a free dead time (0.11 s) and gain (0.81); with the
 dead time at 0.12 s and the 5-second gain at 0.80 the best first-order fit
@@ -35,6 +35,7 @@ from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
 
+from companion.model.dynamics import loop_gains
 from companion.model.params import ModelParams
 from hil.sensors import SensorConfig
 from hil.wind import DragConfig, WindConfig
@@ -150,7 +151,7 @@ def nominal_params(true: ModelParams, mismatch: Mismatch | None = None) -> Model
     if mm.is_zero():
         return replace(true)
     fm, fi, fc = 1.0 + mm.mass, 1.0 + mm.inertia, 1.0 + mm.com
-    kv = true.Kv
+    kv = loop_gains(true)
     kv[:4] *= 1.0 + mm.kv_vehicle
     kv[4:] *= 1.0 + mm.kv_joints
     return replace(
