@@ -120,7 +120,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="fly a real PX4 SITL at this MAVSDK URL instead of ours (e.g. udpin://0.0.0.0:14540); the arm stays emulated",
     )
     t.add_argument("--timeout", type=_positive, default=None, help="give up after this many seconds")
-    from companion.identification import add_identify_parser
+    from companion.identify_cli import add_identify_parser
     from companion.replay.cli import add_replay_parser
 
     add_replay_parser(sub)
@@ -240,7 +240,7 @@ def main(argv: list[str] | None = None) -> int:
 
         return cmd_replay(args)
     if args.command == "identify":
-        from companion.identification import cmd_identify
+        from companion.identify_cli import cmd_identify
 
         return cmd_identify(args)
     ap.error(f"unknown command {args.command}")  # pragma: no cover

@@ -65,8 +65,9 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from companion.config import ArmConfig, Config
+from companion.config import Config
 from companion.links.base import ArmLinkError, ArmSample, ServoHealthSample, VehicleSample
+from companion.links.config import ArmConfig
 from hil.plant import Plant, PlantConfig
 
 STEP_S = 0.01

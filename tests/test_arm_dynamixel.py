@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 import serial
 
-from companion.config import ArmConfig
 from companion.links import servo_units as su
 from companion.links.arm_dynamixel import DynamixelArmLink, ftdi_latency_warning
 from companion.links.base import ArmLinkError
+from companion.links.config import ArmConfig
 from hil import dxl_bus as db
 from hil.dxl_bus import BusEmulator
 

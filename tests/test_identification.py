@@ -3,8 +3,9 @@
 import numpy as np
 import pytest
 
-from companion.identification import identify, load_table, structural_mask, table_to_toml
 from companion.model import BASE_PARAMETERS, VelocityRefModel, base_parameters
+from companion.model.identify import identify, structural_mask
+from companion.parameter_table import load_table, table_to_toml
 from hil.lockstep import Experiment, run_experiment
 from hil.plant import Mismatch, nominal_params
 from hil.world import free_udp_port

@@ -13,7 +13,7 @@ Two presets:
 from __future__ import annotations
 
 from dataclasses import fields, replace
-from typing import Any
+from typing import Any, TypeAlias
 
 from companion.control.compensators import (
     LSMC,
@@ -31,6 +31,29 @@ from companion.model import ModelParams, VelocityRefModel
 
 COMPENSATORS = ("kinematic", "inverse_dynamics", "smc", "lsmc")
 """Compensator names accepted in config, in the paper's order."""
+
+CompensatorGains: TypeAlias = InverseDynamicsGains | SMCGains | LSMCGains
+"""The gains of a model-based or LAMDA compensator (``KinematicOnly`` has none)."""
+
+Gains: TypeAlias = KinematicGains | CompensatorGains
+"""What ``gains_for`` returns."""
+
+LSMC_MODES = ("correction", "bare")
+"""``LSMCGains.mode`` values."""
+
+GAIN_BOUNDS: dict[str, dict[str, float]] = {
+    "lambda_p": {"gt": 0},
+    "Q_D": {"gt": 0},
+    "delta": {"gt": 0},
+    "i_max": {"gt": 0},
+    "alpha": {"ge": 0, "le": 1},
+    "p": {"ge": 1},
+    "W": {"gt": 0},
+}
+"""Bounds of a gain set in config, by field name (``gt``/``ge``/``le``; each channel of a vector).
+Every other numeric gain: ``>= 0`` (``GAIN_DEFAULT_BOUNDS``)."""
+
+GAIN_DEFAULT_BOUNDS: dict[str, float] = {"ge": 0}
 
 
 def _VEH_JOINT(vehicle: float, joints: float) -> tuple[float, ...]:
@@ -79,36 +102,50 @@ PRESETS: dict[str, dict[str, Any]] = {
     },
 }
 
-_GAIN_TYPES = {
+GAIN_TYPES: dict[str, type[Gains]] = {
     "kinematic": KinematicGains,
     "inverse_dynamics": InverseDynamicsGains,
     "smc": SMCGains,
     "lsmc": LSMCGains,
 }
+"""The gains dataclass of each compensator name (``"kinematic"``: the kinematic controller's)."""
 
 
-def gains_for(name: str, preset: str = "default", overrides: dict[str, Any] | None = None):
+def gain_type(name: str) -> type[Gains]:
+    """The gains dataclass of compensator ``name``; ``ValueError("compensator: ...")`` if unknown."""
+    if name not in GAIN_TYPES:
+        raise ValueError(f"compensator: unknown {name!r}, allowed: {', '.join(COMPENSATORS)}")
+    return GAIN_TYPES[name]
+
+
+def check_gain_names(name: str, keys) -> None:
+    """``ValueError("gains.<key>: unknown gain for <name>, allowed: ...")`` for the first key that is
+    not a field of compensator ``name``'s gains."""
+    allowed = [f.name for f in fields(gain_type(name))]
+    for key in keys:
+        if key not in allowed:
+            raise ValueError(f"gains.{key}: unknown gain for {name}, allowed: {', '.join(allowed)}")
+
+
+def gains_for(name: str, preset: str = "default", overrides: dict[str, Any] | None = None) -> Gains:
     """Gains of compensator ``name`` from ``preset`` with ``overrides`` applied.
 
     ``name`` may also be ``"kinematic"`` for the kinematic controller's gains.
     Raises ``ValueError`` naming the key for an unknown preset, compensator
-    or gain (message format ``"<key>: <problem>"``).
+    or gain (message format ``"<key>: <problem>"``). The values of
+    ``overrides`` are not checked here (``companion.config`` checks a file's).
     """
     if preset not in PRESETS:
         raise ValueError(f"preset: unknown {preset!r}, allowed: {', '.join(sorted(PRESETS))}")
-    if name not in _GAIN_TYPES:
-        raise ValueError(f"compensator: unknown {name!r}, allowed: {', '.join(COMPENSATORS)}")
+    gain_type(name)  # refuses an unknown compensator
     g = PRESETS[preset][name]
     if overrides:
-        allowed = [f.name for f in fields(g)]
-        for key in overrides:
-            if key not in allowed:
-                raise ValueError(f"gains.{key}: unknown gain for {name}, allowed: {', '.join(allowed)}")
+        check_gain_names(name, overrides)
         g = replace(g, **{k: tuple(v) if isinstance(v, list) else v for k, v in overrides.items()})
     return g
 
 
-def make_compensator(name: str, model: VelocityRefModel, gains=None):
+def make_compensator(name: str, model: VelocityRefModel, gains: Gains | None = None):
     """Compensator by name, with ``gains`` (a gains dataclass) or the default preset."""
     if name not in COMPENSATORS:
         raise ValueError(f"compensator: unknown {name!r}, allowed: {', '.join(COMPENSATORS)}")
@@ -131,6 +168,8 @@ def make_controller(
     kinematic_overrides: dict[str, Any] | None = None,
     limits: VelocityLimits | None = None,
     model: VelocityRefModel | None = None,
+    gains: CompensatorGains | None = None,
+    kinematic_gains: KinematicGains | None = None,
 ) -> Controller:
     """Complete controller: kinematic controller + named compensator + saturation.
 
@@ -149,6 +188,10 @@ def make_controller(
     model : VelocityRefModel, optional
         Nominal dynamic model, e.g. built from an identified base-parameter
         table; defaults to ``VelocityRefModel.from_params(params)``.
+    gains, kinematic_gains : gains dataclasses, optional
+        The compensator's and the kinematic controller's gains as records
+        (e.g. ``companion.config.ControlConfig.gains``); given, they are used
+        instead of ``preset`` + ``overrides`` / ``kinematic_overrides``.
 
     Examples
     --------
@@ -164,6 +207,8 @@ def make_controller(
     params = params if params is not None else ModelParams()
     model = model if model is not None else VelocityRefModel.from_params(params)
     limits = limits if limits is not None else VelocityLimits()
-    kin = KinematicController(params, gains_for("kinematic", preset, kinematic_overrides), limits)
-    comp = make_compensator(name, model, gains_for(name, preset, overrides))
+    if kinematic_gains is None:
+        kinematic_gains = gains_for("kinematic", preset, kinematic_overrides)
+    kin = KinematicController(params, kinematic_gains, limits)
+    comp = make_compensator(name, model, gains if gains is not None else gains_for(name, preset, overrides))
     return Controller(kin, comp, limits)

@@ -59,9 +59,9 @@ import dynamixel_sdk.port_handler as _sdk_port_handler
 import numpy as np
 from dynamixel_sdk import COMM_RX_CORRUPT, COMM_RX_TIMEOUT, COMM_SUCCESS, GroupSyncRead, GroupSyncWrite
 
-from companion.config import ArmConfig
 from companion.links import servo_units as su
 from companion.links.base import ArmLinkError, ArmSample, ServoHealthSample
+from companion.links.config import ArmConfig
 
 # X-series control table (Protocol 2.0), addresses and sizes.
 ADDR_MODEL_NUMBER = 0

@@ -1,4 +1,4 @@
-"""Identification of the base-parameter table from flight logs (``companion identify``).
+"""Identification of the base-parameter table from logged cycles (pure: arrays in, arrays out).
 
 The model in velocity references (eq. 8, ``companion.model.dynamics``) is
 linear in its base parameters: for channel ``i``
@@ -20,16 +20,14 @@ of a reference model with the logged inputs.
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
-from companion.model import BASE_PARAMETERS, N_BASE, VelocityRefModel, regressor
+from companion.model import N_BASE, VelocityRefModel, regressor
 
 CHANNELS = ("u_l", "u_m", "u_n", "omega", "dq1", "dq2", "dq3")
-TABLE_FORMAT = "companion.base_parameters/1"
+"""Names of the 7 channels of mu (rows of the base-parameter table)."""
 
 
 def structural_mask(g: float = 9.81, samples: int = 64, seed: int = 0) -> np.ndarray:
@@ -286,128 +284,3 @@ def simulate_rms(model: VelocityRefModel, q: np.ndarray, mu: np.ndarray, mu_ref:
         m = np.linalg.solve(A, rhs)
         err += (m - mu[k + 1]) ** 2
     return np.sqrt(err / max(len(q) - 1, 1)).tolist()
-
-
-def table_to_toml(table: np.ndarray, result: IdentResult | None = None, source: str = "") -> str:
-    """The base-parameter table as a TOML document that ``load_table`` reads back."""
-    lines = [
-        "# aerial-companion base-parameter table: table[channel][parameter] = theta_parameter / Kv_channel",
-        "# (eq. 8 in velocity references; docs/model.md). Written by `companion identify`.",
-        f'format = "{TABLE_FORMAT}"',
-        f"source = {source!r}".replace("'", '"'),
-        "channels = [" + ", ".join(f'"{c}"' for c in CHANNELS) + "]",
-        "parameters = [" + ", ".join(f'"{p}"' for p in BASE_PARAMETERS) + "]",
-        "table = [",
-    ]
-    for i, row in enumerate(table):
-        lines.append("    [" + ", ".join(repr(float(v)) for v in row) + f"],  # {CHANNELS[i]}")
-    lines.append("]")
-    if result is not None:
-        lines.append("\n[fit]")
-        lines.append(
-            "identified = ["
-            + ", ".join("[" + ", ".join("true" if v else "false" for v in r) + "]" for r in result.identified)
-            + "]"
-        )
-        lines.append("condition_number = [" + ", ".join(f"{c:.4g}" for c in result.cond) + "]")
-        lines.append("r2_fit = [" + ", ".join(f"{c:.4f}" for c in result.r2_fit) + "]")
-        lines.append("r2_validation = [" + ", ".join(f"{c:.4f}" for c in result.r2_validation) + "]")
-        for k, v in result.rms_validation.items():
-            lines.append(f"rms_validation_{k} = [" + ", ".join(f"{c:.5g}" for c in v) + "]")
-    return "\n".join(lines) + "\n"
-
-
-def load_table(path: str | Path) -> np.ndarray:
-    """Read a base-parameter table file; ``ValueError`` naming the file and the problem."""
-    path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ValueError(f"{path}: no such file") from None
-    except tomllib.TOMLDecodeError as e:
-        raise ValueError(f"{path}: not valid TOML: {e}") from None
-    if data.get("format") != TABLE_FORMAT:
-        raise ValueError(f"{path}: format: expected {TABLE_FORMAT!r}, got {data.get('format')!r}")
-    if list(data.get("parameters", [])) != list(BASE_PARAMETERS):
-        raise ValueError(f"{path}: parameters: must be {list(BASE_PARAMETERS)}")
-    table = np.asarray(data.get("table"), dtype=float)
-    if table.shape != (7, N_BASE) or not np.all(np.isfinite(table)):
-        raise ValueError(f"{path}: table: must be 7 rows of {N_BASE} finite numbers")
-    return table
-
-
-def add_identify_parser(sub) -> None:
-    """The ``companion identify`` subcommand."""
-    import argparse
-
-    p = sub.add_parser(
-        "identify",
-        help="fit the base-parameter table of the velocity-reference model to flight logs",
-        description="Least squares on low-passed signals, per channel, over the base parameters each channel "
-        "sees (docs/model.md). Prints the regressor's condition number, the fit quality per channel and the "
-        "held-out validation, and writes the table that [model] base_parameter_table in the config reads.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
-    )
-    p.add_argument("logs", nargs="+", type=Path, help="MCAP flight logs (cycles in state 'tracking' are used)")
-    p.add_argument("-o", "--output", type=Path, required=True, help="base-parameter table to write (TOML)")
-    p.add_argument("--cutoff", type=float, default=2.0, help="low-pass cut-off [Hz]")
-    p.add_argument("--validation", type=float, default=0.25, help="share of samples held out for validation")
-
-
-def cmd_identify(args) -> int:
-    """Run ``companion identify``; exit 2 on unreadable logs or too little data."""
-    import sys
-
-    from companion.model import ModelParams
-    from companion.record import LogError, read_log
-
-    ts, qs, mus, refs, ages = [], [], [], [], []
-    for path in args.logs:
-        try:
-            log = read_log(path)
-        except LogError as e:
-            print(f"companion identify: {e}", file=sys.stderr)
-            return 2
-        if log.warning:
-            print(f"companion identify: {path}: {log.warning}", file=sys.stderr)
-        a = log.arrays()
-        keep = np.array([s == "tracking" for s in a["state"]]) if "state" in a else np.ones(len(a["t"]), bool)
-        ts.append(a["t"][keep])
-        qs.append(a["q"][keep])
-        mus.append(a["mu"][keep])
-        refs.append(a["mu_ref"][keep])
-        if "telemetry_age_s" in a:
-            ages.append(a["telemetry_age_s"][keep])
-    t = np.concatenate(ts)
-    if len(t) < 200:
-        print(f"companion identify: only {len(t)} tracking cycles in the logs, need at least 200", file=sys.stderr)
-        return 2
-    latency = float(np.nanmedian(np.concatenate(ages))) if ages else 0.0
-    prior = VelocityRefModel.from_params(ModelParams())
-    res = identify(
-        t,
-        np.concatenate(qs),
-        np.concatenate(mus),
-        np.concatenate(refs),
-        prior,
-        cutoff_hz=args.cutoff,
-        validation_fraction=args.validation,
-        latency_s=np.array([latency] * 4 + [0.0] * 3),
-    )
-    print(
-        f"{len(t)} cycles ({res.n_fit} fitted, {res.n_validation} held out), measurement latency {latency * 1e3:.1f} ms"
-    )
-    print(
-        f"{'channel':8s} {'cond':>8s} {'R2 fit':>8s} {'R2 val':>8s} {'RMS val ident':>14s} {'RMS val prior':>14s}  identified"
-    )
-    for i, ch in enumerate(CHANNELS):
-        names = [BASE_PARAMETERS[j] for j in np.flatnonzero(res.identified[i])]
-        rv = res.rms_validation
-        print(
-            f"{ch:8s} {res.cond[i]:8.3g} {res.r2_fit[i]:8.4f} {res.r2_validation[i]:8.4f} "
-            f"{rv.get('identified', [math.nan] * 7)[i]:14.4f} {rv.get('prior', [math.nan] * 7)[i]:14.4f}  {', '.join(names) or '-'}"
-        )
-    args.output.parent.mkdir(parents=True, exist_ok=True)
-    args.output.write_text(table_to_toml(res.table, res, source=", ".join(str(p) for p in args.logs)))
-    print(f"wrote {args.output}")
-    return 0

@@ -1,0 +1,210 @@
+"""The links' own config records: ``[flight_controller]`` (MAVSDK) and ``[arm]`` (the Dynamixel bus).
+
+A link takes only its record (``DynamixelArmLink(cfg.arm)``), so importing a link loads neither the
+controller nor the model. Each record reads itself from its TOML table (``read_flight_controller``,
+``read_arm``) through ``companion.schema``; ``companion.config`` aggregates them with the other
+sections and adds the rules that span sections (the bus must fit in the control period, an empty
+``arm.port`` only for SITL).
+
+Units: SI, radians. Joint convention: ``servo_angle = offset + direction * q``.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass
+
+from companion.schema import Invalid, Table, g, keys_of, read_section, section, setting, show
+
+URL_SCHEMES = ("udpin", "udpout", "udp", "tcpin", "tcpout", "tcp", "serial")
+"""MAVSDK connection-URL schemes accepted for ``flight_controller.url``."""
+
+BAUD_RATES = (57600, 115200, 1000000, 2000000, 3000000, 4000000)
+"""Dynamixel X-series bus rates accepted for ``arm.baud`` [baud]."""
+
+SETPOINT_SEND = ("thread", "inline")
+"""``flight_controller.setpoint_send`` values."""
+
+TWO_PI = 2.0 * math.pi
+
+
+@section
+@dataclass(frozen=True)
+class FlightControllerConfig:
+    """``[flight_controller]``: the MAVSDK link to PX4.
+
+    ``setpoint_send``: ``"thread"`` (default): the control thread hands each setpoint to a sender
+    thread, so a link that blocks (a serial TX buffer full) never holds the loop. ``"inline"``: the
+    control thread sends it itself, ~0.3 ms sooner on UDP (bench/bench_fullstack.py: send -> arrival
+    p50 0.27 vs 0.54 ms, p99 0.60 vs 1.16 ms); for UDP links (SITL, Ethernet) only.
+    """
+
+    url: str = setting(
+        doc='MAVSDK connection URL, required (no safe default): "udpin://0.0.0.0:14540" (SITL, the onboard '
+        'port), "serial:///dev/ttyAMA0:921600" (a UART, with its baud rate). Scheme one of URL_SCHEMES; UDP/TCP '
+        'need an explicit host ("udpin://:14540" is refused by MAVSDK)',
+        custom=True,
+    )
+    connect_retry_s: float = setting(
+        2.0, gt=0, le=60, unit="s", doc="Pause between attempts to find the autopilot (retried for ever, standby)"
+    )
+    telemetry_rate_hz: float = setting(
+        50.0, ge=1, le=250, unit="Hz", doc="Rate requested for local position/velocity (PX4 sends ~30 otherwise)"
+    )
+    command_timeout_s: float = setting(
+        3.0, gt=0, le=30, unit="s", doc="Time to wait for a COMMAND_ACK (arm, take-off, mode changes)"
+    )
+    setpoint_send: str = setting(
+        "thread", choices=SETPOINT_SEND, doc="Who sends the setpoints: a sender thread or the control thread"
+    )
+
+
+_URL = "flight_controller.url"
+_SERIAL_EXAMPLE = "serial:///dev/ttyAMA0:921600"
+_URL_EXAMPLE = f'"udpin://0.0.0.0:14540" (SITL) or "{_SERIAL_EXAMPLE}" (airframe UART)'
+_HOST_PORT = re.compile(r"^(?P<host>[^:/\s]+):(?P<port>\d+)$")
+_SERIAL = re.compile(r"^/[^:\s]+(:(?P<baud>\d+))?$")
+
+
+def read_flight_controller(top: Table) -> FlightControllerConfig:
+    """``[flight_controller]`` of the file ``top``; ``Invalid`` naming the key."""
+    t = top.table("flight_controller", keys_of(FlightControllerConfig))
+    return read_section(FlightControllerConfig, t, {"url": _url})
+
+
+def _url(t: Table, _: dict) -> str:
+    if "url" not in t.data:
+        raise Invalid(_URL, f"missing (no safe default: it names the autopilot), e.g. {_URL_EXAMPLE}")
+    url = t.string("url", "")
+    scheme, sep, rest = url.partition("://")
+    if not sep or scheme not in URL_SCHEMES:
+        raise Invalid(_URL, f"scheme must be one of {', '.join(URL_SCHEMES)}, got {show(url)}; e.g. {_URL_EXAMPLE}")
+    if scheme == "serial":
+        m = _SERIAL.match(rest)
+        if not m or (m["baud"] is not None and int(m["baud"]) <= 0):
+            raise Invalid(_URL, f'must be "serial://<device>[:<baud>]", e.g. "{_SERIAL_EXAMPLE}", got {show(url)}')
+    else:
+        m = _HOST_PORT.match(rest)
+        if not m or not 1 <= int(m["port"]) <= 65535:
+            problem = f'must be "{scheme}://<host>:<port>" (explicit host, port 1..65535), got {show(url)}'
+            raise Invalid(_URL, problem)
+    return url
+
+
+@section
+@dataclass(frozen=True)
+class ArmConfig:
+    """``[arm]``: the Dynamixel Protocol 2.0 bus and the three joints.
+
+    Joint convention: ``servo_angle = offset + direction * q``, where ``servo_angle`` is Present
+    Position x 2 pi / 4096 [rad] (0 at tick 0, the servo's centre tick 2048 is pi) and ``q`` the
+    joint angle of the model [rad] (q1 about the body vertical, counter-clockwise seen from above;
+    q2, q3 pitch in the arm plane, positive raises the tip). Vectors are ordered joint 1, 2, 3.
+    Position limits (addr. 48/52) are ignored in velocity mode: leaving the software joint limits is
+    a failsafe. The Bus Watchdog must exceed the longest pause the process can have (a full garbage
+    collection took 73 ms on an x86 machine). The latency timer only helps if the FTDI latency_timer
+    is 1 ms too.
+    """
+
+    port: str = setting(
+        "/dev/dynamixel",
+        doc='Serial device of the bus adapter. "" only with arming.policy = "sitl": the SITL runner fills in '
+        "its pseudo-terminal",
+    )
+    baud: int = setting(
+        1000000, choices=BAUD_RATES, unit="baud", doc="Bus rate (the factory 57600 cannot carry 100 Hz)"
+    )
+    ids: tuple[int, int, int] = setting((1, 2, 3), custom=True, doc="Servo IDs of joints 1, 2, 3: distinct, 0..252")
+    offsets_rad: tuple[float, float, float] = setting(
+        (math.pi, math.pi, math.pi), ge=-TWO_PI, le=TWO_PI, unit="rad", doc="Servo angle at joint zero"
+    )
+    directions: tuple[int, int, int] = setting(
+        (1, 1, 1), custom=True, doc="+1 or -1 each: sign of the servo angle for a positive joint angle"
+    )
+    joint_min_rad: tuple[float, float, float] = setting(
+        (-math.pi, -math.pi / 2, -2.6), ge=-TWO_PI, le=TWO_PI, unit="rad", doc="Software joint limits, min < max"
+    )
+    joint_max_rad: tuple[float, float, float] = setting(
+        (math.pi, math.pi / 2, 2.6), ge=-TWO_PI, le=TWO_PI, unit="rad", doc="Software joint limits, min < max"
+    )
+    stow_rad: tuple[float, float, float] = setting(
+        (0.0, 1.4, -2.3), unit="rad", doc="Joint angles for take-off and landing, within the joint limits"
+    )
+    q_d_rad: tuple[float, float, float] = setting(
+        (0.0, 0.0, 0.0),
+        unit="rad",
+        doc="Desired joint configuration of the null-space task (paper eq. 12), within the joint limits",
+    )
+    bus_watchdog_ms: int = setting(
+        200,
+        ge=20,
+        le=2540,
+        unit="ms",
+        doc="Bus Watchdog (addr. 98), multiple of 20: the servos stop by themselves after this long without a packet",
+    )
+    latency_timer_ms: float = setting(
+        1.0,
+        gt=0,
+        le=16,
+        unit="ms",
+        doc="dynamixel-sdk's port_handler.LATENCY_TIMER (SDK default 16; a silent servo costs ~2 x this + 2 ms)",
+    )
+    health_rate_hz: float = setting(
+        2.0, ge=0.1, le=10, unit="Hz", doc="Rate of the servo health reads (temperature, voltage, load, errors)"
+    )
+    max_temperature_c: float = setting(
+        70.0, ge=20, le=100, unit="deg C", doc="Servo temperature above which the health alarm fires"
+    )
+    min_voltage_v: float = setting(10.5, ge=5, le=30, unit="V", doc="Input-voltage window of the health alarm, min")
+    max_voltage_v: float = setting(
+        16.0, ge=5, le=30, unit="V", doc="Input-voltage window of the health alarm, max (> min_voltage_v)"
+    )
+
+
+def read_arm(top: Table) -> ArmConfig:
+    """``[arm]`` of the file ``top``, with the rules between its keys; ``Invalid`` naming the key."""
+    t = top.table("arm", keys_of(ArmConfig))
+    arm = read_section(ArmConfig, t, {"ids": _ids, "directions": _directions})
+    check_arm(arm)
+    return arm
+
+
+def _ids(t: Table, _: dict) -> tuple[int, ...]:
+    ids = t.get("ids", list(ArmConfig.ids))
+    ok = isinstance(ids, list) and len(ids) == 3
+    ok = ok and all(isinstance(i, int) and not isinstance(i, bool) and 0 <= i <= 252 for i in ids)
+    if not ok or len(set(ids)) != 3:
+        raise Invalid("arm.ids", f"must be 3 distinct integers 0..252, got {show(ids)}")
+    return tuple(ids)
+
+
+def _directions(t: Table, _: dict) -> tuple[int, ...]:
+    d = t.get("directions", list(ArmConfig.directions))
+    if not isinstance(d, list) or len(d) != 3 or not all(_is_int(s) and s in (1, -1) for s in d):
+        raise Invalid("arm.directions", f"must be 3 integers, each 1 or -1, got {show(d)}")
+    return tuple(d)
+
+
+def _is_int(v: object) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def check_arm(arm: ArmConfig) -> None:
+    """The rules between ``[arm]``'s keys: min < max, poses within the limits, watchdog unit, voltages."""
+    lo, hi = arm.joint_min_rad, arm.joint_max_rad
+    for i in range(3):
+        if not lo[i] < hi[i]:
+            raise Invalid(f"arm.joint_max_rad[{i}]", f"must be > arm.joint_min_rad[{i}] = {g(lo[i])}, got {g(hi[i])}")
+    for k in ("stow_rad", "q_d_rad"):
+        q = getattr(arm, k)
+        for i in range(3):
+            if not lo[i] <= q[i] <= hi[i]:
+                problem = f"must be within the joint limits {g(lo[i])}..{g(hi[i])}, got {g(q[i])}"
+                raise Invalid(f"arm.{k}[{i}]", problem)
+    if arm.bus_watchdog_ms % 20:
+        problem = f"must be a multiple of 20 (the register's unit) in 20..2540, got {arm.bus_watchdog_ms}"
+        raise Invalid("arm.bus_watchdog_ms", problem)
+    if not arm.min_voltage_v < arm.max_voltage_v:
+        problem = f"must be > arm.min_voltage_v = {g(arm.min_voltage_v)}, got {g(arm.max_voltage_v)}"
+        raise Invalid("arm.max_voltage_v", problem)
