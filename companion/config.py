@@ -483,7 +483,7 @@ def _gains(t: Table, v: dict[str, Any]) -> CompensatorGains | None:
         check_gain_names(name, gt.data)
     except ValueError as err:
         raise _from_value_error(err, "control", prefix="control.") from None
-    return gains_for(name, v["preset"], _gain_values(gt, gain_type(name)))
+    return dataclasses.replace(gains_for(name, v["preset"]), **_gain_values(gt, gain_type(name)))
 
 
 def _kinematic(t: Table, v: dict[str, Any]) -> KinematicGains:
@@ -492,7 +492,7 @@ def _kinematic(t: Table, v: dict[str, Any]) -> KinematicGains:
     if isinstance(raw, dict) and "q_d" in raw:
         raise Invalid("control.kinematic.q_d", "unknown key, allowed: K, W (q_d comes from arm.q_d_rad)")
     kt = Table(raw, "control.kinematic", ("W", "K"))
-    return gains_for("kinematic", v["preset"], _gain_values(kt, KinematicGains))
+    return dataclasses.replace(gains_for("kinematic", v["preset"]), **_gain_values(kt, KinematicGains))
 
 
 def _gain_values(t: Table, cls: type) -> dict[str, Any]:

@@ -11,16 +11,20 @@ from hil.plant import Mismatch, nominal_params
 from hil.world import free_udp_port
 
 
-@pytest.fixture(scope="module")
-def flight():
+def identification_flight(duration_s: float) -> Experiment:
     """A multisine flight on a plant the model can represent (no dead time or gain loss), noise on."""
-    exp = Experiment(
+    return Experiment(
         compensator="lsmc",
-        trajectory_cfg={"kind": "multisine", "duration": 160.0, "centre": [0.0, 0.0, 3.0]},
+        trajectory_cfg={"kind": "multisine", "duration": duration_s, "centre": [0.0, 0.0, 3.0]},
         mismatch=Mismatch(),
         imperfections=False,
         wind_kmh=0.0,
     )
+
+
+@pytest.fixture(scope="module")
+def flight():
+    exp = identification_flight(160.0)
     res = run_experiment(exp)
     cfg = exp.plant_config()
     true = cfg.true_params
@@ -137,3 +141,31 @@ def test_config_base_parameter_table_reaches_the_compensators(tmp_path):
 def test_structural_mask_matches_docs():
     mask = structural_mask()
     assert mask.sum() == 35  # docs/model.md: 35 of 84 table entries are observable
+
+
+def test_identify_command_writes_a_table_the_config_reads(tmp_path, capsys):
+    """`companion identify LOG -o FILE` (companion.identify_cli): log in, table file out, [model] reads it."""
+    from companion.cli import main
+    from companion.config import parse_config
+
+    log = tmp_path / "flight.mcap"
+    run_experiment(identification_flight(20.0), log_path=log)
+    out = tmp_path / "tables" / "params.toml"
+    assert main(["identify", str(log), "-o", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert f"wrote {out}" in printed and "u_l" in printed and "dq3" in printed
+    table = load_table(out)
+    assert table.shape == (7, len(BASE_PARAMETERS)) and np.all(np.isfinite(table))
+    data = {"flight_controller": {"url": f"udpin://127.0.0.1:{free_udp_port()}"}, "arm": {"port": "/dev/null"}}
+    cfg = parse_config({**data, "model": {"base_parameter_table": str(out)}})
+    assert cfg.model.base_parameter_table == str(out)
+
+
+def test_identify_command_refuses_too_short_a_log(tmp_path, capsys):
+    from companion.cli import main
+
+    log = tmp_path / "short.mcap"
+    run_experiment(identification_flight(1.0), log_path=log)
+    assert main(["identify", str(log), "-o", str(tmp_path / "p.toml")]) == 2
+    assert "need at least 200" in capsys.readouterr().err
+    assert not (tmp_path / "p.toml").exists()
