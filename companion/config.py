@@ -151,7 +151,7 @@ class ControlConfig:
         'e.g. k_d): a number, or 7 numbers over the channels of mu; mode "correction" or "bare". '
         "None for the kinematic compensator, which has no gains",
     )
-    kinematic: KinematicGains | None = setting(
+    kinematic: KinematicGains = setting(
         None,
         custom=True,
         doc="[control.kinematic]: overrides of W [1/s] (> 0) and K [rad/s] (>= 0) of eq. 11-12, 3 numbers each. "
@@ -483,7 +483,8 @@ def _gains(t: Table, v: dict[str, Any]) -> CompensatorGains | None:
         check_gain_names(name, gt.data)
     except ValueError as err:
         raise _from_value_error(err, "control", prefix="control.") from None
-    return dataclasses.replace(gains_for(name, v["preset"]), **_gain_values(gt, gain_type(name)))
+    preset_gains = typing.cast(CompensatorGains, gains_for(name, v["preset"]))  # name is not "kinematic"
+    return dataclasses.replace(preset_gains, **_gain_values(gt, gain_type(name)))
 
 
 def _kinematic(t: Table, v: dict[str, Any]) -> KinematicGains:

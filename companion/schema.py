@@ -130,19 +130,23 @@ def setting_of(f: dataclasses.Field) -> Setting | None:
 
 def keys_of(cls: type) -> tuple[str, ...]:
     """The TOML keys of a section dataclass (its fields that carry a ``Setting``), in field order."""
-    return tuple(f.name for f in dataclasses.fields(cls) if setting_of(f) is not None)
+    return tuple(f.name for f in _fields(cls) if setting_of(f) is not None)
 
 
 def section(cls: type[T]) -> type[T]:
     """Class decorator: append the keys of the section (from the fields' ``Setting``) to its docstring."""
     lines = ["", "", "Keys (defaults, bounds and docs: the fields' ``setting``)", "-" * 56]
-    for f in dataclasses.fields(cls):
+    for f in _fields(cls):
         s = setting_of(f)
         if s is not None:
             lines.append(f"{f.name} : {_type_name(f.type)}")
             lines.append(f"    {s.describe()}")
     cls.__doc__ = (cls.__doc__ or "").rstrip() + "\n".join(lines) + "\n"
     return cls
+
+
+def _fields(cls: Any) -> tuple[dataclasses.Field, ...]:
+    return dataclasses.fields(cls)
 
 
 def _type_name(t: Any) -> str:
@@ -180,7 +184,7 @@ def read_section(
     custom = custom or {}
     hints = _hints(cls)
     values: dict[str, Any] = {}
-    for f in dataclasses.fields(cls):
+    for f in _fields(cls):
         s = setting_of(f)
         if s is None:
             continue

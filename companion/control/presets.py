@@ -13,7 +13,7 @@ Two presets:
 from __future__ import annotations
 
 from dataclasses import fields, replace
-from typing import Any, TypeAlias
+from typing import Any, Literal, TypeAlias, overload
 
 from companion.control.compensators import (
     LSMC,
@@ -127,6 +127,12 @@ def check_gain_names(name: str, keys) -> None:
             raise ValueError(f"gains.{key}: unknown gain for {name}, allowed: {', '.join(allowed)}")
 
 
+@overload
+def gains_for(
+    name: Literal["kinematic"], preset: str = "default", overrides: dict[str, Any] | None = None
+) -> KinematicGains: ...
+@overload
+def gains_for(name: str, preset: str = "default", overrides: dict[str, Any] | None = None) -> Gains: ...
 def gains_for(name: str, preset: str = "default", overrides: dict[str, Any] | None = None) -> Gains:
     """Gains of compensator ``name`` from ``preset`` with ``overrides`` applied.
 
@@ -152,11 +158,13 @@ def make_compensator(name: str, model: VelocityRefModel, gains: Gains | None = N
     if name == "kinematic":
         return KinematicOnly()
     gains = gains if gains is not None else gains_for(name)
-    if name == "inverse_dynamics":
+    if name == "inverse_dynamics" and isinstance(gains, InverseDynamicsGains):
         return InverseDynamics(model, gains)
-    if name == "smc":
+    if name == "smc" and isinstance(gains, SMCGains):
         return SlidingMode(model, gains)
-    return LSMC(gains)
+    if name == "lsmc" and isinstance(gains, LSMCGains):
+        return LSMC(gains)
+    raise TypeError(f"{name}: gains must be {GAIN_TYPES[name].__name__}, got {type(gains).__name__}")
 
 
 def make_controller(
