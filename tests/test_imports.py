@@ -301,7 +301,6 @@ def test_importing_the_pure_core_loads_no_io_module():
     assert [m for m in loaded if m.split(".")[0] in heavy] == []
 
 
-@pytest.mark.xfail(strict=True, reason="until the config records land")
 def test_importing_the_dynamixel_link_does_not_load_the_controllers():
     loaded = _loaded_by("companion.links.arm_dynamixel")
     assert "companion.links.arm_dynamixel" in loaded
