@@ -17,10 +17,10 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from companion.cli import main  # noqa: E402
-from companion.links.arm_dynamixel import DynamixelArmLink  # noqa: E402
-from companion.links.flight_mavsdk import MavsdkFlightLink  # noqa: E402
-from companion.runtime.loop import ControlLoop  # noqa: E402
+from companion.cli import main
+from companion.links.arm_dynamixel import DynamixelArmLink
+from companion.links.flight_mavsdk import MavsdkFlightLink
+from companion.runtime.loop import ControlLoop
 
 _now = {"start": float("nan"), "read": float("nan")}
 _sends: collections.deque = collections.deque(maxlen=200_000)

@@ -47,7 +47,7 @@ def bench(n: int, rounds: int = 10) -> dict[str, np.ndarray]:
     states, refs = inputs(n)
     ctls = {name: make_controller(name, p) for name in COMPENSATORS}
     for ctl in ctls.values():  # warm-up
-        for s, r in zip(states[:200], refs[:200]):
+        for s, r in zip(states[:200], refs[:200], strict=True):
             ctl.step(s, r, 0.01)
         ctl.reset()
     out = {name: [] for name in ctls}

@@ -225,10 +225,11 @@ def main() -> int:
         ]
         for label, key, target in rows:
             print(f"   {label:34s}{pct(flights[0][0][key])} | {pct(flights[1][0][key])}  {target}")
-        for (r, st), what in zip(flights, ("sender thread", "inline")):
+        for (r, st), what in zip(flights, ("sender thread", "inline"), strict=True):
             print(
-                f"   {what}: {r['cycles']} cycles, setpoints matched {r['matched']}, overruns {r['overruns']}, arm reads "
-                f"failed {r['read_failures']}, onboard CPU {100 * r['cpu']:.0f}% of one core, world paused at most "
+                f"   {what}: {r['cycles']} cycles, setpoints matched {r['matched']}, overruns {r['overruns']}, "
+                f"arm reads failed {r['read_failures']}, onboard CPU {100 * r['cpu']:.0f}% of one core, "
+                "world paused at most "
                 f"{max(st['max_step_gap_s'], st['bus_max_pause_s']) * 1e3:.0f} ms"
             )
         runs = [flights[1][0]]
@@ -241,7 +242,8 @@ def main() -> int:
             p99 = np.percentile(r["lateness"], 99) * 1e3
             arr99 = np.percentile(r["from_start"], 99) * 1e3 if len(r["from_start"]) else float("nan")
             print(
-                f"   {r['rate_hz']:4d} {r['cycles']:8d} {r['overruns']!s:>9} {p99:18.3f} {arr99:24.3f} {100 * r['cpu']:4.0f}%"
+                f"   {r['rate_hz']:4d} {r['cycles']:8d} {r['overruns']!s:>9} {p99:18.3f} {arr99:24.3f} "
+                f"{100 * r['cpu']:4.0f}%"
             )
             if r["overruns"] == 0 and (best is None or r["rate_hz"] > best):
                 best = r["rate_hz"]
@@ -249,7 +251,8 @@ def main() -> int:
     steal1 = steal_seconds()
     if steal0 is not None and steal1 is not None:
         print(
-            f"\nhypervisor steal during the benchmark: {100 * (steal1 - steal0) / (time.monotonic() - t0):.1f}% of a CPU"
+            "\nhypervisor steal during the benchmark: "
+            f"{100 * (steal1 - steal0) / (time.monotonic() - t0):.1f}% of a CPU"
         )
     return 0
 

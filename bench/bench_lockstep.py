@@ -58,7 +58,8 @@ def main() -> None:
         t_plant += (t1 - t0) + (t3 - t2)
         t_ctl += t2 - t1
     print(
-        f"per cycle (lsmc): plant + sensors {t_plant / n * 1e6:.0f} us, reference + controller {t_ctl / n * 1e6:.0f} us "
+        f"per cycle (lsmc): plant + sensors {t_plant / n * 1e6:.0f} us, "
+        f"reference + controller {t_ctl / n * 1e6:.0f} us "
         f"-> ceiling {0.01 / ((t_plant + t_ctl) / n):.0f}x real time without the per-cycle bookkeeping"
     )
     print("targets: >= 50x (first), 200x (goal)")

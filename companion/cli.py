@@ -117,7 +117,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--px4",
         default=None,
         metavar="URL",
-        help="fly a real PX4 SITL at this MAVSDK URL instead of ours (e.g. udpin://0.0.0.0:14540); the arm stays emulated",
+        help="fly a real PX4 SITL at this MAVSDK URL instead of ours (e.g. udpin://0.0.0.0:14540); "
+        "the arm stays emulated",
     )
     t.add_argument("--timeout", type=_positive, default=None, help="give up after this many seconds")
     from companion.identification import add_identify_parser

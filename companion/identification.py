@@ -398,14 +398,16 @@ def cmd_identify(args) -> int:
         f"{len(t)} cycles ({res.n_fit} fitted, {res.n_validation} held out), measurement latency {latency * 1e3:.1f} ms"
     )
     print(
-        f"{'channel':8s} {'cond':>8s} {'R2 fit':>8s} {'R2 val':>8s} {'RMS val ident':>14s} {'RMS val prior':>14s}  identified"
+        f"{'channel':8s} {'cond':>8s} {'R2 fit':>8s} {'R2 val':>8s} "
+        f"{'RMS val ident':>14s} {'RMS val prior':>14s}  identified"
     )
     for i, ch in enumerate(CHANNELS):
         names = [BASE_PARAMETERS[j] for j in np.flatnonzero(res.identified[i])]
         rv = res.rms_validation
         print(
             f"{ch:8s} {res.cond[i]:8.3g} {res.r2_fit[i]:8.4f} {res.r2_validation[i]:8.4f} "
-            f"{rv.get('identified', [math.nan] * 7)[i]:14.4f} {rv.get('prior', [math.nan] * 7)[i]:14.4f}  {', '.join(names) or '-'}"
+            f"{rv.get('identified', [math.nan] * 7)[i]:14.4f} {rv.get('prior', [math.nan] * 7)[i]:14.4f}  "
+            f"{', '.join(names) or '-'}"
         )
     args.output.parent.mkdir(parents=True, exist_ok=True)
     args.output.write_text(table_to_toml(res.table, res, source=", ".join(str(p) for p in args.logs)))

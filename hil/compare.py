@@ -7,6 +7,7 @@ order (Figures 8-18) and one MCAP flight log per run.
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import sys
@@ -117,7 +118,7 @@ def run_comparison(
                 log = out_dir / "logs" / f"{v.key}-seed{seed}.mcap" if (logs and out_dir is not None) else None
                 if bar is not None:
                     bar.label = f"{v.key} seed {seed}"
-                cb = (lambda f, d=exp.duration(): bar.update(f, d)) if bar is not None else None
+                cb = functools.partial(bar.update, run_sim_s=exp.duration()) if bar is not None else None
                 res = run_experiment(exp, log_path=log, progress=cb)
                 runs[v.key].append(res)
                 if bar is not None:
@@ -197,7 +198,8 @@ def table_markdown(summary: dict, src: str = "true") -> str:
         return txt + (" ± " + fmt.format(s["std"] * scale) if n > 1 else "")
 
     head = (
-        "| controller | ISE total [m²s] | ISE after transient [m²s] | ISE after, x / y / z | RMS after [m] | max after [m] "
+        "| controller | ISE total [m²s] | ISE after transient [m²s] | ISE after, x / y / z | RMS after [m] "
+        "| max after [m] "
         "| max overall [m] | peak effort u_l,u_m,u_n [m/s] | TV of mu_ref | speed [x real time] |\n"
         "|---|---|---|---|---|---|---|---|---|---|\n"
     )
@@ -225,7 +227,8 @@ def print_table(summary: dict, stream=None) -> None:
         f"{n} seed{'s' if n > 1 else ''}; errors from the simulator's true end-effector, after {c['transient_s']:g} s\n"
     )
     stream.write(
-        f"{'controller':34s} {'ISE':>9s} {'ISE after':>10s} {'RMS after':>10s} {'max after':>10s} {'TV':>8s} {'speed':>7s}\n"
+        f"{'controller':34s} {'ISE':>9s} {'ISE after':>10s} {'RMS after':>10s} {'max after':>10s} "
+        f"{'TV':>8s} {'speed':>7s}\n"
     )
     for key, v in summary["variants"].items():
         m = v["true"]

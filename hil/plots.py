@@ -7,10 +7,10 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
-from hil.compare import PAPER_FIGURES  # noqa: E402
+from hil.compare import PAPER_FIGURES
 
 _TITLES = {"kinematic": "Kinematic", "inverse_dynamics": "Inverse dynamics", "smc": "SMC", "lsmc": "LAMDA (LSMC)"}
 _MU = ["u_l [m/s]", "u_m [m/s]", "u_n [m/s]", "omega [rad/s]", "dq1 [rad/s]", "dq2 [rad/s]", "dq3 [rad/s]"]
@@ -55,7 +55,7 @@ def figure_errors(a: dict, title: str, path: Path, transient_s: float) -> Path:
 
 def figure_signals(a: dict, channels: range, title: str, path: Path, key: str = "mu_ref") -> Path:
     fig, axes = plt.subplots(len(channels), 1, figsize=(7.0, 1.4 * len(channels) + 0.6), sharex=True)
-    for ax, i in zip(np.atleast_1d(axes), channels):
+    for ax, i in zip(np.atleast_1d(axes), channels, strict=True):
         ax.plot(a["t"], a["mu_c"][:, i], color="0.5", lw=0.8, label="mu_c")
         ax.plot(a["t"], a[key][:, i], lw=0.8, label=key)
         ax.set_ylabel(_MU[i], fontsize=8)

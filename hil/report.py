@@ -29,12 +29,12 @@ def _paper_row(summary: dict) -> str:
     for key, v in summary["variants"].items():
         name = key.split("[")[0].split("-")[0]
         rows.append(
-            f"| {key} | {v['true']['max_all']['mean']:.3f} | {v['true']['max_post']['mean']:.3f} | ~{PAPER_MAX_ERROR[name]:g} |"
+            f"| {key} | {v['true']['max_all']['mean']:.3f} | {v['true']['max_post']['mean']:.3f} "
+            f"| ~{PAPER_MAX_ERROR[name]:g} |"
         )
     return (
-        "| controller | max error, whole run [m] | max error after transient [m] | paper's max error [m] |\n|---|---|---|---|\n"
-        + "\n".join(rows)
-        + "\n"
+        "| controller | max error, whole run [m] | max error after transient [m] | paper's max error [m] |\n"
+        "|---|---|---|---|\n" + "\n".join(rows) + "\n"
     )
 
 

@@ -165,7 +165,8 @@ def run_sitl(
     if px4_url:
         world_cmd.append("--no-autopilot")
     print(
-        f"sitl: starting the world ({'emulated arm only, PX4 at ' + px4_url if px4_url else 'plant, autopilot, servo bus'})"
+        "sitl: starting the world "
+        f"({'emulated arm only, PX4 at ' + px4_url if px4_url else 'plant, autopilot, servo bus'})"
     )
     world_log = open(tmp / "world.log", "w")  # a pipe nobody reads would fill and stall the world
     world = subprocess.Popen(world_cmd, stdout=world_log, stderr=subprocess.STDOUT, text=True)

@@ -187,6 +187,7 @@ class World:
         period = self.cfg.period_s
         t0 = time.monotonic()
         k = 0
+        t_prev = t0  # read only from the second step on (k > 1)
         mu_ref = np.zeros(7)
         while not self._stop.is_set():
             k += 1
@@ -361,7 +362,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--no-realtime",
         action="store_true",
-        help="stay at normal priority (default: SCHED_FIFO %d for every thread, if permitted)" % WORLD_FIFO_PRIORITY,
+        help=f"stay at normal priority (default: SCHED_FIFO {WORLD_FIFO_PRIORITY} for every thread, if permitted)",
     )
     args = ap.parse_args(argv)
     if not args.no_realtime:

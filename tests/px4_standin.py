@@ -34,7 +34,7 @@ import time
 from dataclasses import dataclass
 
 os.environ.setdefault("MAVLINK20", "1")
-from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+from pymavlink.dialects.v20 import common as mavlink
 
 MAV_TYPE_HEXAROTOR = 13
 MAV_AUTOPILOT_PX4 = 12
@@ -222,7 +222,7 @@ class Px4StandIn:
             self._peer = addr
             try:
                 msgs = self._mav.parse_buffer(data) or []
-            except Exception:
+            except Exception:  # noqa: BLE001 - a garbled datagram is dropped
                 continue
             for m in msgs:
                 self._handle(m, t_rx)

@@ -27,14 +27,14 @@ import numpy as np
 import pytest
 
 os.environ.setdefault("MAVLINK20", "1")
-from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+from pymavlink.dialects.v20 import common as mavlink
 
-from hil.autopilot import (  # noqa: E402
+from hil.autopilot import (
     Autopilot,
     KinematicVehicle,
     KinematicVehicleConfig,
     PlantVehicle,
-    px4,  # noqa: E402
+    px4,
 )
 
 FACTS = json.loads((Path(__file__).parent / "data" / "px4-wire-traces" / "px4_1.14_facts.json").read_text())
@@ -688,7 +688,7 @@ def test_mavsdk_discovery_and_first_messages_like_the_trace():
         async with px4_with_mavsdk(boot_ready_s=0.5) as (ap, system):
             t_found = time.monotonic() - t0
             tel = TelemetryAsync(system)
-            action = ActionAsync(system)  # noqa: F841 (MAVSDK's action plugin asks for EXTENDED_SYS_STATE at 1 Hz)
+            _action = ActionAsync(system)  # held: MAVSDK's action plugin asks for EXTENDED_SYS_STATE at 1 Hz
             await first(tel.subscribe_health_all_ok(), bool, timeout=5.0)
 
             # MAVSDK sends its discovery requests when its plugins get to them (on a loaded machine
@@ -976,7 +976,10 @@ def test_raw_unsupported_command_and_gcs_mode_refusal_over_udp():
     ap = Autopilot(KinematicVehicle(), cport, gcs_port=gcs.port, boot_ready_s=0.0).start()
     try:
         assert _wait(lambda: gcs.peer is not None and ap.links["gcs"].gcs_seen, 3.0)
-        send = lambda msg: gcs.sock.sendto(msg.pack(gcs.mav), gcs.peer)  # noqa: E731
+
+        def send(msg) -> None:
+            gcs.sock.sendto(msg.pack(gcs.mav), gcs.peer)
+
         send(cmd_long(183, 1, 1500))
         send(cmd_long(px4.CMD_COMPONENT_ARM_DISARM, 1.0))
         assert _wait(lambda: ap.state.armed, 2.0)

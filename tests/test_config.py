@@ -374,5 +374,5 @@ def test_bad_cases_are_many():
 def test_defaults_are_valid_values():
     # The dataclass defaults themselves must pass the checks (stow and q_d inside the limits).
     arm = ArmConfig()
-    assert all(lo <= s <= hi for lo, s, hi in zip(arm.joint_min_rad, arm.stow_rad, arm.joint_max_rad))
-    assert all(lo <= s <= hi for lo, s, hi in zip(arm.joint_min_rad, arm.q_d_rad, arm.joint_max_rad))
+    assert all(lo <= s <= hi for lo, s, hi in zip(arm.joint_min_rad, arm.stow_rad, arm.joint_max_rad, strict=True))
+    assert all(lo <= s <= hi for lo, s, hi in zip(arm.joint_min_rad, arm.q_d_rad, arm.joint_max_rad, strict=True))

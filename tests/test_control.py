@@ -70,7 +70,7 @@ def test_compensators_are_deterministic_after_reset(name):
 
     def go():
         ctl.reset()
-        return np.array([ctl.step(s, r, 0.01).mu_ref for s, r in zip(states, refs)])
+        return np.array([ctl.step(s, r, 0.01).mu_ref for s, r in zip(states, refs, strict=True)])
 
     a, b = go(), go()
     assert np.array_equal(a, b)

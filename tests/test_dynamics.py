@@ -336,7 +336,7 @@ def test_gravity_by_hand():
 
 def test_base_parameters_by_hand():
     p = DEFAULT
-    theta = dict(zip(BASE_PARAMETERS, base_parameters(p)))
+    theta = dict(zip(BASE_PARAMETERS, base_parameters(p), strict=True))
     assert len(BASE_PARAMETERS) == N_BASE == 12
     assert BASE_PARAMETERS[10:] == ("Ia1", "Ia3")
     assert theta["m_total"] == pytest.approx(2.5 + 0.15 + 0.12 + 0.14)

@@ -18,6 +18,7 @@ check_watchdog_contract``).
 
 from __future__ import annotations
 
+import itertools
 import os
 import socket
 import statistics
@@ -242,7 +243,7 @@ def check_watchdog_contract(
     assert len(ready) == 1, f"READY=1 sent {len(ready)} times"
     assert ready[0] >= t_start
     before = [t for t in pings if t < t_req]
-    iv = [b - a for a, b in zip(before, before[1:])]
+    iv = [b - a for a, b in itertools.pairwise(before)]
     assert len(iv) >= run_s / interval_s - 3, f"too few WATCHDOG=1 before the stall: {len(before)}"
     med = statistics.median(iv)
     stats.update(median_s=med, max_s=max(iv), min_s=min(iv), n_intervals=len(iv))
@@ -254,7 +255,7 @@ def check_watchdog_contract(
     during = [t for t in pings if t_req + grace < t < t_req + stall_s - 0.02]
     stats["during_stall"] = len(during)
     assert not during, f"WATCHDOG=1 arrived during the stall, at {[round(t - t_req, 3) for t in during]} s"
-    gaps = [b - a for a, b in zip(pings, pings[1:]) if b > t_req]
+    gaps = [b - a for a, b in itertools.pairwise(pings) if b > t_req]
     stats["stall_gap_s"] = max(gaps) if gaps else None
     assert gaps and max(gaps) >= stall_s - grace, f"no gap of the stall's length in the pings ({stats})"
     # Afterwards the pings resume.
@@ -264,7 +265,7 @@ def check_watchdog_contract(
         st = [t for t in capture.times("STATUS") if t < t_req]
         assert len(st) >= int(run_s / status_period_s), f"only {len(st)} STATUS= lines in {run_s} s"
         if len(st) >= 2:
-            siv = statistics.median(b - a for a, b in zip(st, st[1:]))
+            siv = statistics.median(b - a for a, b in itertools.pairwise(st))
             assert abs(siv - status_period_s) <= 0.2 * status_period_s, f"STATUS every {siv:.3f} s"
     assert capture.pids() == {os.getpid()}, "notifications must come from the main process (NotifyAccess=main)"
     return stats

@@ -185,7 +185,7 @@ def test_blocking_round_trip(tmp_path):
     log = read_log(path)
     assert not log.truncated and log.warning is None
     assert len(log.cycles) == 1000
-    for original, back in zip(records, log.cycle_records()):
+    for original, back in zip(records, log.cycle_records(), strict=True):
         assert_same(original, back)
     assert log.config == {"rate_hz": 100, "gains": [1, 2]}
     assert log.meta["schema_version"] == SCHEMA_VERSION
@@ -204,7 +204,7 @@ def test_blocking_round_trip(tmp_path):
     assert cols["state"][3] == records[3].state
 
     with open(path, "rb") as f:  # time stamps: run start + t, on wall time
-        for _, channel, message in make_reader(f).iter_messages(topics=[TOPIC_CYCLE]):
+        for _, _channel, message in make_reader(f).iter_messages(topics=[TOPIC_CYCLE]):
             t = orjson.loads(message.data)["t"]
             assert message.log_time == message.publish_time == start_ns + round(t * 1e9)
         f.seek(0)
@@ -409,7 +409,7 @@ def test_truncation_at_random_offsets(tmp_path):
         assert log.truncated and log.warning.startswith("log ends abruptly"), offset
         assert len(log.cycles) >= complete, offset
         assert len(log.cycles) == complete, offset  # exactly the complete chunks, no partial one
-        for original, back in zip(records, log.cycle_records()):
+        for original, back in zip(records, log.cycle_records(), strict=False):  # the cut log: a prefix
             assert_same(original, back)
     tail = read_log(tmp_path / f"cut_{len(data) - 1}.mcap")
     assert len(tail.cycles) == 1000 and tail.dropped == 0

@@ -59,7 +59,7 @@ def flight_like_log(
     ) as w:
         w.write_event(EventRecord(0.0, "state", "ready", "links healthy"))
         k = 0
-        for i in range(n_ready):
+        for _ in range(n_ready):
             w.write_cycle(
                 CycleRecord(
                     k,
@@ -107,7 +107,7 @@ def flight_like_log(
             )
             k += 1
         w.write_event(EventRecord(k * dt, "failsafe", "failsafe", "telemetry stale for 0.31 s", {"trigger": "stale"}))
-        for i in range(n_fail):
+        for _ in range(n_fail):
             w.write_cycle(
                 CycleRecord(
                     k, k * dt, "failsafe", "", nan3, nan3, a["xi"][-1], nan3, a["q"][-1], np.zeros(7), nan7, np.zeros(7)

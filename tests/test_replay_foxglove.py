@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import json
 from pathlib import Path
 
@@ -75,7 +76,7 @@ def test_the_frames_compose_to_the_forward_kinematics():
     for _ in range(20):
         q = rng.uniform(-2, 2, 7)
         tf = frame_transforms(q, 0, params)["transforms"]
-        assert [(t["parent_frame_id"], t["child_frame_id"]) for t in tf] == list(zip(FRAMES, FRAMES[1:]))
+        assert [(t["parent_frame_id"], t["child_frame_id"]) for t in tf] == list(itertools.pairwise(FRAMES))
         pose_r, pose_p = np.eye(3), np.zeros(3)
         for t in tf:  # world <- child, composed down the chain
             pose_p = pose_p + pose_r @ np.array([t["translation"][k] for k in "xyz"])

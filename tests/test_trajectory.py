@@ -171,7 +171,7 @@ def test_mission_before_start_raises():
     with pytest.raises(RuntimeError, match="start"):
         mission.sample(0.0)
     with pytest.raises(RuntimeError, match="start"):
-        mission.phase_times
+        _ = mission.phase_times
 
 
 def test_approach_is_rest_to_rest_from_xi_start_to_xi_d0():

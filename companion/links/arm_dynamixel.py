@@ -176,10 +176,10 @@ def describe_hardware_error(bits: int) -> str:
 class _PortHandler(dynamixel_sdk.PortHandler):
     """``PortHandler`` with a monotonic clock and a select() wait instead of the busy poll."""
 
-    def getCurrentTime(self) -> float:  # noqa: N802 (SDK name)
+    def getCurrentTime(self) -> float:  # the SDK's method name
         return time.monotonic_ns() / 1e6
 
-    def readPort(self, length: int):  # noqa: N802 (SDK name)
+    def readPort(self, length: int):  # the SDK's method name
         if length <= 0:
             return b""
         data = self.ser.read(length)
@@ -663,7 +663,10 @@ class DynamixelArmLink:
         temp, volt, load, hw = [], [], [], []
         for k, i in enumerate(self.ids):
             error, d = answers[i]
-            b = lambda addr: d[addr - _HEALTH_START]  # noqa: E731
+
+            def b(addr: int, d: list[int] = d) -> int:
+                return d[addr - _HEALTH_START]
+
             load.append(float(su.load_to_percent(b(ADDR_PRESENT_LOAD) | (b(ADDR_PRESENT_LOAD + 1) << 8))))
             volt.append(
                 float(su.voltage_to_volts(b(ADDR_PRESENT_INPUT_VOLTAGE) | (b(ADDR_PRESENT_INPUT_VOLTAGE + 1) << 8)))
@@ -672,7 +675,7 @@ class DynamixelArmLink:
             self._hw_t[k] = -math.inf  # the health check always re-reads a set alert
             hw.append(self._hardware_error(k, bool(error & 0x80), now))
         wd_answers, wd_failures = self._sync_read(self._gsr_watchdog, 1)
-        for k, i in enumerate(self.ids):
+        for i in self.ids:
             if i in wd_failures or su.to_signed(wd_answers[i][1][0], 8) >= 0:
                 continue
             self.watchdog_expiries += 1

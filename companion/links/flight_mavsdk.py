@@ -198,7 +198,7 @@ class MavsdkFlightLink:
         if self._connection is None:
             try:
                 self._connection = await self._mavsdk.add_any_connection(self.url)
-            except Exception as e:  # MavsdkConnectionError: bad URL, port in use
+            except Exception as e:  # noqa: BLE001 - MavsdkConnectionError: bad URL, port in use
                 self.last_error = f"cannot open {self.url}: {e}"
                 log.warning(self.last_error)
                 return False
@@ -443,7 +443,7 @@ class MavsdkFlightLink:
         if not (isfinite(vx) and isfinite(vy) and isfinite(vz) and isfinite(r)):
             bad = [not isfinite(a) for a in (vx, vy, vz, r)]
             self.nonfinite_count += sum(bad)
-            vx, vy, vz, r = (0.0 if b else a for a, b in zip((vx, vy, vz, r), bad))
+            vx, vy, vz, r = (0.0 if b else a for a, b in zip((vx, vy, vz, r), bad, strict=True))
         direct = self._direct
         if direct is None:
             self.dropped_count += 1
@@ -469,7 +469,7 @@ class MavsdkFlightLink:
         try:
             direct.send_message(msg)
             self.sent_count += 1
-        except Exception as e:  # MavlinkDirectError (no system, connection error) or destroyed
+        except Exception as e:  # noqa: BLE001 - MavlinkDirectError (no system, connection error) or destroyed
             self.send_errors += 1
             self.last_error = f"setpoint not sent: {e}"
 
@@ -534,7 +534,7 @@ class MavsdkFlightLink:
 
         try:
             start(done)
-        except Exception as e:
+        except Exception as e:  # noqa: BLE001 - whatever MAVSDK raises is reported in last_error
             self.last_error = str(e)
             return None
         try:
@@ -561,7 +561,7 @@ class MavsdkFlightLink:
         res = await self._await_callback(
             lambda cb: self._direct.send_command_async(msg, lambda result, ack, _ud: cb((result, ack)))
         )
-        ok, detail = False, "TIMEOUT (no answer within %.1f s)" % self.command_timeout_s
+        ok, detail = False, f"TIMEOUT (no answer within {self.command_timeout_s:.1f} s)"
         if res is not None:
             result, ack = res
             detail = getattr(result, "name", str(result))
@@ -659,11 +659,11 @@ class MavsdkFlightLink:
             except ParamError as e:
                 if e.result not in (ParamResult.WRONG_TYPE, ParamResult.TYPE_MISMATCH):
                     return None
-            except Exception:
+            except Exception:  # noqa: BLE001 - a parameter that cannot be read is unknown (None)
                 return None
             try:
                 return float(param.get_param_int(name))
-            except Exception:
+            except Exception:  # noqa: BLE001 - as above
                 return None
 
         loop = asyncio.get_running_loop()

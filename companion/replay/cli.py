@@ -170,7 +170,7 @@ def _figures(args: argparse.Namespace, logs: list, summaries: list, traces: list
     from companion.replay.report import write_report
 
     per_log, across, rerun_figs = [], [], []
-    for rl, s in zip(logs, summaries):
+    for rl, s in zip(logs, summaries, strict=True):
         prefix = plots.slug(rl.path.stem)
         per_log.append([(f"{prefix}_{name}", plots.png_bytes(build())) for name, build in plots.log_figures(rl, s)])
     tracked = [(s, s["metrics"]) for s in summaries if s["metrics"] is not None]

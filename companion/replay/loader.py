@@ -205,7 +205,7 @@ def cut_columns(raw: list[bytes], fields: tuple[str, ...]) -> dict[str, np.ndarr
     for name in fields:
         try:
             column = _cut(raw, name)
-            ok = all(_matches(column, r, s.get(name)) for r, s in zip(rows, samples))
+            ok = all(_matches(column, r, s.get(name)) for r, s in zip(rows, samples, strict=True))
         except (ValueError, IndexError):
             ok = False
         if not ok:

@@ -19,11 +19,11 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.figure import Figure  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.figure import Figure
 
-from companion.replay.loader import ReplayLog  # noqa: E402
+from companion.replay.loader import ReplayLog
 
 _MU = ["u_l [m/s]", "u_m [m/s]", "u_n [m/s]", "omega [rad/s]", "dq1 [rad/s]", "dq2 [rad/s]", "dq3 [rad/s]"]
 DPI = 110
@@ -71,7 +71,7 @@ def figure_errors(c: dict, s: dict, title: str) -> Figure:
 
 def figure_signals(c: dict, channels: range, title: str, measured: bool = False) -> Figure:
     fig, axes = plt.subplots(len(channels), 1, figsize=(7.0, 1.4 * len(channels) + 0.6), sharex=True)
-    for ax, i in zip(np.atleast_1d(axes), channels):
+    for ax, i in zip(np.atleast_1d(axes), channels, strict=True):
         ax.plot(c["t"], c["mu_c"][:, i], color="0.5", lw=0.8, label="mu_c")
         ax.plot(c["t"], c["mu_ref"][:, i], lw=0.8, label="mu_ref")
         if measured:
@@ -142,7 +142,10 @@ def log_figures(rl: ReplayLog, s: dict) -> Iterator[tuple[str, Callable[[], Figu
     """``(name, build)`` of the figures of one log (built lazily, one at a time)."""
     c, name = rl.columns, Path(s["file"]).name
     title = f"{name}: {s['label']}"
-    has = lambda *keys: all(k in c for k in keys)  # noqa: E731
+
+    def has(*keys: str) -> bool:
+        return all(k in c for k in keys)
+
     if rl.n < 2 or not has("t", "xi_tilde"):
         return
     if has("xi_d", "xi"):

@@ -151,7 +151,7 @@ def write_report(
     if rerun is not None:
         parts += ["<h2>What-if rerun</h2>", metrics_table(rerun["traces"])]
         parts += [img(png, n) for n, png in rerun["figures"]]
-    parts += [_log_section(s, f) for s, f in zip(summaries, figures)]
+    parts += [_log_section(s, f) for s, f in zip(summaries, figures, strict=True)]
     parts.append("</body></html>")
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text("\n".join(parts), encoding="utf-8")

@@ -196,8 +196,8 @@ def format_summary(s: dict[str, Any]) -> str:
         lines += _metric_lines(m, "measured")
         if s["metrics_true"] is not None:
             lines += _metric_lines(s["metrics_true"], "true (sim)")[:2]
-        lines.append("  effort      peak " + " ".join(f"{k} {v:.3f}" for k, v in zip(CHANNELS, m["effort_peak"])))
-        lines.append("              RMS  " + " ".join(f"{k} {v:.3f}" for k, v in zip(CHANNELS, m["effort_rms"])))
+        for label, key in (("  effort      peak ", "effort_peak"), ("              RMS  ", "effort_rms")):
+            lines.append(label + " ".join(f"{k} {v:.3f}" for k, v in zip(CHANNELS, m[key], strict=True)))
         lines.append(
             f"  chattering  total variation of mu_ref {m['chattering_tv']:.2f} "
             f"(after the transient {m['chattering_tv_post']:.2f})"
@@ -214,8 +214,8 @@ def format_summary(s: dict[str, Any]) -> str:
 
 
 def _metric_lines(m: dict, what: str) -> list[str]:
-    ise = " ".join(f"{a} {v:.4f}" for a, v in zip("xyz", m["ise_xyz"]))
-    post = " ".join(f"{a} {v:.4f}" for a, v in zip("xyz", m["ise_post_xyz"]))
+    ise = " ".join(f"{a} {v:.4f}" for a, v in zip("xyz", m["ise_xyz"], strict=True))
+    post = " ".join(f"{a} {v:.4f}" for a, v in zip("xyz", m["ise_post_xyz"], strict=True))
     return [
         (
             f"  ISE         {what}: {ise}, total {m['ise_total']:.4f} m^2 s; after transient {post}, "
@@ -255,6 +255,10 @@ def comparison_rows(summaries: list[dict]) -> tuple[list[str], list[list[str]]]:
 def format_comparison(summaries: list[dict]) -> str:
     """Several logs side by side: a plain-text table."""
     head, rows = comparison_rows(summaries)
-    widths = [max(len(x) for x in col) for col in zip(head, *rows)]
-    line = lambda cells: "  ".join(c.ljust(w) if i < 2 else c.rjust(w) for i, (c, w) in enumerate(zip(cells, widths)))
+    widths = [max(len(x) for x in col) for col in zip(head, *rows, strict=True)]
+
+    def line(cells: list[str]) -> str:
+        pairs = enumerate(zip(cells, widths, strict=True))
+        return "  ".join(c.ljust(w) if i < 2 else c.rjust(w) for i, (c, w) in pairs)
+
     return "\n".join([line(head), line(["-" * w for w in widths])] + [line(r) for r in rows])

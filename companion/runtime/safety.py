@@ -228,7 +228,7 @@ def geofence_violation(limits: SafetyLimits, vehicle: np.ndarray, ee: np.ndarray
 
 def hardware_error_alarm(ids, hardware_error) -> str:
     """The first servo with Hardware Error Status bits set, as a reason ("" if none)."""
-    for sid, bits in zip(ids, hardware_error):
+    for sid, bits in zip(ids, hardware_error, strict=True):
         if bits:
             return f"servo {sid}: hardware error status 0x{int(bits):02x} (clears only on reboot)"
     return ""

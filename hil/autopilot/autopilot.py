@@ -413,7 +413,7 @@ class Autopilot:
                 for ep in readable:
                     for dg in ep.receive(self.clock):
                         self._handle_datagram(ep, dg)
-            except Exception as e:  # keep flying; the tests look at loop_errors
+            except Exception as e:  # noqa: BLE001 - keep flying; the tests look at loop_errors
                 if self._stop.is_set():
                     return
                 self.loop_errors.append(repr(e))

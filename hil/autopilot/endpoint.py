@@ -196,7 +196,7 @@ class MavlinkEndpoint:
                 self.partner = addr
             try:
                 msgs = self.mav.parse_buffer(data) or []
-            except Exception:  # robust parsing: a garbled datagram is dropped
+            except Exception:  # noqa: BLE001 - robust parsing: a garbled datagram is dropped
                 msgs = []
             for m in msgs:
                 n = m.get_type()

@@ -175,7 +175,7 @@ def fit_time_constants(trace_dir: str | Path, cfg: PlantConfig | None = None, to
     out = {}
     for name, case in STEP_CASES.items():
 
-        def cost(tau: float) -> float:
+        def cost(tau: float, case: StepCase = case) -> float:
             bw = bw0.copy()
             bw[case.channel] = 1.0 / tau
             if case.channel == 0:
