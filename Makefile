@@ -5,7 +5,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: all sitl compare bench test clean
+.PHONY: all sitl compare bench lint test clean
 
 all: sitl
 
@@ -32,8 +32,14 @@ bench: $(STAMP)
 	$(PY) bench/bench_replay.py
 	$(PY) bench/bench_fullstack.py
 
-## test: run the whole test suite
-test: $(STAMP)
+## lint: ruff (lint + format check) and mypy, as configured in pyproject.toml
+lint: $(STAMP)
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
+	$(VENV)/bin/mypy
+
+## test: lint, then run the whole test suite
+test: lint
 	$(PY) -m pytest -q
 
 clean:

@@ -145,7 +145,11 @@ def cmd_run(args: argparse.Namespace) -> int:
     except ConfigError as err:
         print(err, file=sys.stderr)
         return err.exit_code
+    from companion.links.base import ArmLink, FlightLink
+
     world = None
+    flight: FlightLink
+    arm: ArmLink
     if args.sim:
         from hil.links import SimWorld
 

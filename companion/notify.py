@@ -306,7 +306,7 @@ class Notifier:
             return False
         sock = self._sock
         try:
-            sock.send(data)
+            sock.send(data)  # type: ignore[union-attr]  # None (closed meanwhile): AttributeError, below
         except (OSError, AttributeError) as err:
             self._failed(err if isinstance(err, OSError) else OSError(str(err)))
             return False

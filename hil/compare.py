@@ -14,6 +14,7 @@ import sys
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -95,7 +96,7 @@ def run_comparison(
     out_dir: Path | None,
     logs: bool = True,
     progress: bool = True,
-) -> dict:
+) -> tuple[dict, dict[str, list[RunResult]]]:
     """Run every variant for every seed; return the summary dict (also the JSON output).
 
     Parameters
@@ -142,9 +143,9 @@ def _stats(values: list[float]) -> dict:
 
 def summarise(runs: dict[str, list[RunResult]], base: Experiment, seeds: list[int]) -> dict:
     """Aggregate metrics per variant: per-seed values and mean/std/min/max."""
-    out = {"conditions": _conditions(base), "seeds": seeds, "variants": {}}
+    out: dict[str, Any] = {"conditions": _conditions(base), "seeds": seeds, "variants": {}}
     for key, results in runs.items():
-        entry = {"runs": [], "speed_x": _stats([r.speed for r in results])}
+        entry: dict[str, Any] = {"runs": [], "speed_x": _stats([r.speed for r in results])}
         for src in ("measured", "true"):
             ms = [r.metrics[src] for r in results]
             entry[src] = {

@@ -742,7 +742,7 @@ class BusEmulator:
     def _hears(self, s: EmulatedServo) -> bool:
         return not s.silent and s.baud == self.baud
 
-    def _status(self, s: EmulatedServo, err: int, params: bytes = b"") -> bytes:
+    def _status(self, s: EmulatedServo, err: int, params: bytes | bytearray = b"") -> bytes:
         s.last_error = err
         corrupt = s.corrupt_crc_count > 0
         if corrupt:

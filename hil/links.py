@@ -251,7 +251,7 @@ class SimWorld:
             if ap.mode != "takeoff":
                 return _world_to_body(GROUND_GAIN * (ap.ground_point - q[0:3]), q[3])
         if ap.mode == "offboard":
-            return tuple(sp)  # type: ignore[return-value]
+            return tuple(sp)
         if ap.mode == "takeoff":
             ap.landed_state = "taking_off"
             if z >= ap.takeoff_alt - 0.1:
@@ -274,10 +274,10 @@ class SimWorld:
         f = self.flight
         if t_sim >= self._next_heartbeat - 1e-9:
             with self._lock:
-                hb = Heartbeat(now, self.ap.armed, self.ap.mode, self.ap.landed_state)
-            self.heartbeats.append(hb)
+                beat = Heartbeat(now, self.ap.armed, self.ap.mode, self.ap.landed_state)
+            self.heartbeats.append(beat)
             self._next_heartbeat += HEARTBEAT_PERIOD_S
-            f._status = hb
+            f._status = beat
         self.arm._publish(m, now)
         if not f.telemetry_on:
             return

@@ -231,7 +231,7 @@ def run_experiment(
     plant.reset(q0, np.zeros(7), t0=0.0, seed=exp.seed)
     ctl.reset()
 
-    arr = {k: np.empty((n, 3)) for k in ("xi_d", "xi", "xi_true", "xi_tilde", "xi_tilde_true")}
+    arr: dict[str, np.ndarray] = {k: np.empty((n, 3)) for k in ("xi_d", "xi", "xi_true", "xi_tilde", "xi_tilde_true")}
     arr.update({k: np.empty((n, 7)) for k in ("q", "mu", "mu_c", "mu_ref")})
     arr["t"] = np.empty(n)
     arr["position_age_s"] = np.empty(n)

@@ -310,7 +310,8 @@ class DrydenGusts:
             self._C[k : k + 1, i : i + m] = C
             i += m
         self._dt: float | None = None
-        self._Ad = self._Ld = None
+        self._Ad: np.ndarray | None = None
+        self._Ld: np.ndarray | None = None
         self.on = self.cfg.w20_mps > 0.0
         """False when the intensity is zero (the gusts are then identically 0)."""
         P = _lyapunov(self._A, self._B @ self._B.T) if self.on else np.zeros((n, n))
@@ -410,6 +411,7 @@ class Wind:
         self._dt: float | None = None
         self._vel = np.zeros((0, 3))
         self._states = np.zeros((0, 5))
+        self._x_start: np.ndarray = self.gusts.state  # gust state at the start of the current block
         self._k = 0
 
     def step(self, dt: float) -> np.ndarray:

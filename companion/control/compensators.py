@@ -18,13 +18,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from companion.arrays import FloatArray
+from companion.control.controller import Compensator
 from companion.control.filters import DirtyDerivative, LowPass
 from companion.control.lamda import LamdaContinuous, LamdaDiscontinuous, mad
 from companion.control.types import State
 from companion.model import VelocityRefModel
 
 
-def _vec7(x, name: str) -> np.ndarray:
+def _vec7(x: float | tuple[float, ...], name: str) -> FloatArray:
     a = np.broadcast_to(np.asarray(x, dtype=float), (7,)).copy()
     if not np.all(np.isfinite(a)):
         raise ValueError(f"{name}: must be finite, got {x!r}")
@@ -42,7 +44,14 @@ class _SlidingSurface:
     while the caller reports saturation.
     """
 
-    def __init__(self, lambda_p, lambda_i, lambda_d, tau_d: float, i_max: float) -> None:
+    def __init__(
+        self,
+        lambda_p: float | tuple[float, ...],
+        lambda_i: float | tuple[float, ...],
+        lambda_d: float | tuple[float, ...],
+        tau_d: float,
+        i_max: float,
+    ) -> None:
         self.lp = _vec7(lambda_p, "lambda_p")
         self.li = _vec7(lambda_i, "lambda_i")
         self.ld = _vec7(lambda_d, "lambda_d")
@@ -60,7 +69,7 @@ class _SlidingSurface:
         self.d1.reset()
         self.d2.reset()
 
-    def step(self, mu_tilde: np.ndarray, dt: float):
+    def step(self, mu_tilde: FloatArray, dt: float) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
         """Returns ``s, s_dot, mu_tilde_dot, mu_tilde_ddot`` (each shape (7,))."""
         self.integral = np.minimum(np.maximum(self.integral + mu_tilde * dt, -self.i_max), self.i_max)
         e_d = self.d1.step(mu_tilde, dt)
@@ -70,12 +79,12 @@ class _SlidingSurface:
         return s, s_dot, e_d, e_dd
 
 
-def _unit_clip(x: np.ndarray) -> np.ndarray:
+def _unit_clip(x: FloatArray) -> FloatArray:
     """Clip into [-1, 1] (cheaper than np.clip for small arrays)."""
     return np.minimum(np.maximum(x, -1.0), 1.0)
 
 
-class KinematicOnly:
+class KinematicOnly(Compensator):
     """No dynamic compensation: ``mu_ref = mu_c`` (experiment 1)."""
 
     name = "kinematic"
@@ -83,7 +92,7 @@ class KinematicOnly:
     def reset(self) -> None:
         """Nothing to reset."""
 
-    def step(self, state: State, mu_c: np.ndarray, dt: float):
+    def step(self, state: State, mu_c: FloatArray, dt: float) -> tuple[FloatArray, dict[str, FloatArray]]:
         return mu_c.copy(), {}
 
 
@@ -99,12 +108,12 @@ class InverseDynamicsGains:
         Time constant of the filtered derivative of mu_c [s].
     """
 
-    K_D: float | tuple = 1.0
-    Q_D: float | tuple = 2.0
+    K_D: float | tuple[float, ...] = 1.0
+    Q_D: float | tuple[float, ...] = 2.0
     tau_d: float = 0.05
 
 
-class InverseDynamics:
+class InverseDynamics(Compensator):
     """Eq. 13-14: ``mu_D = M sigma + C mu + G``, ``sigma = mu_c_dot + Q_D tanh(Q_D^-1 K_D mu_tilde)``.
 
     Parameters
@@ -128,7 +137,7 @@ class InverseDynamics:
     def reset(self) -> None:
         self.d_mu_c.reset()
 
-    def step(self, state: State, mu_c: np.ndarray, dt: float):
+    def step(self, state: State, mu_c: FloatArray, dt: float) -> tuple[FloatArray, dict[str, FloatArray]]:
         mu_tilde = mu_c - state.mu
         mu_c_dot = self.d_mu_c.step(mu_c, dt)
         sigma = mu_c_dot + self.Q_D * np.tanh(self.K_D * mu_tilde / self.Q_D)  # eq. 14
@@ -155,16 +164,16 @@ class SMCGains:
         Anti-windup clamp of the integral of mu_tilde [m, rad].
     """
 
-    lambda_p: float | tuple = 1.0
-    lambda_i: float | tuple = 1.0
-    lambda_d: float | tuple = 1.0
-    k2: float | tuple = 1.0
+    lambda_p: float | tuple[float, ...] = 1.0
+    lambda_i: float | tuple[float, ...] = 1.0
+    lambda_d: float | tuple[float, ...] = 1.0
+    k2: float | tuple[float, ...] = 1.0
     delta: float = 0.6
     tau_d: float = 0.05
     i_max: float = 1.0
 
 
-class SlidingMode:
+class SlidingMode(Compensator):
     """Eq. 26, the SMC law with the chattering-reducing ``s / (|s| + delta)``::
 
     u = M mu_c_dot + C mu + G + M lambda_i lambda_p^-1 mu_tilde
@@ -186,7 +195,7 @@ class SlidingMode:
         self.surface.reset()
         self.d_mu_c.reset()
 
-    def step(self, state: State, mu_c: np.ndarray, dt: float):
+    def step(self, state: State, mu_c: FloatArray, dt: float) -> tuple[FloatArray, dict[str, FloatArray]]:
         mu_tilde = mu_c - state.mu
         s, s_dot, _, e_dd = self.surface.step(mu_tilde, dt)
         mu_c_dot = self.d_mu_c.step(mu_c, dt)
@@ -223,13 +232,13 @@ class LSMCGains:
         Derivative filter time constant [s] and integral clamp.
     """
 
-    lambda_p: float | tuple = 1.0
-    lambda_i: float | tuple = 1.0
-    lambda_d: float | tuple = 1.0
-    k2: float | tuple = 1.0
-    k_cL: float | tuple = 1.0
-    k_c: float | tuple = 0.1
-    k_d: float | tuple = (10.0, 10.0, 40.0, 20.0, 20.0, 20.0, 20.0)
+    lambda_p: float | tuple[float, ...] = 1.0
+    lambda_i: float | tuple[float, ...] = 1.0
+    lambda_d: float | tuple[float, ...] = 1.0
+    k2: float | tuple[float, ...] = 1.0
+    k_cL: float | tuple[float, ...] = 1.0
+    k_c: float | tuple[float, ...] = 0.1
+    k_d: float | tuple[float, ...] = (10.0, 10.0, 40.0, 20.0, 20.0, 20.0, 20.0)
     alpha: float = 0.8
     p: float = 1.0
     mode: str = "correction"
@@ -238,7 +247,7 @@ class LSMCGains:
     tau_mu: float = 0.0
 
 
-class LSMC:
+class LSMC(Compensator):
     """LAMDA sliding-mode controller, eq. 38: ``u = k_c LSMC(s_dot) + k_d LSMC(s, s_dot)``.
 
     The surface is eq. 16; its inputs are scaled (``k2`` on s, ``k_cL`` on
@@ -268,7 +277,7 @@ class LSMC:
         self.surface.reset()
         self.mu_filter.reset()
 
-    def step(self, state: State, mu_c: np.ndarray, dt: float):
+    def step(self, state: State, mu_c: FloatArray, dt: float) -> tuple[FloatArray, dict[str, FloatArray]]:
         mu_tilde = mu_c - self.mu_filter.step(state.mu, dt)
         s, s_dot, _, _ = self.surface.step(mu_tilde, dt)
         # eq. 27: object O_i = [s_i, s_dot_i], scaled and clipped into [-1, 1]

@@ -4,8 +4,7 @@ from __future__ import annotations
 
 from typing import Protocol
 
-import numpy as np
-
+from companion.arrays import FloatArray
 from companion.control.kinematic import KinematicController
 from companion.control.types import ControlOutput, State, VelocityLimits
 
@@ -13,8 +12,15 @@ from companion.control.types import ControlOutput, State, VelocityLimits
 class ReferenceLike(Protocol):
     """Anything with a desired end-effector position and velocity (ENU)."""
 
-    xi_d: np.ndarray  # (3,) [m]
-    xi_d_dot: np.ndarray  # (3,) [m/s]
+    @property
+    def xi_d(self) -> FloatArray:
+        """Desired end-effector position [m], shape (3,)."""
+        ...
+
+    @property
+    def xi_d_dot(self) -> FloatArray:
+        """Desired end-effector velocity [m/s], shape (3,)."""
+        ...
 
 
 class Compensator(Protocol):
@@ -22,9 +28,30 @@ class Compensator(Protocol):
 
     name: str
 
-    def reset(self) -> None: ...
+    def reset(self) -> None:
+        """Reset filters and integrators (on hold and before tracking)."""
+        ...
 
-    def step(self, state: State, mu_c: np.ndarray, dt: float) -> tuple[np.ndarray, dict]: ...
+    def step(self, state: State, mu_c: FloatArray, dt: float) -> tuple[FloatArray, dict[str, FloatArray]]:
+        """One cycle: the velocity reference that makes ``mu`` follow ``mu_c``.
+
+        Parameters
+        ----------
+        state : State
+            Newest measured state (``q``, ``mu``).
+        mu_c : ndarray, shape (7,)
+            Maneuverability vector commanded by the kinematic controller, [m/s] (0-2) and [rad/s] (3-6).
+        dt : float
+            Time since the previous step [s].
+
+        Returns
+        -------
+        mu_ref : ndarray, shape (7,)
+            Velocity reference, units of ``mu_c``.
+        diag : dict
+            Named intermediate signals (``mu_tilde``, ``s``, ...) for the flight log.
+        """
+        ...
 
 
 class Controller:
@@ -48,7 +75,7 @@ class Controller:
         self.compensator = compensator
         self.limits = limits
         self.kinematic.limits = limits
-        self._t_prev = None
+        self._t_prev: float | None = None
 
     @property
     def name(self) -> str:
@@ -57,7 +84,7 @@ class Controller:
     def reset(self) -> None:
         """Reset filters and integrators (on hold and before tracking)."""
         self.compensator.reset()
-        self._t_prev: float | None = None
+        self._t_prev = None
 
     def step(self, state: State, ref: ReferenceLike, dt: float) -> ControlOutput:
         """Run one cycle.

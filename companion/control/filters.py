@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from companion.arrays import FloatArray
+
 
 class DirtyDerivative:
     """First-order filtered derivative ``s / (tau s + 1)``, discretised by backward Euler.
@@ -28,16 +30,23 @@ class DirtyDerivative:
 
     def reset(self) -> None:
         """Forget the past: the next call returns zeros."""
-        self._x: np.ndarray | None = None
+        self._x: FloatArray | None = None
         self._y = np.zeros(self.n)
 
-    def step(self, x: np.ndarray, dt: float) -> np.ndarray:
-        """Advance by one sample ``x`` (shape (n,)) taken ``dt`` [s] after the previous one.
+    def step(self, x: FloatArray, dt: float) -> FloatArray:
+        """Advance by one sample ``x`` taken ``dt`` after the previous one.
+
+        Parameters
+        ----------
+        x : ndarray, shape (n,)
+            The new sample (any unit u).
+        dt : float
+            Time since the previous sample [s].
 
         Returns
         -------
         ndarray, shape (n,)
-            The filtered derivative (a copy).
+            The filtered derivative (a copy) [u/s].
         """
         if self._x is None or dt <= 0.0:
             if self._x is None:
@@ -64,10 +73,23 @@ class LowPass:
 
     def reset(self) -> None:
         """Forget the past: the next call passes its input through."""
-        self._y: np.ndarray | None = None
+        self._y: FloatArray | None = None
 
-    def step(self, x: np.ndarray, dt: float) -> np.ndarray:
-        """Filter one sample taken ``dt`` [s] after the previous one; returns a copy, shape (n,)."""
+    def step(self, x: FloatArray, dt: float) -> FloatArray:
+        """Filter one sample taken ``dt`` after the previous one.
+
+        Parameters
+        ----------
+        x : ndarray, shape (n,)
+            The new sample (any unit).
+        dt : float
+            Time since the previous sample [s].
+
+        Returns
+        -------
+        ndarray, shape (n,)
+            The filtered value (a copy), unit of ``x``.
+        """
         if self._y is None or self.tau == 0.0:
             self._y = np.array(x, dtype=float)
         elif dt > 0.0:

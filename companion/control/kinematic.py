@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from companion.arrays import FloatArray
 from companion.control.types import State, VelocityLimits
 from companion.model import ModelParams, forward_kinematics, jacobian
 
@@ -53,7 +54,7 @@ class KinematicController:
         self._q_d = np.asarray(gains.q_d, dtype=float)
         self._mu_0 = np.zeros(7)  # secondary task; the four vehicle entries stay zero
 
-    def step(self, state: State, xi_d: np.ndarray, xi_d_dot: np.ndarray):
+    def step(self, state: State, xi_d: FloatArray, xi_d_dot: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
         """One evaluation of eq. 11-12.
 
         Parameters
@@ -87,7 +88,7 @@ class KinematicController:
         return mu_c, xi, xi_tilde
 
 
-def _solve_spd3(A: np.ndarray, b: np.ndarray) -> np.ndarray:
+def _solve_spd3(A: FloatArray, b: FloatArray) -> FloatArray:
     """Solve a symmetric 3x3 system by its adjugate (~10x faster than np.linalg.solve here)."""
     a, b_, c = A[0, 0], A[0, 1], A[0, 2]
     d, e, f = A[1, 1], A[1, 2], A[2, 2]
@@ -97,6 +98,6 @@ def _solve_spd3(A: np.ndarray, b: np.ndarray) -> np.ndarray:
     c11 = a * f - c * c
     c12 = b_ * c - a * e
     c22 = a * d - b_ * b_
-    det = a * c00 + b_ * c01 + c * c02
-    adj = np.array([[c00, c01, c02], [c01, c11, c12], [c02, c12, c22]])
+    det: float = a * c00 + b_ * c01 + c * c02
+    adj: FloatArray = np.array([[c00, c01, c02], [c01, c11, c12], [c02, c12, c22]])
     return adj @ b / det

@@ -12,7 +12,9 @@ from __future__ import annotations
 
 import numpy as np
 
-CENTRES = np.array([-1.0, -0.5, 0.0, 0.5, 1.0])
+from companion.arrays import FloatArray
+
+CENTRES: FloatArray = np.array([-1.0, -0.5, 0.0, 0.5, 1.0])
 """Class centres rho_k of NB, NS, ZE, PS, PB (DESIGN.md)."""
 
 SIGMA = 0.25
@@ -23,12 +25,12 @@ NB, NS, ZE, PS, PB = -1.0, -0.5, 0.0, 0.5, 1.0
 _TINY = 1e-300
 
 # Table 1: TSK weights gamma_k of the continuous part, classes over s_dot (NB..PB).
-GAMMA_CONTINUOUS = np.array([NB, NS, ZE, PS, PB])
+GAMMA_CONTINUOUS: FloatArray = np.array([NB, NS, ZE, PS, PB])
 
 # Table 2: TSK weights of the discontinuous part, gamma[i, j] for s in class i
 # and s_dot in class j, both ordered NB, NS, ZE, PS, PB (the paper prints the
 # s rows from PB down to NB; class C_k = 5 (j) + (4 - row) + 1 in its labels).
-GAMMA_DISCONTINUOUS = np.array(
+GAMMA_DISCONTINUOUS: FloatArray = np.array(
     [
         #  s_dot: NB  NS  ZE  PS  PB
         [NB, NB, NS, ZE, ZE],  # s = NB  (C1, C6, C11, C16, C21)
@@ -40,7 +42,7 @@ GAMMA_DISCONTINUOUS = np.array(
 )
 
 
-def mad(o: np.ndarray, centres: np.ndarray = CENTRES, sigma: float = SIGMA) -> np.ndarray:
+def mad(o: FloatArray | float, centres: FloatArray = CENTRES, sigma: float = SIGMA) -> FloatArray:
     """Marginal adequacy degree, Gaussian membership (eq. 28).
 
     ``MAD_k = exp(-1/2 ((o - rho_k) / sigma)^2)``
@@ -53,6 +55,7 @@ def mad(o: np.ndarray, centres: np.ndarray = CENTRES, sigma: float = SIGMA) -> n
         Class centres rho_k (eq. 29 computes them from data; here they are
         the fixed centres of the five fuzzy sets).
     sigma : float
+        Standard deviation of every class, in descriptor units [-].
 
     Returns
     -------
@@ -63,7 +66,7 @@ def mad(o: np.ndarray, centres: np.ndarray = CENTRES, sigma: float = SIGMA) -> n
     return np.exp(-0.5 * z * z)
 
 
-def dombi_t(a: np.ndarray, b: np.ndarray, p: float) -> np.ndarray:
+def dombi_t(a: FloatArray, b: FloatArray, p: float) -> FloatArray:
     """Dombi T-norm ``1 / (1 + (((1-a)/a)^p + ((1-b)/b)^p)^(1/p))``.
 
     Evaluated as ``ab / (ab + ((b(1-a))^p + (a(1-b))^p)^(1/p))`` (the same
@@ -73,8 +76,9 @@ def dombi_t(a: np.ndarray, b: np.ndarray, p: float) -> np.ndarray:
     Parameters
     ----------
     a, b : ndarray, broadcastable, values in [0, 1]
+        Memberships [-].
     p : float
-        Sensitivity, p >= 1 (paper: "p >= 1 is used to modify the sensitivity").
+        Sensitivity, p >= 1 (paper: "p >= 1 is used to modify the sensitivity") [-].
 
     Returns
     -------
@@ -91,26 +95,37 @@ def dombi_t(a: np.ndarray, b: np.ndarray, p: float) -> np.ndarray:
     return ab / np.maximum(den, _TINY)
 
 
-def dombi_s(a: np.ndarray, b: np.ndarray, p: float) -> np.ndarray:
+def dombi_s(a: FloatArray, b: FloatArray, p: float) -> FloatArray:
     """Dombi S-norm, ``1 / (1 + (((1-a)/a)^-p + ((1-b)/b)^-p)^(-1/p))``.
 
     Computed as the dual ``1 - T(1 - a, 1 - b)``, which is the same function
     and safe at 0 and 1.
+
+    Parameters
+    ----------
+    a, b : ndarray, broadcastable, values in [0, 1]
+        Memberships [-].
+    p : float
+        Sensitivity, p >= 1 [-].
+
+    Returns
+    -------
+    ndarray
     """
     return 1.0 - dombi_t(1.0 - np.asarray(a, dtype=float), 1.0 - np.asarray(b, dtype=float), p)
 
 
-def gad(a: np.ndarray, b: np.ndarray, alpha: float, p: float) -> np.ndarray:
+def gad(a: FloatArray, b: FloatArray, alpha: float, p: float) -> FloatArray:
     """Global adequacy degree (eq. 30): ``alpha T(a, b) + (1 - alpha) S(a, b)``.
 
     Parameters
     ----------
     a, b : ndarray, broadcastable
-        MADs of the two descriptors for each class.
+        MADs of the two descriptors for each class [-].
     alpha : float
-        Exigency in [0, 1]: 1 is strict (pure T-norm), 0 permissive (S-norm).
+        Exigency in [0, 1]: 1 is strict (pure T-norm), 0 permissive (S-norm) [-].
     p : float
-        Dombi sensitivity.
+        Dombi sensitivity [-].
     """
     if p == 1.0:
         # Dombi with p = 1 is the Hamacher pair: T = ab / (a + b - ab),
@@ -122,7 +137,7 @@ def gad(a: np.ndarray, b: np.ndarray, alpha: float, p: float) -> np.ndarray:
     return alpha * dombi_t(a, b, p) + (1.0 - alpha) * dombi_s(a, b, p)
 
 
-def tsk(gamma: np.ndarray, gads: np.ndarray) -> np.ndarray:
+def tsk(gamma: FloatArray, gads: FloatArray) -> FloatArray:
     """First-order TSK crisp output before normalisation (eq. 32 without zeta).
 
     Parameters
@@ -134,7 +149,8 @@ def tsk(gamma: np.ndarray, gads: np.ndarray) -> np.ndarray:
     -------
     ndarray, shape (...)
     """
-    return np.sum(gamma * gads, axis=-1)
+    out: FloatArray = np.sum(gamma * gads, axis=-1)
+    return out
 
 
 class LamdaContinuous:
@@ -148,7 +164,7 @@ class LamdaContinuous:
     def __init__(self) -> None:
         self.zeta = float(np.max(GAMMA_CONTINUOUS) / tsk(GAMMA_CONTINUOUS, mad(1.0)))  # eq. 33
 
-    def __call__(self, sd: np.ndarray, mad_sd: np.ndarray | None = None) -> np.ndarray:
+    def __call__(self, sd: FloatArray, mad_sd: FloatArray | None = None) -> FloatArray:
         """Normalised continuous action for scaled ``sd`` in [-1, 1], shape (n,).
 
         ``mad_sd`` (shape (n, 5)), the MADs of ``sd``, may be passed in when
@@ -181,19 +197,30 @@ class LamdaDiscontinuous:
         extreme = self.gads(np.array([1.0]), np.array([1.0]))[0]
         self.zeta = float(np.max(self._gamma) / tsk(self._gamma, extreme))  # eq. 33
 
-    def gads(self, s: np.ndarray, sd: np.ndarray) -> np.ndarray:
+    def gads(self, s: FloatArray, sd: FloatArray) -> FloatArray:
         """GAD of each channel to each of the 25 classes, shape (n, 25).
 
         Class index ``5 i + j`` for s in class i and s_dot in class j (NB..PB).
+
+        Parameters
+        ----------
+        s, sd : ndarray, shape (n,)
+            Scaled ``s`` and ``s_dot``, in [-1, 1] [-].
         """
         m = mad(np.stack((s, sd)))  # (2, n, 5): MADs of s and of s_dot
         return self.gads_from_mad(m[0], m[1])
 
-    def gads_from_mad(self, mad_s: np.ndarray, mad_sd: np.ndarray) -> np.ndarray:
-        """GADs (n, 25) from the MADs of s and s_dot (each (n, 5))."""
+    def gads_from_mad(self, mad_s: FloatArray, mad_sd: FloatArray) -> FloatArray:
+        """GADs, shape (n, 25), from the MADs of s and s_dot.
+
+        Parameters
+        ----------
+        mad_s, mad_sd : ndarray, shape (n, 5)
+            MADs of ``s`` and of ``s_dot`` to the five classes [-].
+        """
         return gad(mad_s[:, :, None], mad_sd[:, None, :], self.alpha, self.p).reshape(len(mad_s), 25)
 
-    def __call__(self, s: np.ndarray, sd: np.ndarray, gads: np.ndarray | None = None) -> np.ndarray:
+    def __call__(self, s: FloatArray, sd: FloatArray, gads: FloatArray | None = None) -> FloatArray:
         """Normalised discontinuous action for scaled ``s``, ``sd`` in [-1, 1], shape (n,)."""
         if gads is None:
             gads = self.gads(s, sd)

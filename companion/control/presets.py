@@ -24,7 +24,7 @@ from companion.control.compensators import (
     SlidingMode,
     SMCGains,
 )
-from companion.control.controller import Controller
+from companion.control.controller import Compensator, Controller
 from companion.control.kinematic import KinematicController, KinematicGains
 from companion.control.types import VelocityLimits
 from companion.model import ModelParams, VelocityRefModel
@@ -87,12 +87,21 @@ _GAIN_TYPES = {
 }
 
 
-def gains_for(name: str, preset: str = "default", overrides: dict[str, Any] | None = None):
+def gains_for(name: str, preset: str = "default", overrides: dict[str, Any] | None = None) -> Any:
     """Gains of compensator ``name`` from ``preset`` with ``overrides`` applied.
 
     ``name`` may also be ``"kinematic"`` for the kinematic controller's gains.
     Raises ``ValueError`` naming the key for an unknown preset, compensator
     or gain (message format ``"<key>: <problem>"``).
+
+    Parameters
+    ----------
+    name : str
+        Compensator (``COMPENSATORS``) or ``"kinematic"``.
+    preset : str
+        Key of ``PRESETS``.
+    overrides : dict or None
+        ``gain: value`` replacing preset gains, each in the unit its gains class documents.
     """
     if preset not in PRESETS:
         raise ValueError(f"preset: unknown {preset!r}, allowed: {', '.join(sorted(PRESETS))}")
@@ -108,8 +117,18 @@ def gains_for(name: str, preset: str = "default", overrides: dict[str, Any] | No
     return g
 
 
-def make_compensator(name: str, model: VelocityRefModel, gains=None):
-    """Compensator by name, with ``gains`` (a gains dataclass) or the default preset."""
+def make_compensator(name: str, model: VelocityRefModel, gains: Any = None) -> Compensator:
+    """Compensator by name, with ``gains`` or the default preset.
+
+    Parameters
+    ----------
+    name : str
+        One of ``COMPENSATORS``.
+    model : VelocityRefModel
+        Nominal model (unused by ``kinematic`` and ``lsmc``).
+    gains : gains dataclass or None
+        ``InverseDynamicsGains``, ``SMCGains`` or ``LSMCGains`` matching ``name``; None: ``gains_for(name)``.
+    """
     if name not in COMPENSATORS:
         raise ValueError(f"compensator: unknown {name!r}, allowed: {', '.join(COMPENSATORS)}")
     if name == "kinematic":

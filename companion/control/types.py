@@ -7,6 +7,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from companion.arrays import FloatArray
+
 
 @dataclass
 class State:
@@ -24,8 +26,8 @@ class State:
         Time of the sample [s] (any monotonic origin).
     """
 
-    q: np.ndarray
-    mu: np.ndarray
+    q: FloatArray
+    mu: FloatArray
     t: float = 0.0
 
 
@@ -49,6 +51,9 @@ class VelocityLimits:
     vertical: float = 1.0
     yaw_rate: float = 1.0
     joints: tuple[float, float, float] = (2.0, 2.0, 2.0)
+    # bounds of mu[2:], derived in __post_init__ (not constructor arguments)
+    _upper: FloatArray = field(init=False, repr=False, compare=False)
+    _lower: FloatArray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         lim = self.as_array()
@@ -57,12 +62,17 @@ class VelocityLimits:
         object.__setattr__(self, "_upper", lim[2:].copy())
         object.__setattr__(self, "_lower", -lim[2:])
 
-    def as_array(self) -> np.ndarray:
+    def as_array(self) -> FloatArray:
         """Per-channel bound, shape (7,) (horizontal bound on both u_l and u_m)."""
         return np.array([self.horizontal, self.horizontal, self.vertical, self.yaw_rate, *self.joints], dtype=float)
 
-    def saturate(self, mu: np.ndarray) -> np.ndarray:
-        """Clamp ``mu`` (shape (7,)) to the limits; NaN/inf become 0.
+    def saturate(self, mu: FloatArray) -> FloatArray:
+        """Clamp ``mu`` to the limits; NaN/inf become 0.
+
+        Parameters
+        ----------
+        mu : ndarray, shape (7,)
+            Velocity reference, [m/s] (0-2) and [rad/s] (3-6).
 
         Returns
         -------
@@ -96,8 +106,8 @@ class ControlOutput:
         Per-compensator internals (e.g. ``s``, ``s_dot``, ``gad``).
     """
 
-    mu_ref: np.ndarray
-    mu_c: np.ndarray
-    xi: np.ndarray
-    xi_tilde: np.ndarray
-    diagnostics: dict[str, np.ndarray] = field(default_factory=dict)
+    mu_ref: FloatArray
+    mu_c: FloatArray
+    xi: FloatArray
+    xi_tilde: FloatArray
+    diagnostics: dict[str, FloatArray] = field(default_factory=dict)

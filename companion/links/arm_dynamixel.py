@@ -53,6 +53,7 @@ import select
 import threading
 import time
 from pathlib import Path
+from typing import Any, cast
 
 import dynamixel_sdk
 import dynamixel_sdk.port_handler as _sdk_port_handler
@@ -232,7 +233,7 @@ class DynamixelArmLink:
         self._gsr: GroupSyncRead | None = None
         self._gsr_health: GroupSyncRead | None = None
         self._gsr_watchdog: GroupSyncRead | None = None
-        self._gsw: GroupSyncWrite | None = None
+        self._gsw: Any = None  # GroupSyncWrite (untyped SDK) once open
         self._lock = threading.Lock()
         self.warnings: list[str] = []
         self.model_numbers: dict[int, int] = {}
@@ -291,7 +292,7 @@ class DynamixelArmLink:
         Returns ``(answers, failures)``: ``answers[id] = (error byte, data)``; ``failures[id]`` the
         reason for every listed servo without a good status packet.
         """
-        port = self._port
+        port = cast(_PortHandler, self._port)  # open: every caller checked
         result = group.txPacket()
         if result != COMM_SUCCESS:
             return {}, {i: self._ph.getTxRxResult(result) for i in self.ids}
@@ -587,8 +588,8 @@ class DynamixelArmLink:
         ok = not failures
         if ok:
             self._q_last = q.copy()
-        error = "; ".join(f"servo {i}: {r}" for i, r in failures.items())
-        return ArmSample(q, dq, self._clock(), ok=ok, error=error, hardware_error=tuple(hw))
+        why = "; ".join(f"servo {i}: {r}" for i, r in failures.items())
+        return ArmSample(q, dq, self._clock(), ok=ok, error=why, hardware_error=cast(tuple[int, int, int], tuple(hw)))
 
     def write_velocity(self, dq: np.ndarray) -> bool:
         """One Sync Write of Goal Velocity for the three joints.

@@ -126,14 +126,15 @@ class MavsdkFlightLink:
         self._inline_send = bool(inline_send)
         self._attitude_rate_hz = float(attitude_rate_hz)
 
-        self._mavsdk = None  # mavsdk.asyncio.Mavsdk
-        self._connection = None  # handle of the one connection we added
-        self._system = None  # mavsdk.asyncio.System
-        self._telemetry = None
-        self._action_plugin = None
-        self._param = None
-        self._direct = None  # mavsdk.plugins.mavlink_direct.MavlinkDirect (sync, thread-safe)
-        self._MavlinkMessage = None
+        # MAVSDK's objects (untyped library)
+        self._mavsdk: Any = None  # mavsdk.asyncio.Mavsdk
+        self._connection: Any = None  # handle of the one connection we added
+        self._system: Any = None  # mavsdk.asyncio.System
+        self._telemetry: Any = None
+        self._action_plugin: Any = None
+        self._param: Any = None
+        self._direct: Any = None  # mavsdk.plugins.mavlink_direct.MavlinkDirect (sync, thread-safe)
+        self._MavlinkMessage: Any = None  # mavsdk's MavlinkMessage class, once connected
         self._target_system = 1
         self._target_component = MAV_COMP_ID_AUTOPILOT1
 
@@ -159,7 +160,7 @@ class MavsdkFlightLink:
         self.coalesced_count = 0  # setpoints superseded in the outbox before they were sent
         self.dropped_count = 0  # send_velocity before connect()
         self.last_setpoint_t = -math.inf  # clock() of the newest send_velocity call
-        self._time = {
+        self._time: dict[str, Any] = {
             "attitude_t_rx": math.nan,
             "attitude_boot_ms": None,
             "min_boot_offset_s": math.inf,
@@ -264,7 +265,9 @@ class MavsdkFlightLink:
             ("position_velocity_ned", tel.set_rate_position_velocity_ned_async, position_rate_hz),
             ("attitude_euler", tel.set_rate_attitude_euler_async, self._attitude_rate_hz),
         ):
-            result = await self._await_callback(lambda cb, c=call, r=rate: c(float(r), lambda res, _ud: cb(res)))
+            result = await self._await_callback(
+                lambda cb, c=call, r=rate: c(float(r), lambda res, _ud: cb(res))  # type: ignore[misc]
+            )
             self.rate_results[name] = "TIMEOUT" if result is None else getattr(result, "name", str(result))
             if self.rate_results[name] != "SUCCESS":
                 log.warning("set_rate_%s(%g) -> %s (ignored)", name, rate, self.rate_results[name])
@@ -501,7 +504,7 @@ class MavsdkFlightLink:
             ``n``, ``p50_us``, ``p99_us``, ``max_us``, plus the counters.
         """
         ns = np.array(self._send_ns, dtype=float)
-        out = {
+        out: dict[str, Any] = {
             "n": int(ns.size),
             "mode": "inline" if self._inline_send else "sender-thread",
             "sent": self.sent_count,

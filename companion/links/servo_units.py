@@ -93,8 +93,8 @@ def to_signed(value, bits: int = 32):
     if np.ndim(value) == 0:
         v = int(value) & mask
         return v - (1 << bits) if v >= half else v
-    v = np.asarray(value, dtype=np.int64) & mask
-    return np.where(v >= half, v - (1 << bits), v)
+    arr = np.asarray(value, dtype=np.int64) & mask
+    return np.where(arr >= half, arr - (1 << bits), arr)
 
 
 def to_unsigned(value, bits: int = 32):
@@ -123,10 +123,10 @@ def to_unsigned(value, bits: int = 32):
         if not lo <= v <= hi:
             raise ValueError(f"{v} does not fit in {bits} bits")
         return v & hi
-    v = np.asarray(value, dtype=np.int64)
-    if np.any((v < lo) | (v > hi)):
-        raise ValueError(f"{v} does not fit in {bits} bits")
-    return v & hi
+    arr = np.asarray(value, dtype=np.int64)
+    if np.any((arr < lo) | (arr > hi)):
+        raise ValueError(f"{arr} does not fit in {bits} bits")
+    return arr & hi
 
 
 def int32_to_bytes(value: int) -> list[int]:

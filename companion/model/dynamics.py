@@ -71,6 +71,11 @@ _S[6, 5] = 1.0
 def base_parameters(p: ModelParams) -> np.ndarray:
     """The 12 base parameters ``theta`` of ``p`` (order of ``BASE_PARAMETERS``).
 
+    Parameters
+    ----------
+    p : ModelParams
+        Physical parameters.
+
     Returns
     -------
     ndarray, shape (12,)
@@ -96,7 +101,7 @@ def base_parameters(p: ModelParams) -> np.ndarray:
     )
 
 
-def _w_basis(q: np.ndarray, g: float, hover: bool):
+def _w_basis(q: np.ndarray, g: float, hover: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per-parameter basis of Mw, dMw/dw and Gw at ``q``.
 
     Returns
@@ -204,13 +209,13 @@ def _christoffel(Db: np.ndarray, wd: np.ndarray) -> np.ndarray:
     """
     term1 = np.einsum("jkab,k->jab", Db, wd[4:7])
     Dw = np.einsum("jkab,b->jka", Db, wd)  # (12, 3, 7): (dM/dw_k) wd
-    C = term1
+    C: np.ndarray = term1
     C[:, :, 4:7] += np.transpose(Dw, (0, 2, 1))
     C[:, 4:7, :] -= Dw
     return 0.5 * C
 
 
-def rigid_terms_q(p: ModelParams, q: np.ndarray, q_dot: np.ndarray):
+def rigid_terms_q(p: ModelParams, q: np.ndarray, q_dot: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Rigid-body terms of eq. 7 in q coordinates: Mq, Cq (Christoffel), Gq.
 
     Gravity is the full weight (no hover-thrust feedforward): this is the
@@ -238,14 +243,23 @@ def rigid_terms_q(p: ModelParams, q: np.ndarray, q_dot: np.ndarray):
 
 
 def rigid_mass_matrix_mu(p: ModelParams, q: np.ndarray) -> np.ndarray:
-    """Mmu = T^T Mq T, the rigid mass matrix in ``mu`` coordinates, shape (7, 7)."""
+    """Mmu = T^T Mq T, the rigid mass matrix in ``mu`` coordinates, shape (7, 7).
+
+    Parameters
+    ----------
+    p : ModelParams
+        Physical parameters.
+    q : ndarray, shape (7,)
+        Generalised coordinates, [m] (0-2) and [rad] (3-6).
+    """
     theta = base_parameters(p)
     Mb, _, _ = _w_basis(q, p.g, hover=True)
     P = _S @ transform(q)
-    return P.T @ np.tensordot(theta, Mb, 1) @ P + np.tensordot(theta, _ARMATURE_Q, 1)
+    Mmu: np.ndarray = P.T @ np.tensordot(theta, Mb, 1) @ P + np.tensordot(theta, _ARMATURE_Q, 1)
+    return Mmu
 
 
-def _mu_basis(q: np.ndarray, mu: np.ndarray, g: float):
+def _mu_basis(q: np.ndarray, mu: np.ndarray, g: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per-parameter Mmu, Cmu mu and (Gmu - f_hover), shapes (12,7,7), (12,7), (12,7)."""
     Mb, Db, Gb = _w_basis(q, g, hover=True)
     P = _S @ transform(q)
@@ -280,7 +294,8 @@ def regressor(q: np.ndarray, mu: np.ndarray, v: np.ndarray, g: float = 9.81) -> 
         by ``Kv_i`` times ``pi[i]`` gives ``mu_ref_i - mu_i``.
     """
     Mmu, cvec, gvec = _mu_basis(q, mu, g)
-    return (Mmu @ v + cvec + gvec).T
+    Y: np.ndarray = (Mmu @ v + cvec + gvec).T
+    return Y
 
 
 @dataclass(frozen=True)
@@ -334,16 +349,38 @@ class VelocityRefModel:
 
     @classmethod
     def from_params(cls, p: ModelParams) -> VelocityRefModel:
-        """Model of physical parameters ``p``: ``pi = theta(p) / Kv``."""
+        """Model of physical parameters ``p``: ``pi = theta(p) / Kv``.
+
+        Parameters
+        ----------
+        p : ModelParams
+            Physical parameters (``theta`` and the loop bandwidths ``Kv``).
+        """
         return cls(base_parameters(p)[None, :] / p.Kv[:, None], p.g)
 
     @classmethod
     def from_table(cls, pi: np.ndarray, g: float = 9.81) -> VelocityRefModel:
-        """Model of a base-parameter table ``pi`` (7 x 12, row i: ``theta / Kv_i``), e.g. identified from logs."""
+        """Model of a base-parameter table ``pi``, e.g. identified from logs.
+
+        Parameters
+        ----------
+        pi : ndarray, shape (7, 12)
+            Row i: ``theta / Kv_i`` (units of ``theta`` [kg, kg m, kg m^2] times [s]).
+        g : float
+            Gravity [m/s^2].
+        """
         return cls(pi, g)
 
     def terms(self, q: np.ndarray, mu: np.ndarray) -> ModelTerms:
-        """M(q), C(q, q_dot) mu and G(q) at ``q``, ``mu`` (eq. 8)."""
+        """M(q), C(q, q_dot) mu and G(q) at ``q``, ``mu`` (eq. 8).
+
+        Parameters
+        ----------
+        q : ndarray, shape (7,)
+            Generalised coordinates, [m] (0-2) and [rad] (3-6).
+        mu : ndarray, shape (7,)
+            Maneuverability velocities, [m/s] (0-2) and [rad/s] (3-6).
+        """
         Mmu, cvec, gvec = _mu_basis(q, mu, self.g)
         pi = self.pi
         M = np.einsum("ij,jik->ik", pi, Mmu)
@@ -352,11 +389,28 @@ class VelocityRefModel:
         return ModelTerms(M, c, G)
 
     def mu_ref(self, q: np.ndarray, mu: np.ndarray, mu_dot: np.ndarray) -> np.ndarray:
-        """Velocity reference that produces ``mu_dot`` at (q, mu), eq. 8, shape (7,)."""
+        """Velocity reference that produces ``mu_dot`` at (q, mu), eq. 8, shape (7,).
+
+        Parameters
+        ----------
+        q, mu : ndarray, shape (7,)
+            Coordinates [m, rad] and maneuverability velocities [m/s, rad/s].
+        mu_dot : ndarray, shape (7,)
+            Wanted acceleration, [m/s^2] (0-2) and [rad/s^2] (3-6).
+        """
         t = self.terms(q, mu)
-        return t.M @ mu_dot + t.c + t.G
+        out: np.ndarray = t.M @ mu_dot + t.c + t.G
+        return out
 
     def mu_dot(self, q: np.ndarray, mu: np.ndarray, mu_ref: np.ndarray) -> np.ndarray:
-        """Forward dynamics: ``mu_dot = M^-1 (mu_ref - C mu - G)``, shape (7,)."""
+        """Forward dynamics: ``mu_dot = M^-1 (mu_ref - C mu - G)``, shape (7,).
+
+        Parameters
+        ----------
+        q, mu : ndarray, shape (7,)
+            Coordinates [m, rad] and maneuverability velocities [m/s, rad/s].
+        mu_ref : ndarray, shape (7,)
+            Velocity reference, [m/s] (0-2) and [rad/s] (3-6).
+        """
         t = self.terms(q, mu)
         return np.linalg.solve(t.M, mu_ref - t.c - t.G)

@@ -45,6 +45,13 @@ def transform(q: np.ndarray) -> np.ndarray:
 def transform_dot(q: np.ndarray, mu: np.ndarray) -> np.ndarray:
     """Time derivative of T(q) along ``q_dot = T mu`` (only the yaw block moves).
 
+    Parameters
+    ----------
+    q : ndarray, shape (7,)
+        Generalised coordinates (only the yaw ``q[3]`` [rad] is read).
+    mu : ndarray, shape (7,)
+        Maneuverability velocities (only the yaw rate ``mu[3]`` [rad/s] is read).
+
     Returns
     -------
     ndarray, shape (7, 7)

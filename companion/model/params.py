@@ -58,6 +58,7 @@ is the loop bandwidth.
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 
@@ -181,6 +182,12 @@ class ModelParams:
 
         return np.diag(rigid_mass_matrix_mu(self, np.zeros(7))).copy()
 
-    def with_(self, **changes) -> ModelParams:
-        """Copy with some fields changed (``kv`` is re-derived unless given)."""
+    def with_(self, **changes: Any) -> ModelParams:
+        """Copy with some fields changed (``kv`` is re-derived unless given).
+
+        Parameters
+        ----------
+        **changes
+            ``field=value``, in the field's unit (see the class docstring).
+        """
         return replace(self, **changes)

@@ -172,7 +172,7 @@ def frame_transforms(q: Any, stamp_ns: int, params: ModelParams | None = None) -
     }
 
 
-def _entity(frame: str, eid: str, **primitives: list) -> dict[str, Any]:
+def _entity(frame: str, eid: str, **primitives: list[dict[str, Any]]) -> dict[str, Any]:
     """A SceneEntity without its time stamp; lifetime 0 (until replaced), locked to its frame."""
     kinds = ("arrows", "cubes", "spheres", "cylinders", "lines", "triangles", "texts", "models")
     return {
@@ -185,7 +185,9 @@ def _entity(frame: str, eid: str, **primitives: list) -> dict[str, Any]:
     }
 
 
-def _line(points: list[dict], color: dict, kind: int = _LINE_STRIP, thickness: float = 0.02) -> dict[str, Any]:
+def _line(
+    points: list[dict[str, float]], color: dict[str, float], kind: int = _LINE_STRIP, thickness: float = 0.02
+) -> dict[str, Any]:
     return {
         "type": kind,
         "pose": {"position": _v(0, 0, 0), "orientation": _IDENTITY},
@@ -198,7 +200,7 @@ def _line(points: list[dict], color: dict, kind: int = _LINE_STRIP, thickness: f
     }
 
 
-def _sphere(pos: list[float], d: float, color: dict) -> dict[str, Any]:
+def _sphere(pos: list[float], d: float, color: dict[str, float]) -> dict[str, Any]:
     return {"pose": {"position": _v(*pos), "orientation": _IDENTITY}, "size": _v(d, d, d), "color": color}
 
 

@@ -145,7 +145,7 @@ def _has_footer(f: Any, size: int) -> bool:
     f.seek(size - len(MCAP_MAGIC) - FOOTER_SIZE)
     tail = f.read(FOOTER_SIZE + len(MCAP_MAGIC))
     opcode, length = struct.unpack_from("<BQ", tail)
-    return opcode == Opcode.FOOTER and length == FOOTER_SIZE - 9 and tail.endswith(MCAP_MAGIC)
+    return bool(opcode == Opcode.FOOTER and length == FOOTER_SIZE - 9 and tail.endswith(MCAP_MAGIC))
 
 
 def _read_indexed(f: Any, log: _Collector) -> None:

@@ -44,7 +44,7 @@ import time
 from collections.abc import Mapping
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 from mcap import writer as _mcap_writer
 from mcap.writer import CompressionType, Writer
@@ -321,7 +321,7 @@ class FlightLogWriter:
         self._add(topic, record.t, record.to_json_bytes())
         if topic is TOPIC_CYCLE:
             self.cycles_written += 1
-            self._foxglove(record)
+            self._foxglove(cast(CycleRecord, record))  # the cycle topic carries CycleRecords only
 
     def _add(self, topic: str, t: float, data: bytes) -> None:
         channel_id = self._channel[topic]

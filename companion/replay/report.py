@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import base64
 import html
+from collections.abc import Sequence
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -114,7 +115,7 @@ def write_report(
     path: Path,
     summaries: list[dict],
     figures: list[list[tuple[str, bytes]]],
-    comparison: list[tuple[str, bytes]] = (),
+    comparison: Sequence[tuple[str, bytes]] = (),
     rerun: dict | None = None,
 ) -> Path:
     """Write the report page.

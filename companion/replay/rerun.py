@@ -145,7 +145,7 @@ def _flown(rl: ReplayLog, transient_s: float) -> RunTrace:
 
 def _logged_controller(rl: ReplayLog) -> dict[str, Any]:
     cfg = rl.log.config or {}
-    control = cfg.get("control") if isinstance(cfg.get("control"), dict) else cfg
+    control: dict[str, Any] = c if isinstance(c := cfg.get("control"), dict) else cfg
     return {
         "compensator": control.get("compensator"),
         "preset": control.get("preset", "default"),

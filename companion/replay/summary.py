@@ -73,7 +73,7 @@ def summarise(rl: ReplayLog, transient_s: float = 30.0) -> dict[str, Any]:
         "achieved_hz": (n - 1) / out["duration_s"] if out["duration_s"] > 0 else None,
         "dt_median_s": median,
         "dt_max_s": float(dt.max()) if len(dt) else None,
-        "gaps": int(np.sum(dt > 1.5 * period)) if len(dt) else 0,
+        "gaps": int(np.sum(dt > 1.5 * period)) if len(dt) and period is not None else 0,
     }
     held = np.append(dt, median or 0.0)  # a cycle lasts until the next one; the last one a median period
     out["states"] = {
@@ -118,7 +118,7 @@ def run_label(rl: ReplayLog) -> str:
     meta, cfg = rl.log.meta or {}, rl.log.config or {}
     if meta.get("experiment"):
         return str(meta["experiment"])
-    control = cfg.get("control") if isinstance(cfg.get("control"), dict) else cfg
+    control: dict[str, Any] = c if isinstance(c := cfg.get("control"), dict) else cfg
     name = control.get("compensator")
     return f"{name}[{control.get('preset', 'default')}]" if name else "?"
 
@@ -126,7 +126,7 @@ def run_label(rl: ReplayLog) -> str:
 def nominal_rate(rl: ReplayLog) -> float | None:
     """Configured control rate [Hz] (lockstep ``rate_hz`` or runtime ``control.rate_hz``), if logged."""
     cfg = rl.log.config or {}
-    control = cfg.get("control") if isinstance(cfg.get("control"), dict) else cfg
+    control: dict[str, Any] = c if isinstance(c := cfg.get("control"), dict) else cfg
     rate = control.get("rate_hz")
     return float(rate) if isinstance(rate, (int, float)) and rate > 0 else None
 

@@ -20,6 +20,8 @@ from typing import Any
 
 import numpy as np
 
+from companion.arrays import FloatArray
+
 PHASES: tuple[str, ...] = ("approach", "track", "station", "done")
 """Phases of a reference, in the order a ``Mission`` goes through them."""
 
@@ -42,9 +44,9 @@ class Reference:
     The arrays are copied to float64 and made read-only.
     """
 
-    xi_d: np.ndarray
-    xi_d_dot: np.ndarray
-    xi_d_ddot: np.ndarray
+    xi_d: FloatArray
+    xi_d_dot: FloatArray
+    xi_d_ddot: FloatArray
     phase: str = "track"
 
     def __post_init__(self) -> None:
@@ -73,7 +75,18 @@ class Trajectory(ABC):
 
     @abstractmethod
     def sample(self, t: float) -> Reference:
-        """Reference at time ``t`` [s] since the start of the trajectory."""
+        """Reference at time ``t`` since the start of the trajectory.
+
+        Parameters
+        ----------
+        t : float
+            Time since the start [s].
+
+        Returns
+        -------
+        Reference
+            Position [m], velocity [m/s], acceleration [m/s^2], shape (3,) each.
+        """
 
 
 # ----------------------------------------------------------------- value checks
@@ -91,7 +104,15 @@ def _number(name: str, value: Any) -> float:
 
 
 def finite(name: str, value: Any) -> float:
-    """Any finite real number."""
+    """Any finite real number.
+
+    Parameters
+    ----------
+    name : str
+        Field name, for the error message.
+    value : object
+        Should be a finite real number (not a bool).
+    """
     x = _number(name, value)
     if not math.isfinite(x):
         raise ValueError(f"{name}: must be finite, got {value!r}")
@@ -99,7 +120,15 @@ def finite(name: str, value: Any) -> float:
 
 
 def positive(name: str, value: Any) -> float:
-    """A finite number > 0."""
+    """A finite number > 0.
+
+    Parameters
+    ----------
+    name : str
+        Field name, for the error message.
+    value : object
+        Should be a finite real number > 0.
+    """
     x = finite(name, value)
     if x <= 0.0:
         raise ValueError(f"{name}: must be > 0, got {value!r}")
@@ -107,7 +136,15 @@ def positive(name: str, value: Any) -> float:
 
 
 def non_negative(name: str, value: Any) -> float:
-    """A finite number >= 0."""
+    """A finite number >= 0.
+
+    Parameters
+    ----------
+    name : str
+        Field name, for the error message.
+    value : object
+        Should be a finite real number >= 0.
+    """
     x = finite(name, value)
     if x < 0.0:
         raise ValueError(f"{name}: must be >= 0, got {value!r}")
@@ -115,7 +152,15 @@ def non_negative(name: str, value: Any) -> float:
 
 
 def duration(name: str, value: Any) -> float:
-    """A time span > 0 [s]; ``inf`` allowed (endless)."""
+    """A time span > 0 [s]; ``inf`` allowed (endless).
+
+    Parameters
+    ----------
+    name : str
+        Field name, for the error message.
+    value : object
+        Should be a number of seconds > 0, or ``inf``.
+    """
     x = _number(name, value)
     if x <= 0.0:
         raise ValueError(f"{name}: must be > 0 (inf allowed), got {value!r}")
@@ -123,7 +168,15 @@ def duration(name: str, value: Any) -> float:
 
 
 def vec3(name: str, value: Any) -> tuple[float, float, float]:
-    """A sequence of 3 finite numbers, returned as a tuple of floats."""
+    """A sequence of 3 finite numbers, returned as a tuple of floats.
+
+    Parameters
+    ----------
+    name : str
+        Field name, for the error message.
+    value : object
+        Should be a list or tuple of 3 finite numbers (not a string).
+    """
     if isinstance(value, (str, bytes)) or not hasattr(value, "__len__"):
         raise ValueError(f"{name}: must be a list of 3 numbers, got {type(value).__name__} {value!r}")
     if len(value) != 3:
@@ -132,6 +185,15 @@ def vec3(name: str, value: Any) -> tuple[float, float, float]:
 
 
 def validate(obj: object, **checks: Callable[[str, Any], Any]) -> None:
-    """Apply ``checks[field](field, value)`` to the fields of a frozen dataclass, in place."""
+    """Apply ``checks[field](field, value)`` to the fields of a frozen dataclass, in place.
+
+    Parameters
+    ----------
+    obj : object
+        The frozen dataclass instance (from its ``__post_init__``).
+    **checks : callable
+        ``field=check``: each check (``finite``, ``positive``, ...) returns the
+        normalised value or raises ``ValueError``.
+    """
     for name, check in checks.items():
         object.__setattr__(obj, name, check(name, getattr(obj, name)))

@@ -10,8 +10,8 @@ unknown or missing keys.
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Iterable, Mapping
-from typing import Any
+from collections.abc import Callable, Iterable, Mapping
+from typing import Any, TypeVar
 
 from companion.trajectory.base import Trajectory
 from companion.trajectory.helix import Helix
@@ -27,6 +27,8 @@ KINDS: dict[str, type[Trajectory]] = {
     "station": Station,
 }
 """Trajectory classes by their config name (``kind``)."""
+
+_T = TypeVar("_T")
 
 MISSION_KEYS: dict[str, Any] = {"trajectory": None, "approach_speed": 0.5, "station_time": 10.0, "approach": True}
 """Keys of a mission table and their defaults (None: required)."""
@@ -54,7 +56,7 @@ def make_trajectory(cfg: Mapping[str, Any], path: str = "trajectory") -> Traject
         what = "missing" if kind is None else f"unknown {kind!r}"
         raise ValueError(f"{path}.kind: {what}, allowed: {', '.join(sorted(KINDS))}")
     cls = KINDS[kind]
-    fields = {f.name: f for f in dataclasses.fields(cls)}
+    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}  # type: ignore[arg-type]  # every kind is a dataclass
     _refuse_unknown(cfg, ["kind", *fields], path)
     args = {k: v for k, v in cfg.items() if k != "kind"}
     for name, f in fields.items():
@@ -102,7 +104,7 @@ def _refuse_unknown(cfg: Mapping[str, Any], allowed: Iterable[str], path: str) -
             raise ValueError(f"{prefix}{key}: unknown key, allowed: {', '.join(sorted(allowed))}")
 
 
-def _build(factory: Any, args: dict[str, Any], path: str) -> Any:
+def _build(factory: Callable[..., _T], args: dict[str, Any], path: str) -> _T:
     """Call ``factory(**args)``, prefixing the ``"<field>: ..."`` of its ValueError with ``path``."""
     try:
         return factory(**args)

@@ -42,7 +42,6 @@ class Helix(Trajectory):
         validate(self, phase=finite, duration=duration)
 
     def sample(self, t: float) -> Reference:
-        """Reference at ``t`` [s]; positions [m], velocity [m/s], acceleration [m/s^2], shape (3,) each."""
         r, w = self.radius, self.omega
         c, s = math.cos(w * t + self.phase), math.sin(w * t + self.phase)
         pos = np.asarray(self.centre) + [r * c, r * s, self.climb_rate * t]

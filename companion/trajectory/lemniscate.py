@@ -45,7 +45,7 @@ class Lemniscate(Trajectory):
     z_offset: float = 0.6
     time_scale: float = 1.0
     origin: tuple[float, float, float] = (0.0, 0.0, 2.0)
-    duration: float | None = None
+    duration: float | None = None  # type: ignore[assignment]  # a float once __post_init__ has run
 
     def __post_init__(self) -> None:
         validate(self, amplitude_x=finite, amplitude_y=finite, amplitude_z=finite)
@@ -57,7 +57,6 @@ class Lemniscate(Trajectory):
         validate(self, duration=duration)
 
     def sample(self, t: float) -> Reference:
-        """Reference at ``t`` [s]; positions [m], velocity [m/s], acceleration [m/s^2], shape (3,) each."""
         k = self.time_scale
         amp = np.array([self.amplitude_x, self.amplitude_y, self.amplitude_z])
         w = np.array([self.omega_x, self.omega_y, self.omega_z])

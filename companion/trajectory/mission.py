@@ -21,6 +21,7 @@ import math
 
 import numpy as np
 
+from companion.arrays import FloatArray
 from companion.trajectory.base import Reference, Trajectory, finite, non_negative, positive, vec3
 
 _MIN_DISTANCE = 1e-6
@@ -63,7 +64,7 @@ class Mission:
         self._last = trajectory.sample(end).xi_d if math.isfinite(end) else None
         self._t0: float | None = None
 
-    def start(self, t0: float, xi_start: np.ndarray | None = None) -> None:
+    def start(self, t0: float, xi_start: FloatArray | None = None) -> None:
         """Plan the mission from time ``t0`` [s].
 
         Parameters
@@ -94,8 +95,20 @@ class Mission:
         return t_track, t_station, t_station + self.station_time
 
     def sample(self, t: float) -> Reference:
-        """Reference at absolute time ``t`` [s]; times before ``t0`` are taken as ``t0``."""
+        """Reference at absolute time ``t``; times before ``t0`` are taken as ``t0``.
+
+        Parameters
+        ----------
+        t : float
+            Absolute time, on the clock of ``start(t0, ...)`` [s].
+
+        Returns
+        -------
+        Reference
+            Position [m], velocity [m/s], acceleration [m/s^2], shape (3,) each, and the phase.
+        """
         t_track, t_station, t_end = self.phase_times
+        assert self._t0 is not None  # phase_times raises before start()
         t = max(t, self._t0)
         if t < t_track:
             return self._approach_sample(t)
@@ -103,11 +116,13 @@ class Mission:
             ref = self.trajectory.sample(t - t_track)
             return ref if ref.phase == "track" else Reference(ref.xi_d, ref.xi_d_dot, ref.xi_d_ddot, "track")
         zero = np.zeros(3)
+        assert self._last is not None  # only an endless trajectory has none, and it never ends
         return Reference(self._last, zero, zero, "station" if t < t_end else "done")
 
     def _approach_sample(self, t: float) -> Reference:
         # Minimum jerk: s = 10 tau^3 - 15 tau^4 + 6 tau^5, s' = 30 tau^2 (1 - tau)^2 (peak 1.875).
         T = self._t_approach
+        assert self._t0 is not None  # called from sample(), after start()
         tau = (t - self._t0) / T
         s = tau**3 * (10.0 - 15.0 * tau + 6.0 * tau**2)
         ds = 30.0 * tau**2 * (1.0 - tau) ** 2 / T

@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
+from companion.arrays import FloatArray
 from companion.trajectory.base import Reference, Trajectory, duration, non_negative, positive, validate, vec3
 
 
@@ -45,6 +46,10 @@ class Multisine(Trajectory):
     n: int = 6
     ramp: float = 5.0
     duration: float = 120.0
+    # derived in __post_init__ (not constructor arguments): angular frequencies (3, n), phases (n,), amplitudes (3,)
+    _w: FloatArray = field(init=False, repr=False, compare=False)
+    _phi: FloatArray = field(init=False, repr=False, compare=False)
+    _a: FloatArray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         validate(
@@ -61,7 +66,6 @@ class Multisine(Trajectory):
         object.__setattr__(self, "_a", np.asarray(self.amplitude, dtype=float) / math.sqrt(self.n))
 
     def sample(self, t: float) -> Reference:
-        """Reference at ``t`` [s]: position [m], velocity [m/s], acceleration [m/s^2], shape (3,) each."""
         arg = self._w * t + self._phi  # (3, n)
         s, c = np.sin(arg), np.cos(arg)
         a = self._a

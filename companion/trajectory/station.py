@@ -31,5 +31,11 @@ class Station(Trajectory):
         validate(self, point=vec3, duration=duration)
 
     def sample(self, t: float) -> Reference:
-        """Reference at any ``t`` [s]: ``point`` [m], zero velocity and acceleration, shape (3,) each."""
+        """Reference at any ``t``: ``point`` [m], zero velocity and acceleration, shape (3,) each.
+
+        Parameters
+        ----------
+        t : float
+            Time since the start [s] (unused: the point does not move).
+        """
         return Reference(np.asarray(self.point), _ZERO, _ZERO, "track")

@@ -499,6 +499,7 @@ class Autopilot:
             why = self.commander.on_setpoint(now, m)
             d["applied"] = why
             if why == "ok":
+                assert self.commander.setpoint is not None  # on_setpoint stored it
                 self.commander.setpoint.raw = {k: v for k, v in d.items() if k != "mavpackettype"}
                 self.commander.update_control(now)
             elif why.startswith("frame"):

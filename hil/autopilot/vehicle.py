@@ -201,7 +201,8 @@ class KinematicVehicle:
     def velocity_reference(self) -> tuple[float, float, float, float]:
         """The newest reference (forward, right, down, yaw rate)."""
         with self._lock:
-            return tuple(float(v) for v in self._ref)
+            r = self._ref
+            return float(r[0]), float(r[1]), float(r[2]), float(r[3])
 
     def teleport(self, position_ned=None, yaw=None, velocity_body=None) -> None:
         """Put the vehicle somewhere (tests)."""
@@ -270,7 +271,11 @@ class PlantVehicle:
     """
 
     def __init__(
-        self, plant, lock: threading.Lock | None = None, ground_up: float | None = None, ground_tolerance: float = 0.05
+        self,
+        plant,
+        lock: threading.Lock | threading.RLock | None = None,
+        ground_up: float | None = None,
+        ground_tolerance: float = 0.05,
     ) -> None:
         self.plant = plant
         self._lock = lock if lock is not None else threading.Lock()

@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, fields, replace
+from typing import Any, cast
 
 import numpy as np
 
@@ -77,7 +78,7 @@ def px4_fit_params(**changes) -> ModelParams:
     -------
     ModelParams
     """
-    kw = {"vehicle_bandwidth": PX4_FIT_BANDWIDTH}
+    kw: dict[str, Any] = {"vehicle_bandwidth": PX4_FIT_BANDWIDTH}
     kw.update(changes)
     return ModelParams(**kw)
 
@@ -161,8 +162,8 @@ def nominal_params(true: ModelParams, mismatch: Mismatch | None = None) -> Model
         m3=true.m3 * fm,
         I0=true.I0 * fi,
         I1z=true.I1z * fi,
-        I2=tuple(float(v) * fi for v in true.I2),
-        I3=tuple(float(v) * fi for v in true.I3),
+        I2=cast(tuple[float, float, float], tuple(float(v) * fi for v in true.I2)),
+        I3=cast(tuple[float, float, float], tuple(float(v) * fi for v in true.I3)),
         c2=true.c2 * fc,
         c3=true.c3 * fc,
         kv=tuple(float(v) for v in kv),

@@ -263,6 +263,7 @@ class Plant:
         """(x_dot, M, s) with companion's model: M mu_dot = s (velocity-reference units)."""
         q, mu = x[:7], x[7:]
         f_ext = drag_generalised_force(self.cfg.true_params, self.cfg.drag, q, mu, wind)
+        assert self._model is not None  # the numpy backend builds one
         t = self._model.terms(q, mu)
         s = ref + f_ext / self._kv - t.c - t.G
         xd = np.empty(14)
