@@ -266,7 +266,7 @@ class MavsdkFlightLink:
             ("attitude_euler", tel.set_rate_attitude_euler_async, self._attitude_rate_hz),
         ):
             result = await self._await_callback(
-                lambda cb, c=call, r=rate: c(float(r), lambda res, _ud: cb(res))  # type: ignore[misc]
+                lambda cb, c=call, r=rate: c(float(r), lambda res, _ud: cb(res))  # type: ignore[misc]  # defaults bind the loop
             )
             self.rate_results[name] = "TIMEOUT" if result is None else getattr(result, "name", str(result))
             if self.rate_results[name] != "SUCCESS":
