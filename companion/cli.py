@@ -167,7 +167,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--px4",
         default=None,
         metavar="URL",
-        help="fly a real PX4 SITL at this MAVSDK URL instead of ours (e.g. udpin://0.0.0.0:14540); the arm stays emulated",
+        help="fly a real PX4 SITL at this MAVSDK URL instead of ours (e.g. udpin://0.0.0.0:14540); "
+        "the arm stays emulated",
     )
     t.add_argument("--timeout", type=_positive, default=None, help="give up after this many seconds")
     from companion.identify_cli import add_identify_parser
@@ -194,7 +195,11 @@ def cmd_run(args: argparse.Namespace) -> int:
     except ConfigError as err:
         print(err, file=sys.stderr)
         return err.exit_code
+    from companion.links.base import ArmLink, FlightLink
+
     world = None
+    flight: FlightLink
+    arm: ArmLink
     if args.sim:
         _note_slow_plant("run --sim")
         from hil.links import SimWorld

@@ -7,12 +7,14 @@ order (Figures 8-18) and one MCAP flight log per run.
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import sys
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -86,7 +88,7 @@ def run_comparison(
     out_dir: Path | None,
     logs: bool = True,
     progress: bool = True,
-) -> dict:
+) -> tuple[dict, dict[str, list[RunResult]]]:
     """Run every variant for every seed; return the summary dict (also the JSON output).
 
     Parameters
@@ -109,7 +111,7 @@ def run_comparison(
                 log = out_dir / "logs" / f"{v.key}-seed{seed}.mcap" if (logs and out_dir is not None) else None
                 if bar is not None:
                     bar.label = f"{v.key} seed {seed}"
-                cb = (lambda f, d=exp.duration(): bar.update(f, d)) if bar is not None else None
+                cb = functools.partial(bar.update, run_sim_s=exp.duration()) if bar is not None else None
                 res = run_experiment(exp, log_path=log, progress=cb)
                 runs[v.key].append(res)
                 if bar is not None:
@@ -133,9 +135,9 @@ def _stats(values: list[float]) -> dict:
 
 def summarise(runs: dict[str, list[RunResult]], base: Experiment, seeds: list[int]) -> dict:
     """Aggregate metrics per variant: per-seed values and mean/std/min/max."""
-    out = {"conditions": _conditions(base), "seeds": seeds, "variants": {}}
+    out: dict[str, Any] = {"conditions": _conditions(base), "seeds": seeds, "variants": {}}
     for key, results in runs.items():
-        entry = {"runs": [], "speed_x": _stats([r.speed for r in results])}
+        entry: dict[str, Any] = {"runs": [], "speed_x": _stats([r.speed for r in results])}
         for src in ("measured", "true"):
             ms = [r.metrics[src] for r in results]
             entry[src] = {
@@ -189,7 +191,8 @@ def table_markdown(summary: dict, src: str = "true") -> str:
         return txt + (" ± " + fmt.format(s["std"] * scale) if n > 1 else "")
 
     head = (
-        "| controller | ISE total [m²s] | ISE after transient [m²s] | ISE after, x / y / z | RMS after [m] | max after [m] "
+        "| controller | ISE total [m²s] | ISE after transient [m²s] | ISE after, x / y / z | RMS after [m] "
+        "| max after [m] "
         "| max overall [m] | peak effort u_l,u_m,u_n [m/s] | TV of mu_ref | speed [x real time] |\n"
         "|---|---|---|---|---|---|---|---|---|---|\n"
     )
@@ -217,7 +220,8 @@ def print_table(summary: dict, stream=None) -> None:
         f"{n} seed{'s' if n > 1 else ''}; errors from the simulator's true end-effector, after {c['transient_s']:g} s\n"
     )
     stream.write(
-        f"{'controller':34s} {'ISE':>9s} {'ISE after':>10s} {'RMS after':>10s} {'max after':>10s} {'TV':>8s} {'speed':>7s}\n"
+        f"{'controller':34s} {'ISE':>9s} {'ISE after':>10s} {'RMS after':>10s} {'max after':>10s} "
+        f"{'TV':>8s} {'speed':>7s}\n"
     )
     for key, v in summary["variants"].items():
         m = v["true"]

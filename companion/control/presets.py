@@ -24,7 +24,7 @@ from companion.control.compensators import (
     SlidingMode,
     SMCGains,
 )
-from companion.control.controller import Controller
+from companion.control.controller import Compensator, Controller
 from companion.control.kinematic import KinematicController, KinematicGains
 from companion.control.types import VelocityLimits
 from companion.model import ModelParams, VelocityRefModel
@@ -140,6 +140,15 @@ def gains_for(name: str, preset: str = "default", overrides: dict[str, Any] | No
     Raises ``ValueError`` naming the key for an unknown preset, compensator
     or gain (message format ``"<key>: <problem>"``). The values of
     ``overrides`` are not checked here (``companion.config`` checks a file's).
+
+    Parameters
+    ----------
+    name : str
+        Compensator (``COMPENSATORS``) or ``"kinematic"``.
+    preset : str
+        Key of ``PRESETS``.
+    overrides : dict or None
+        ``gain: value`` replacing preset gains, each in the unit its gains class documents.
     """
     if preset not in PRESETS:
         raise ValueError(f"preset: unknown {preset!r}, allowed: {', '.join(sorted(PRESETS))}")
@@ -151,8 +160,18 @@ def gains_for(name: str, preset: str = "default", overrides: dict[str, Any] | No
     return g
 
 
-def make_compensator(name: str, model: VelocityRefModel, gains: Gains | None = None):
-    """Compensator by name, with ``gains`` (a gains dataclass) or the default preset."""
+def make_compensator(name: str, model: VelocityRefModel, gains: Gains | None = None) -> Compensator:
+    """Compensator by name, with ``gains`` (a gains dataclass) or the default preset.
+
+    Parameters
+    ----------
+    name : str
+        One of ``COMPENSATORS``.
+    model : VelocityRefModel
+        Nominal model (unused by ``kinematic`` and ``lsmc``).
+    gains : gains dataclass or None
+        ``InverseDynamicsGains``, ``SMCGains`` or ``LSMCGains`` matching ``name``; None: ``gains_for(name)``.
+    """
     if name not in COMPENSATORS:
         raise ValueError(f"compensator: unknown {name!r}, allowed: {', '.join(COMPENSATORS)}")
     if name == "kinematic":

@@ -53,6 +53,7 @@ import select
 import threading
 import time
 from pathlib import Path
+from typing import Any, cast
 
 import dynamixel_sdk
 import dynamixel_sdk.port_handler as _sdk_port_handler
@@ -176,10 +177,10 @@ def describe_hardware_error(bits: int) -> str:
 class _PortHandler(dynamixel_sdk.PortHandler):
     """``PortHandler`` with a monotonic clock and a select() wait instead of the busy poll."""
 
-    def getCurrentTime(self) -> float:  # noqa: N802 (SDK name)
+    def getCurrentTime(self) -> float:  # the SDK's method name
         return time.monotonic_ns() / 1e6
 
-    def readPort(self, length: int):  # noqa: N802 (SDK name)
+    def readPort(self, length: int):  # the SDK's method name
         if length <= 0:
             return b""
         data = self.ser.read(length)
@@ -232,7 +233,7 @@ class DynamixelArmLink:
         self._gsr: GroupSyncRead | None = None
         self._gsr_health: GroupSyncRead | None = None
         self._gsr_watchdog: GroupSyncRead | None = None
-        self._gsw: GroupSyncWrite | None = None
+        self._gsw: Any = None  # GroupSyncWrite (untyped SDK) once open
         self._lock = threading.Lock()
         self.warnings: list[str] = []
         self.model_numbers: dict[int, int] = {}
@@ -291,7 +292,7 @@ class DynamixelArmLink:
         Returns ``(answers, failures)``: ``answers[id] = (error byte, data)``; ``failures[id]`` the
         reason for every listed servo without a good status packet.
         """
-        port = self._port
+        port = cast(_PortHandler, self._port)  # open: every caller checked
         result = group.txPacket()
         if result != COMM_SUCCESS:
             return {}, {i: self._ph.getTxRxResult(result) for i in self.ids}
@@ -587,8 +588,8 @@ class DynamixelArmLink:
         ok = not failures
         if ok:
             self._q_last = q.copy()
-        error = "; ".join(f"servo {i}: {r}" for i, r in failures.items())
-        return ArmSample(q, dq, self._clock(), ok=ok, error=error, hardware_error=tuple(hw))
+        why = "; ".join(f"servo {i}: {r}" for i, r in failures.items())
+        return ArmSample(q, dq, self._clock(), ok=ok, error=why, hardware_error=cast(tuple[int, int, int], tuple(hw)))
 
     def write_velocity(self, dq: np.ndarray) -> bool:
         """One Sync Write of Goal Velocity for the three joints.
@@ -663,7 +664,10 @@ class DynamixelArmLink:
         temp, volt, load, hw = [], [], [], []
         for k, i in enumerate(self.ids):
             error, d = answers[i]
-            b = lambda addr: d[addr - _HEALTH_START]  # noqa: E731
+
+            def b(addr: int, d: list[int] = d) -> int:
+                return d[addr - _HEALTH_START]
+
             load.append(float(su.load_to_percent(b(ADDR_PRESENT_LOAD) | (b(ADDR_PRESENT_LOAD + 1) << 8))))
             volt.append(
                 float(su.voltage_to_volts(b(ADDR_PRESENT_INPUT_VOLTAGE) | (b(ADDR_PRESENT_INPUT_VOLTAGE + 1) << 8)))
@@ -672,7 +676,7 @@ class DynamixelArmLink:
             self._hw_t[k] = -math.inf  # the health check always re-reads a set alert
             hw.append(self._hardware_error(k, bool(error & 0x80), now))
         wd_answers, wd_failures = self._sync_read(self._gsr_watchdog, 1)
-        for k, i in enumerate(self.ids):
+        for i in self.ids:
             if i in wd_failures or su.to_signed(wd_answers[i][1][0], 8) >= 0:
                 continue
             self.watchdog_expiries += 1

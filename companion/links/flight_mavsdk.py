@@ -126,14 +126,15 @@ class MavsdkFlightLink:
         self._inline_send = bool(inline_send)
         self._attitude_rate_hz = float(attitude_rate_hz)
 
-        self._mavsdk = None  # mavsdk.asyncio.Mavsdk
-        self._connection = None  # handle of the one connection we added
-        self._system = None  # mavsdk.asyncio.System
-        self._telemetry = None
-        self._action_plugin = None
-        self._param = None
-        self._direct = None  # mavsdk.plugins.mavlink_direct.MavlinkDirect (sync, thread-safe)
-        self._MavlinkMessage = None
+        # MAVSDK's objects (untyped library)
+        self._mavsdk: Any = None  # mavsdk.asyncio.Mavsdk
+        self._connection: Any = None  # handle of the one connection we added
+        self._system: Any = None  # mavsdk.asyncio.System
+        self._telemetry: Any = None
+        self._action_plugin: Any = None
+        self._param: Any = None
+        self._direct: Any = None  # mavsdk.plugins.mavlink_direct.MavlinkDirect (sync, thread-safe)
+        self._MavlinkMessage: Any = None  # mavsdk's MavlinkMessage class, once connected
         self._target_system = 1
         self._target_component = MAV_COMP_ID_AUTOPILOT1
 
@@ -159,7 +160,7 @@ class MavsdkFlightLink:
         self.coalesced_count = 0  # setpoints superseded in the outbox before they were sent
         self.dropped_count = 0  # send_velocity before connect()
         self.last_setpoint_t = -math.inf  # clock() of the newest send_velocity call
-        self._time = {
+        self._time: dict[str, Any] = {
             "attitude_t_rx": math.nan,
             "attitude_boot_ms": None,
             "min_boot_offset_s": math.inf,
@@ -198,7 +199,7 @@ class MavsdkFlightLink:
         if self._connection is None:
             try:
                 self._connection = await self._mavsdk.add_any_connection(self.url)
-            except Exception as e:  # MavsdkConnectionError: bad URL, port in use
+            except Exception as e:  # noqa: BLE001 - MavsdkConnectionError: bad URL, port in use
                 self.last_error = f"cannot open {self.url}: {e}"
                 log.warning(self.last_error)
                 return False
@@ -264,7 +265,9 @@ class MavsdkFlightLink:
             ("position_velocity_ned", tel.set_rate_position_velocity_ned_async, position_rate_hz),
             ("attitude_euler", tel.set_rate_attitude_euler_async, self._attitude_rate_hz),
         ):
-            result = await self._await_callback(lambda cb, c=call, r=rate: c(float(r), lambda res, _ud: cb(res)))
+            result = await self._await_callback(
+                lambda cb, c=call, r=rate: c(float(r), lambda res, _ud: cb(res))  # type: ignore[misc]  # defaults bind the loop
+            )
             self.rate_results[name] = "TIMEOUT" if result is None else getattr(result, "name", str(result))
             if self.rate_results[name] != "SUCCESS":
                 log.warning("set_rate_%s(%g) -> %s (ignored)", name, rate, self.rate_results[name])
@@ -443,7 +446,7 @@ class MavsdkFlightLink:
         if not (isfinite(vx) and isfinite(vy) and isfinite(vz) and isfinite(r)):
             bad = [not isfinite(a) for a in (vx, vy, vz, r)]
             self.nonfinite_count += sum(bad)
-            vx, vy, vz, r = (0.0 if b else a for a, b in zip((vx, vy, vz, r), bad))
+            vx, vy, vz, r = (0.0 if b else a for a, b in zip((vx, vy, vz, r), bad, strict=True))
         direct = self._direct
         if direct is None:
             self.dropped_count += 1
@@ -469,7 +472,7 @@ class MavsdkFlightLink:
         try:
             direct.send_message(msg)
             self.sent_count += 1
-        except Exception as e:  # MavlinkDirectError (no system, connection error) or destroyed
+        except Exception as e:  # noqa: BLE001 - MavlinkDirectError (no system, connection error) or destroyed
             self.send_errors += 1
             self.last_error = f"setpoint not sent: {e}"
 
@@ -501,7 +504,7 @@ class MavsdkFlightLink:
             ``n``, ``p50_us``, ``p99_us``, ``max_us``, plus the counters.
         """
         ns = np.array(self._send_ns, dtype=float)
-        out = {
+        out: dict[str, Any] = {
             "n": int(ns.size),
             "mode": "inline" if self._inline_send else "sender-thread",
             "sent": self.sent_count,
@@ -534,7 +537,7 @@ class MavsdkFlightLink:
 
         try:
             start(done)
-        except Exception as e:
+        except Exception as e:  # noqa: BLE001 - whatever MAVSDK raises is reported in last_error
             self.last_error = str(e)
             return None
         try:
@@ -561,7 +564,7 @@ class MavsdkFlightLink:
         res = await self._await_callback(
             lambda cb: self._direct.send_command_async(msg, lambda result, ack, _ud: cb((result, ack)))
         )
-        ok, detail = False, "TIMEOUT (no answer within %.1f s)" % self.command_timeout_s
+        ok, detail = False, f"TIMEOUT (no answer within {self.command_timeout_s:.1f} s)"
         if res is not None:
             result, ack = res
             detail = getattr(result, "name", str(result))
@@ -659,11 +662,11 @@ class MavsdkFlightLink:
             except ParamError as e:
                 if e.result not in (ParamResult.WRONG_TYPE, ParamResult.TYPE_MISMATCH):
                     return None
-            except Exception:
+            except Exception:  # noqa: BLE001 - a parameter that cannot be read is unknown (None)
                 return None
             try:
                 return float(param.get_param_int(name))
-            except Exception:
+            except Exception:  # noqa: BLE001 - as above
                 return None
 
         loop = asyncio.get_running_loop()

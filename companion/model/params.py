@@ -58,6 +58,7 @@ is the loop bandwidth.
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 
@@ -165,6 +166,12 @@ class ModelParams:
         """Total mass, vehicle and arm [kg]."""
         return self.m0 + self.m1 + self.m2 + self.m3
 
-    def with_(self, **changes) -> ModelParams:
-        """Copy with some fields changed (``loop_gains`` re-derives ``Kv`` unless ``kv`` is given)."""
+    def with_(self, **changes: Any) -> ModelParams:
+        """Copy with some fields changed (``loop_gains`` re-derives ``Kv`` unless ``kv`` is given).
+
+        Parameters
+        ----------
+        **changes
+            ``field=value``, in the field's unit (see the class docstring).
+        """
         return replace(self, **changes)

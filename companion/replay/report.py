@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import base64
 import html
+from collections.abc import Sequence
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -114,7 +115,7 @@ def write_report(
     path: Path,
     summaries: list[dict],
     figures: list[list[tuple[str, bytes]]],
-    comparison: list[tuple[str, bytes]] = (),
+    comparison: Sequence[tuple[str, bytes]] = (),
     rerun: dict | None = None,
 ) -> Path:
     """Write the report page.
@@ -151,7 +152,7 @@ def write_report(
     if rerun is not None:
         parts += ["<h2>What-if rerun</h2>", metrics_table(rerun["traces"])]
         parts += [img(png, n) for n, png in rerun["figures"]]
-    parts += [_log_section(s, f) for s, f in zip(summaries, figures)]
+    parts += [_log_section(s, f) for s, f in zip(summaries, figures, strict=True)]
     parts.append("</body></html>")
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text("\n".join(parts), encoding="utf-8")

@@ -270,7 +270,7 @@ def fence_clamp(
 
 def hardware_error_alarm(ids, hardware_error) -> str:
     """The first servo with Hardware Error Status bits set, as a reason ("" if none)."""
-    for sid, bits in zip(ids, hardware_error):
+    for sid, bits in zip(ids, hardware_error, strict=True):
         if bits:
             return f"servo {sid}: hardware error status 0x{int(bits):02x} (clears only on reboot)"
     return ""
