@@ -12,8 +12,9 @@ Two presets:
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import fields, replace
-from typing import Any, Literal, TypeAlias, overload
+from typing import Any, Literal, TypeAlias, cast, overload
 
 from companion.control.compensators import (
     LSMC,
@@ -118,7 +119,7 @@ def gain_type(name: str) -> type[Gains]:
     return GAIN_TYPES[name]
 
 
-def check_gain_names(name: str, keys) -> None:
+def check_gain_names(name: str, keys: Iterable[str]) -> None:
     """``ValueError("gains.<key>: unknown gain for <name>, allowed: ...")`` for the first key that is
     not a field of compensator ``name``'s gains."""
     allowed = [f.name for f in fields(gain_type(name))]
@@ -153,10 +154,12 @@ def gains_for(name: str, preset: str = "default", overrides: dict[str, Any] | No
     if preset not in PRESETS:
         raise ValueError(f"preset: unknown {preset!r}, allowed: {', '.join(sorted(PRESETS))}")
     gain_type(name)  # refuses an unknown compensator
-    g = PRESETS[preset][name]
+    g: Gains = PRESETS[preset][name]
     if overrides:
         check_gain_names(name, overrides)
-        g = replace(g, **{k: tuple(v) if isinstance(v, list) else v for k, v in overrides.items()})
+        changes = {k: tuple(v) if isinstance(v, list) else v for k, v in overrides.items()}
+        # mypy's dataclass plugin cannot type replace() on a union of gains classes; names checked above
+        g = replace(cast(Any, g), **changes)
     return g
 
 

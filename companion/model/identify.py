@@ -117,7 +117,7 @@ class IdentResult:
     cond: list[float]
     r2_fit: list[float]
     r2_validation: list[float]
-    rms_validation: dict = field(default_factory=dict)
+    rms_validation: dict[str, list[float]] = field(default_factory=dict)
     n_fit: int = 0
     n_validation: int = 0
     rel_std_all: np.ndarray | None = None
@@ -127,7 +127,8 @@ class IdentResult:
         is free (so an entry that only looks certain because a collinear partner was
         fixed at the prior does not count), shape (7, 12) bool."""
         rs = self.rel_std_all if self.rel_std_all is not None else self.rel_std
-        return self.identified & (np.nan_to_num(rs, nan=np.inf) < max_rel_std)
+        well: np.ndarray = self.identified & (np.nan_to_num(rs, nan=np.inf) < max_rel_std)
+        return well
 
 
 def identify(
@@ -244,7 +245,7 @@ def identify(
     return result
 
 
-def _lstsq(A: np.ndarray, b: np.ndarray, corr: float = 1.0):
+def _lstsq(A: np.ndarray, b: np.ndarray, corr: float = 1.0) -> tuple[np.ndarray, np.ndarray, float]:
     """Column-scaled least squares: solution, standard errors, condition number.
 
     ``corr`` is the number of samples per independent one (the residuals of
@@ -283,4 +284,5 @@ def simulate_rms(model: VelocityRefModel, q: np.ndarray, mu: np.ndarray, mu_ref:
         rhs = tm.M @ m / dt + mu_ref[k] - (tm.c - m) - tm.G
         m = np.linalg.solve(A, rhs)
         err += (m - mu[k + 1]) ** 2
-    return np.sqrt(err / max(len(q) - 1, 1)).tolist()
+    rms: list[float] = np.sqrt(err / max(len(q) - 1, 1)).tolist()
+    return rms

@@ -129,6 +129,7 @@ def cmd_replay(args: argparse.Namespace, rerun: Callable[..., list] | None = Non
     if args.rerun is not None:
         from companion.replay.rerun import RerunError
 
+        assert rerun is not None  # refused above without it
         try:
             traces = rerun(logs[0], args.rerun, args.gains, args.transient)
         except (RerunError, ImportError) as e:
