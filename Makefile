@@ -36,5 +36,10 @@ bench: $(STAMP)
 test: $(STAMP)
 	$(PY) -m pytest -q
 
+## aarch64-check: install and run on an emulated arm64 Debian bookworm (qemu-user + proot, no board; root cached in ~/.cache/aerial-companion/aarch64; docs/airframe.md)
+.PHONY: aarch64-check
+aarch64-check:
+	bash .ci/aarch64-check.sh
+
 clean:
 	rm -rf $(VENV) build *.egg-info
