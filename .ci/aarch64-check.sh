@@ -3,7 +3,7 @@
 # user-mode emulation on this x86_64 machine, and compare what it computes with the host.
 #
 #   bash .ci/aarch64-check.sh            the full check (make aarch64-check)
-#   bash .ci/aarch64-check.sh --reduced  install + `companion --help` + the pure-core tests (CI)
+#   bash .ci/aarch64-check.sh --reduced  base install + `companion --help` + the test extra + the pure-core tests (CI)
 #
 # How the root's programs run: binfmt_misc is not mounted on this machine and the check does not
 # register anything with the host's kernel; every arm64 program runs as
@@ -262,8 +262,8 @@ pure_core_tests() {
 }
 
 if [ "$MODE" = reduced ]; then
-    log "sim and test extras (emulated): pip install '$(basename "$WHEEL")[sim,test]'"
-    venv_stage sim "$WHEEL[sim,test]" || fail "sim+test install"
+    log "test extra (emulated): pip install '$(basename "$WHEEL")[test]' (pytest, pin)"
+    venv_stage test "$WHEEL[test]" || fail "test extra install"
     pure_core_tests
 else
     HPY=$(host_venv base "$WHEEL_FILE")
@@ -271,21 +271,31 @@ else
 
     # ----------------------------------------------------------------------- companion check
     log "companion check --config airframe.toml (no hardware: expected to fail, exit 1, on the host's items)"
-    cp "$SRC/companion/configs/airframe.toml" "$WORK/airframe.toml"
+    # the airframe example with its log directory in the work folder (the preflight creates it: on the
+    # host it would otherwise create /var/log/aerial-companion)
+    mkdir -p "$WORK/check-logs"
+    "$HOST_PY" "$HERE/aarch64_derive_config.py" "$SRC/companion/configs/airframe.toml" "$WORK/airframe.toml" \
+        "log.dir=\"/work/check-logs\""
+    "$HOST_PY" "$HERE/aarch64_derive_config.py" "$SRC/companion/configs/airframe.toml" "$OUT/airframe-host.toml" \
+        "log.dir=\"$WORK/check-logs\""
     rc=0
     timed check emu $EPY /opt/venv/bin/companion check --config /work/airframe.toml --timeout 5 \
         >"$OUT/check-emu.txt" 2>&1 || rc=$?
-    cat "$OUT/check-emu.txt" | grep -E '^(PASS|FAIL|WARN|preflight)' || true
+    grep -E '^(PASS|FAIL|WARN|SKIP|preflight)' "$OUT/check-emu.txt" || true
     hrc=0
-    (cd "$WORK" && "$HPY" -m companion check --config "$WORK/airframe.toml" --timeout 5 >"$OUT/check-host.txt" 2>&1) || hrc=$?
-    items() { grep -E '^(PASS|FAIL|WARN|SKIP)' "$1" | awk '{print $1, $2, $3, $4}' | sed 's/ *$//'; }
-    # the system clock item and the disk space figures differ by nature; compare status + item name
+    (cd "$OUT" && "$HPY" -m companion check --config "$OUT/airframe-host.toml" --timeout 5 >"$OUT/check-host.txt" 2>&1) ||
+        hrc=$?
+    # status and item name (the details name paths, free space and the time)
+    items() { grep -E '^(PASS|FAIL|WARN|SKIP)' "$1" | awk -F '  +' '{print $1 ": " $2}'; }
     if [ "$rc" != 1 ] || [ "$hrc" != 1 ]; then
         fail "companion check: exit $rc emulated, $hrc on the host (1 expected without hardware)"
-    elif ! diff <(items "$OUT/check-emu.txt" | cut -c1-30) <(items "$OUT/check-host.txt" | cut -c1-30); then
+    elif ! diff <(items "$OUT/check-emu.txt") <(items "$OUT/check-host.txt"); then
         fail "companion check: emulated and host items differ"
+    elif ! items "$OUT/check-emu.txt" | grep -q '^FAIL: arm port$'; then
+        fail "companion check: the missing arm port was not reported"
     else
-        echo "companion check: exit 1 on both, same items: $(grep -c '^FAIL' "$OUT/check-emu.txt") FAIL ($(grep '^FAIL' "$OUT/check-emu.txt" | awk '{print $2, $3}' | paste -sd, -))"
+        echo "companion check: exit 1 emulated and on the host, the same $(items "$OUT/check-emu.txt" | wc -l) items:" \
+            "$(items "$OUT/check-emu.txt" | grep '^FAIL' | paste -sd, -)"
     fi
 
     # ----------------------------------------------------------------------- control step equality
@@ -309,12 +319,23 @@ else
             "control.rate_hz=$SIM_RATE_HZ" "log.dir=\"$2\"" "timeouts.telemetry_max_age_s=2.0" \
             "timeouts.link_lost_s=5.0" "trajectory.trajectory.duration=20.0"
     }
+    # leaves PID: the processes below PID (PID itself if it has none) that have no children: the
+    # companion itself, whether it runs natively or as qemu under proot (whose guest exits on SIGTERM)
+    leaves() {
+        local kids k
+        kids=$(ps -o pid= --ppid "$1" 2>/dev/null || true)
+        if [ -z "$kids" ]; then
+            echo "$1"
+        else
+            for k in $kids; do leaves "$k"; done
+        fi
+    }
     # sim_run LABEL CMD...: start `companion run --sim`, let it reach tracking (or give up waiting after
     # SIM_MAX_WAIT_S and run on in the state it is in), SIM_TRACK_S more seconds, SIGTERM, wait
     sim_run() {
         local label=$1
         shift
-        local outf="$OUT/run-$label.txt" t0 waited=0 reached=none
+        local outf="$OUT/run-$label.txt" t0 reached=none
         t0=$(date +%s)
         "$@" >"$outf" 2>&1 &
         local pid=$!
@@ -328,11 +349,13 @@ else
         done
         sleep "$SIM_TRACK_S"
         TIMES[run-$label-start]=$(($(date +%s) - t0))
-        kill -TERM $pid 2>/dev/null || true
+        local p
+        for p in $(leaves $pid); do kill -TERM "$p" 2>/dev/null || true; done
         local rc=0
         wait $pid || rc=$?
-        echo "run ($label): reached $reached after ${TIMES[run-$label-start]} s (incl. ${SIM_TRACK_S} s after), exit $rc"
+        echo "run ($label): reached $reached after $((${TIMES[run-$label-start]} - SIM_TRACK_S)) s, SIGTERM ${SIM_TRACK_S} s later, exit $rc"
         tail -1 "$outf"
+        [ "$reached" != none ] || return 1
         return $rc
     }
     log "companion run --sim on the base install, emulated, ${SIM_RATE_HZ} Hz (derived config), then SIGTERM"

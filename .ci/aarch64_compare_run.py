@@ -37,14 +37,12 @@ TIMING = re.compile(
 def run_timing(path: str) -> dict:
     """The exit line's figures of a ``companion run`` output, in ms."""
     text = Path(path).read_text()
-    m = None
-    for m in TIMING.finditer(text):
-        pass
-    if m is None:
+    found = list(TIMING.finditer(text))
+    if not found:
         raise SystemExit(f"{path}: no 'timing: N cycles, M overruns; ...' line (did the run exit cleanly?)")
-    v = [float(x) for x in m.groups()]
+    v = [float(x) for x in found[-1].groups()]
     names = ["cycles", "overruns"] + [f"{k}_{q}" for k in ("lateness", "compute", "io") for q in ("p50", "p99", "max")]
-    return dict(zip(names, v))
+    return dict(zip(names, v, strict=True))
 
 
 def _walk(a, b, path, diffs):
@@ -57,7 +55,7 @@ def _walk(a, b, path, diffs):
                 continue
             _walk(a[k], b[k], f"{path}.{k}", diffs)
     elif isinstance(a, list) and isinstance(b, list) and len(a) == len(b):
-        for i, (x, y) in enumerate(zip(a, b)):
+        for i, (x, y) in enumerate(zip(a, b, strict=True)):
             _walk(x, y, f"{path}[{i}]", diffs)
     elif isinstance(a, float | int) and isinstance(b, float | int) and not isinstance(a, bool):
         diffs["numbers"] += 1
@@ -87,8 +85,8 @@ def check_run(run_txt: str, host_json: str, emu_json: str, host_run: str | None)
         f"{r['lateness_max']:.3f} ms, compute {r['compute_max']:.3f} ms, io {r['io_max']:.3f} ms"
     )
     print(
-        f"host replay read:      {host['cycles']} cycles over {host['duration_s']:.2f} s, truncated {host['truncated']}, "
-        f"warning {host['warning']}, dropped {host['dropped']}, states "
+        f"host replay read:      {host['cycles']} cycles over {host['duration_s']:.2f} s, "
+        f"truncated {host['truncated']}, warning {host['warning']}, dropped {host['dropped']}, states "
         + ", ".join(f"{k} {v['cycles']}" for k, v in host["states"].items())
     )
     if r["overruns"] != 0:
@@ -133,7 +131,8 @@ def check_compare(emu_path: str, host_path: str) -> int:
     _, h = _variant(host_path)
     er, hr = e["runs"][0], h["runs"][0]
     print(
-        f"companion compare {name}: speed emulated {e['speed_x']['mean']:.2f}x, host {h['speed_x']['mean']:.2f}x real time"
+        f"companion compare {name}: speed emulated {e['speed_x']['mean']:.2f}x, "
+        f"host {h['speed_x']['mean']:.2f}x real time"
     )
     bad = []
     if er["measured"]["cycles"] != hr["measured"]["cycles"]:
@@ -170,15 +169,16 @@ def ratios(out_dir: str) -> int:
         for k in e:
             if k in h:
                 print(
-                    f"  control step {k:17s} median {e[k]:9.1f} us emulated / {h[k]:7.1f} us native = {e[k] / h[k]:5.1f}x"
+                    f"  control step {k:17s} median {e[k]:9.1f} us emulated / {h[k]:7.1f} us native "
+                    f"= {e[k] / h[k]:5.1f}x"
                 )
     except (OSError, ZeroDivisionError) as err:
         print(f"  control step: n/a ({err})")
     try:
         re_, rh = run_timing(str(o / "run-emu.txt")), run_timing(str(o / "run-host.txt"))
         for k in ("lateness_p50", "lateness_p99", "lateness_max", "compute_p50", "compute_p99"):
-            ratio = re_[k] / rh[k] if rh[k] > 0 else math.inf
-            print(f"  run --sim {k:13s} {re_[k]:8.3f} ms emulated / {rh[k]:7.3f} ms native = {ratio:7.1f}x")
+            ratio = f"{re_[k] / rh[k]:7.1f}x" if rh[k] > 0 else "n/a (native 0.000 ms)"
+            print(f"  run --sim {k:13s} {re_[k]:8.3f} ms emulated / {rh[k]:7.3f} ms native = {ratio}")
     except (OSError, SystemExit) as err:
         print(f"  run --sim: n/a ({err})")
     try:
@@ -186,7 +186,8 @@ def ratios(out_dir: str) -> int:
         _, h = _variant(str(o / "compare-host/results.json"))
         se, sh = e["speed_x"]["mean"], h["speed_x"]["mean"]
         print(
-            f"  lockstep second (compare, LSMC, numba): {1 / se:.3f} s emulated / {1 / sh:.3f} s native = {sh / se:.1f}x"
+            f"  lockstep second (compare, LSMC, numba): {1 / se:.3f} s emulated / {1 / sh:.3f} s native "
+            f"= {sh / se:.1f}x"
         )
     except (OSError, KeyError, StopIteration) as err:
         print(f"  lockstep: n/a ({err})")
