@@ -49,7 +49,7 @@ done
 
 HERE="$(cd "$(dirname "$0")" && pwd)"
 TREE="$(cd "$HERE/.." && pwd)"
-CACHE="${AARCH64_CACHE:-$HOME/.cache/aerial-companion/aarch64}"
+CACHE="${AARCH64_CACHE:-${HOME:-/root}/.cache/aerial-companion/aarch64}"
 OUT="${AARCH64_OUT:-$TREE/out/aarch64}"
 HOST_PY="${HOST_PYTHON:-python3}"
 SUITE=bookworm
@@ -259,7 +259,8 @@ emu $EPY /opt/venv/bin/companion --version || fail "companion --version"
 TESTS="tests/test_kinematics.py tests/test_dynamics.py tests/test_control.py tests/test_lamda.py tests/test_trajectory.py"
 pure_core_tests() {
     log "pure-core tests under emulation (companion/model, control, trajectory): $TESTS"
-    rm -rf "$WORK/tests" && cp -r "$TREE/tests" "$WORK/tests"
+    # tests/ and docs/ (test_dynamics runs the example of docs/model.md)
+    rm -rf "$WORK/tests" "$WORK/docs" && cp -r "$TREE/tests" "$WORK/tests" && cp -r "$TREE/docs" "$WORK/docs"
     # run from /work with the installed package: the tree is not on sys.path in the root
     timed tests emu $EPY -m pytest -q -p no:cacheprovider "$@" $TESTS >"$OUT/tests.txt" 2>&1 ||
         fail "pure-core tests under emulation"
