@@ -56,7 +56,7 @@ SUITE=bookworm
 RECIPE=3 # bump when the root's recipe below changes
 # libgomp1: the pin wheel (test extra, pinocchio) links it without shipping it
 PACKAGES="base-files,bash,coreutils,dash,libc-bin,apt,libstdc++6,ca-certificates,python3,python3.11,python3-venv,python3.11-venv,libgomp1"
-SIM_RATE_HZ=20        # control rate of the emulated `companion run --sim`
+SIM_RATE_HZ=10        # control rate of the emulated `companion run --sim` (the config's minimum)
 SIM_TRACK_S=5         # seconds of the run after it reached tracking (or after ready, see below)
 SIM_MAX_WAIT_S=240    # give up waiting for tracking after this long
 STEP_N=400            # control steps per compensator in the equality check
@@ -321,11 +321,13 @@ else
     # The shipped SITL example at $SIM_RATE_HZ Hz. Under emulation the world's plant (the model plant,
     # numba's kernels running as plain Python on the base install) runs well below real time, so its
     # telemetry is older than the airframe's 0.2 s limit: the derived config allows 2 s (and a 5 s
-    # link-lost), which is what this run is about: the base install runs the loop and logs it.
+    # link-lost), and the plant thread holding the GIL for tens of ms delays cycles past the 50 ms
+    # stall limit on a loaded machine: 0.5 s here. What this run is about: the base install runs the
+    # loop, with no overrun, and logs it. (20 Hz gave 0 overruns at load 4, 10 at load 6 on 2 cores.)
     sim_cfg() { # sim_cfg OUT LOGDIR
         "$HOST_PY" "$HERE/aarch64_derive_config.py" "$SRC/companion/configs/sitl.toml" "$1" \
             "control.rate_hz=$SIM_RATE_HZ" "log.dir=\"$2\"" "timeouts.telemetry_max_age_s=2.0" \
-            "timeouts.link_lost_s=5.0" "trajectory.trajectory.duration=20.0"
+            "timeouts.link_lost_s=5.0" "timeouts.loop_stall_s=0.5" "trajectory.trajectory.duration=20.0"
     }
     # leaves PID: the processes below PID (PID itself if it has none) that have no children: the
     # companion itself, whether it runs natively or as qemu under proot (whose guest exits on SIGTERM)
