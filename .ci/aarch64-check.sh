@@ -323,7 +323,7 @@ else
     # telemetry is older than the airframe's 0.2 s limit: the derived config allows 2 s (and a 5 s
     # link-lost), and the plant thread holding the GIL for tens of ms delays cycles past the 50 ms
     # stall limit on a loaded machine: 0.5 s here. What this run is about: the base install runs the
-    # loop, with no overrun, and logs it. (20 Hz gave 0 overruns at load 4, 10 at load 6 on 2 cores.)
+    # loop, with no overrun, and logs it (overruns measured on a loaded machine: docs/airframe.md).
     sim_cfg() { # sim_cfg OUT LOGDIR
         "$HOST_PY" "$HERE/aarch64_derive_config.py" "$SRC/companion/configs/sitl.toml" "$1" \
             "control.rate_hz=$SIM_RATE_HZ" "log.dir=\"$2\"" "timeouts.telemetry_max_age_s=2.0" \
@@ -385,7 +385,7 @@ else
         "$HPY" -m companion replay --json "$EMU_LOG" >"$OUT/replay-host.json" || fail "companion replay (host)"
         "$HPY" -m companion replay "$EMU_LOG" | sed 's/^/  /'
         "$HOST_PY" "$HERE/aarch64_compare_run.py" "$OUT/run-emu.txt" "$OUT/replay-host.json" "$OUT/replay-emu.json" \
-            "$OUT/run-host.txt" | tee "$OUT/run-compare.txt" || fail "companion run --sim log read back on the host"
+            "$OUT/run-host.txt" | tee "$OUT/run-compare.txt" || fail "companion run --sim: overruns or the log read back on the host (run-compare.txt)"
     fi
 
     # ======================================================================= sim extra

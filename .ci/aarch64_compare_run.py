@@ -89,8 +89,7 @@ def check_run(run_txt: str, host_json: str, emu_json: str, host_run: str | None)
         f"truncated {host['truncated']}, warning {host['warning']}, dropped {host['dropped']}, states "
         + ", ".join(f"{k} {v['cycles']}" for k, v in host["states"].items())
     )
-    if r["overruns"] != 0:
-        bad.append(f"{r['overruns']:.0f} overruns in the emulated run")
+    overruns = int(r["overruns"])
     if host["cycles"] != r["cycles"]:
         bad.append(f"host replay has {host['cycles']} cycles, the run reported {r['cycles']:.0f}")
     if host["truncated"] or host["warning"] is not None or host["dropped"] != 0:
@@ -117,7 +116,8 @@ def check_run(run_txt: str, host_json: str, emu_json: str, host_run: str | None)
     for b in bad:
         print(f"FAIL {b}")
     print(f"run read back on the host cycle for cycle: {'OK' if not bad else 'FAIL'}")
-    return 1 if bad else 0
+    print(f"overruns in the emulated run: {overruns} -> {'OK' if overruns == 0 else 'FAIL (zero required)'}")
+    return 1 if bad or overruns else 0
 
 
 def _variant(path: str) -> tuple[str, dict]:
