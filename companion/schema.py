@@ -378,4 +378,7 @@ def g(x: float) -> str:
 
 def is_union_with_tuple(hint: Any) -> bool:
     """Whether an annotation is ``float | tuple`` (a gain given as one number or one per channel)."""
-    return isinstance(hint, types.UnionType) and float in typing.get_args(hint) and tuple in typing.get_args(hint)
+    if not isinstance(hint, types.UnionType):
+        return False
+    args = typing.get_args(hint)
+    return float in args and any(a is tuple or typing.get_origin(a) is tuple for a in args)

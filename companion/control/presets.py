@@ -113,7 +113,13 @@ GAIN_TYPES: dict[str, type[Gains]] = {
 
 
 def gain_type(name: str) -> type[Gains]:
-    """The gains dataclass of compensator ``name``; ``ValueError("compensator: ...")`` if unknown."""
+    """The gains dataclass of compensator ``name``; ``ValueError("compensator: ...")`` if unknown.
+
+    Parameters
+    ----------
+    name : str
+        Compensator (``COMPENSATORS``) or ``"kinematic"`` [-].
+    """
     if name not in GAIN_TYPES:
         raise ValueError(f"compensator: unknown {name!r}, allowed: {', '.join(COMPENSATORS)}")
     return GAIN_TYPES[name]
@@ -121,7 +127,15 @@ def gain_type(name: str) -> type[Gains]:
 
 def check_gain_names(name: str, keys: Iterable[str]) -> None:
     """``ValueError("gains.<key>: unknown gain for <name>, allowed: ...")`` for the first key that is
-    not a field of compensator ``name``'s gains."""
+    not a field of compensator ``name``'s gains.
+
+    Parameters
+    ----------
+    name : str
+        Compensator (``COMPENSATORS``) or ``"kinematic"`` [-].
+    keys : iterable of str
+        Gain names, as written in ``[control.gains]`` [-].
+    """
     allowed = [f.name for f in fields(gain_type(name))]
     for key in keys:
         if key not in allowed:

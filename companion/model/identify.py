@@ -31,7 +31,17 @@ CHANNELS = ("u_l", "u_m", "u_n", "omega", "dq1", "dq2", "dq3")
 
 
 def structural_mask(g: float = 9.81, samples: int = 64, seed: int = 0) -> np.ndarray:
-    """Which base parameters each channel's regressor row can see, shape (7, 12) bool."""
+    """Which base parameters each channel's regressor row can see, shape (7, 12) bool.
+
+    Parameters
+    ----------
+    g : float
+        Gravity [m/s^2].
+    samples : int
+        Random configurations and velocities tried [-].
+    seed : int
+        Seed of their generator [-].
+    """
     rng = np.random.default_rng(seed)
     seen = np.zeros((7, N_BASE), dtype=bool)
     for _ in range(samples):
@@ -42,7 +52,17 @@ def structural_mask(g: float = 9.81, samples: int = 64, seed: int = 0) -> np.nda
 
 
 def gravity_mask(g: float = 9.81, samples: int = 64, seed: int = 1) -> np.ndarray:
-    """Which base parameters enter each channel's gravity term G, shape (7, 12) bool."""
+    """Which base parameters enter each channel's gravity term G, shape (7, 12) bool.
+
+    Parameters
+    ----------
+    g : float
+        Gravity [m/s^2].
+    samples : int
+        Random configurations tried [-].
+    seed : int
+        Seed of their generator [-].
+    """
     rng = np.random.default_rng(seed)
     seen = np.zeros((7, N_BASE), dtype=bool)
     for _ in range(samples):
@@ -125,7 +145,13 @@ class IdentResult:
     def well_conditioned(self, max_rel_std: float = 0.02) -> np.ndarray:
         """Entries determined to ``max_rel_std`` when *every* column of their channel
         is free (so an entry that only looks certain because a collinear partner was
-        fixed at the prior does not count), shape (7, 12) bool."""
+        fixed at the prior does not count), shape (7, 12) bool.
+
+        Parameters
+        ----------
+        max_rel_std : float
+            Largest relative standard error of an entry that counts as determined [-].
+        """
         rs = self.rel_std_all if self.rel_std_all is not None else self.rel_std
         well: np.ndarray = self.identified & (np.nan_to_num(rs, nan=np.inf) < max_rel_std)
         return well
@@ -158,7 +184,7 @@ def identify(
     cutoff_hz : float
         Low-pass cut-off [Hz].
     validation_fraction : float
-        Share of the samples (at the end) held out.
+        Share of the samples (at the end) held out [-].
     skip_s : float
         Samples dropped at both ends of the filtered record (filter edges) [s].
     latency_s : float or ndarray, shape (7,)
@@ -170,7 +196,7 @@ def identify(
     max_rel_std : float
         Entries whose relative standard error exceeds this are not
         identifiable from this flight: they are fixed at the prior's value
-        and the rest refitted (repeated until no entry is dropped).
+        and the rest refitted (repeated until no entry is dropped) [-].
     """
     t = np.asarray(t, dtype=float)
     if len(t) < 200:
@@ -275,6 +301,24 @@ def simulate_rms(model: VelocityRefModel, q: np.ndarray, mu: np.ndarray, mu_ref:
     ``mu`` is integrated from its first sample by semi-implicit Euler,
     ``(M/dt + I) mu+ = M/dt mu + mu_ref - (c(mu) - mu) - G``, stable for the
     fast servo channels at the log rate.
+
+    Parameters
+    ----------
+    model : VelocityRefModel
+        The model to simulate (eq. 8).
+    q : ndarray, shape (N, 7)
+        Logged configuration [m, m, m, rad, rad, rad, rad].
+    mu : ndarray, shape (N, 7)
+        Logged velocities [m/s, m/s, m/s, rad/s, rad/s, rad/s, rad/s].
+    mu_ref : ndarray, shape (N, 7)
+        Logged velocity references, same units as ``mu``.
+    dt : float
+        Sample period of the log [s].
+
+    Returns
+    -------
+    list of float
+        RMS error per channel of ``mu``, in its units.
     """
     m = mu[0].copy()
     err = np.zeros(7)
