@@ -23,6 +23,8 @@ EXIT_CONFIG = ExitCode.CONFIG
 
 SIM_EXTRA = "pip install 'aerial-companion[sim]'"
 """How to install the ``sim`` extra (pyproject.toml): pymavlink, matplotlib, numba."""
+LIVE_EXTRA = "pip install 'aerial-companion[live]'"
+"""How to install the ``live`` extra (pyproject.toml): foxglove-sdk (module ``foxglove``)."""
 
 
 def _installed(module: str) -> bool:
@@ -172,14 +174,22 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--timeout", type=_positive, default=None, help="give up after this many seconds")
     from companion.identification import add_identify_parser
     from companion.replay.cli import add_replay_parser
+    from companion.status_cli import add_status_parser
 
     add_replay_parser(sub)
     add_identify_parser(sub)
+    add_status_parser(sub)
     r.add_argument(
         "--sim",
         action="store_true",
         help="use the in-process simulated links (hil.links: plant in real time, simulated PX4 and "
         "servo bus) instead of MAVSDK and dynamixel-sdk",
+    )
+    r.add_argument(
+        "--live",
+        action="store_true",
+        help="serve the live view (Foxglove WebSocket on status.live_host:live_port, 127.0.0.1:8765 by default; "
+        f"the live extra: {LIVE_EXTRA})",
     )
     return ap
 
@@ -194,6 +204,10 @@ def cmd_run(args: argparse.Namespace) -> int:
     except ConfigError as err:
         print(err, file=sys.stderr)
         return err.exit_code
+    live = args.live or cfg.status.live
+    if live and not _installed("foxglove"):
+        print(f"companion run: the live view needs the live extra (foxglove missing): {LIVE_EXTRA}", file=sys.stderr)
+        return EXIT_CONFIG
     world = None
     if args.sim:
         _note_slow_plant("run --sim")
@@ -213,7 +227,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     from companion.runtime.app import App
 
     try:
-        return asyncio.run(App(cfg, flight, arm, links=links).run())
+        return asyncio.run(App(cfg, flight, arm, links=links, live=live).run())
     finally:
         if world is not None:
             world.stop()
@@ -337,6 +351,10 @@ def main(argv: list[str] | None = None) -> int:
         return run_check(str(args.config), timeout_s=args.timeout)
     if args.command == "replay":
         return cmd_replay(args)
+    if args.command == "status":
+        from companion.status_cli import cmd_status
+
+        return cmd_status(args)
     if args.command == "identify":
         from companion.identification import cmd_identify
 

@@ -1,7 +1,7 @@
 """The configuration file: one TOML file validated into frozen, typed dataclasses.
 
 One dataclass per TOML table (``[flight_controller]``, ``[arm]``, ``[control]``,
-``[limits]``, ``[trajectory]``, ``[geofence]``, ``[timeouts]``, ``[log]``,
+``[limits]``, ``[trajectory]``, ``[geofence]``, ``[timeouts]``, ``[log]``, ``[status]``,
 ``[arming]``, ``[model]``), aggregated in ``Config``. Every table may be left
 out except ``[flight_controller]``, whose ``url`` has no safe default. The
 annotated examples are package data: ``example_path("airframe")`` and
@@ -351,6 +351,34 @@ class ModelConfig:
     base_parameter_table: str = ""
 
 
+STATUS_SOCKET = "/run/aerial-companion/status.sock"
+"""Default ``status.socket``: in the unit's RuntimeDirectory (systemd/aerial-companion.service)."""
+
+
+@dataclass(frozen=True)
+class StatusConfig:
+    """``[status]``: what an operator can see while the process runs.
+
+    Attributes
+    ----------
+    socket : str
+        Unix socket of ``companion status`` (mode 0660, the service user's group), "" for none.
+        At most 107 bytes (the AF_UNIX limit); relative paths are relative to the working directory.
+    live : bool
+        Serve the live view (Foxglove WebSocket, the ``live`` extra) from ``companion run``
+        (``companion run --live`` does the same).
+    live_host : str
+        Address the live view binds to; not empty. ``"127.0.0.1"`` (default) serves this machine only.
+    live_port : int
+        TCP port of the live view, 0..65535 (0: any free port).
+    """
+
+    socket: str = STATUS_SOCKET
+    live: bool = False
+    live_host: str = "127.0.0.1"
+    live_port: int = 8765
+
+
 @dataclass(frozen=True)
 class Config:
     """The whole file. ``source`` is the file it came from (``"<dict>"`` for ``parse_config`` data)."""
@@ -365,6 +393,7 @@ class Config:
     log: LogConfig = field(default_factory=LogConfig)
     arming: ArmingConfig = field(default_factory=ArmingConfig)
     model: ModelConfig = field(default_factory=ModelConfig)
+    status: StatusConfig = field(default_factory=StatusConfig)
     source: str = "<dict>"
 
     def to_dict(self) -> dict[str, Any]:
@@ -598,6 +627,7 @@ _TABLES = (
     "limits",
     "log",
     "model",
+    "status",
     "timeouts",
     "trajectory",
 )
@@ -620,6 +650,7 @@ def _parse(data: dict[str, Any], source: str) -> Config:
     log = _log(top)
     arming = _arming(top, geofence)
     model = _model(top)
+    status = _status(top)
     if arm.port == "" and arming.policy != "sitl":
         problem = 'empty: name the bus adapter, e.g. "/dev/dynamixel" ("" only with arming.policy "sitl")'
         raise _Invalid("arm.port", problem)
@@ -631,7 +662,7 @@ def _parse(data: dict[str, Any], source: str) -> Config:
             f"{period_s * 1e3:.0f} ms cycle of control.rate_hz = {_g(control.rate_hz)}: "
             "use 1000000 or more, or a lower rate",
         )
-    cfg = Config(fc, arm, control, limits, trajectory, geofence, timeouts, log, arming, model, source)
+    cfg = Config(fc, arm, control, limits, trajectory, geofence, timeouts, log, arming, model, status, source)
     _check_controller(cfg)
     return cfg
 
@@ -879,3 +910,20 @@ def _arming(top: _Table, fence: GeofenceConfig) -> ArmingConfig:
         problem = f"must be inside the geofence's z range {z_range}, got {_g(alt)}"
         raise _Invalid("arming.takeoff_alt_m", problem)
     return ArmingConfig(policy=policy, takeoff_alt_m=alt, land_at_end=t.boolean("land_at_end", policy == "sitl"))
+
+
+def _status(top: _Table) -> StatusConfig:
+    d = StatusConfig()
+    t = top.table("status", tuple(asdict(d)))
+    sock = t.string("socket", d.socket)
+    if len(os.fsencode(sock)) > 107:
+        raise _Invalid("status.socket", f"must be at most 107 bytes (the AF_UNIX limit), got {len(os.fsencode(sock))}")
+    host = t.string("live_host", d.live_host)
+    if not host.strip():
+        raise _Invalid("status.live_host", 'must not be empty, e.g. "127.0.0.1" (this machine only)')
+    return StatusConfig(
+        socket=sock,
+        live=t.boolean("live", d.live),
+        live_host=host,
+        live_port=t.integer("live_port", d.live_port, ge=0, le=65535),
+    )

@@ -81,6 +81,18 @@ _SCHEMAS = {
 _TOPIC_OF_TYPE = {CycleRecord: TOPIC_CYCLE, EventRecord: TOPIC_EVENT, ServoHealth: TOPIC_SERVO_HEALTH}
 
 
+def log_channels(foxglove: bool = True) -> list[tuple[str, dict[str, Any], dict[str, str]]]:
+    """The log's channels in registration order: ``[(topic, JSON Schema, channel metadata)]``.
+
+    The schema name is ``schema["title"]``, the encoding ``"jsonschema"``, messages ``"json"``;
+    ``foxglove``: with ``/tf`` and ``/scene``. The live view (``companion.record.live``) serves the same.
+    """
+    out = [(topic, schema, {"schema_version": str(SCHEMA_VERSION)}) for topic, schema in _SCHEMAS.items()]
+    if foxglove:
+        out += [(topic, schema, {}) for topic, schema in FoxgloveEmitter.channels()]
+    return out
+
+
 def _pick_compression() -> CompressionType:
     """The best chunk compression the installed mcap writer supports without extra packages."""
     if getattr(_mcap_writer, "zstandard", None) is not None:
@@ -130,6 +142,10 @@ class FlightLogWriter:
         ``os.fsync`` after each flush (survives power loss, not only a crash).
     overwrite : bool
         Replace an existing file; by default an existing file is an error.
+    tap : callable, optional
+        Called as ``tap(topic, log_time_ns, data)`` with every message written, in the thread
+        that writes it (the writer thread in non-blocking mode); the live view. An exception
+        from it is kept in `tap_error` and the tap is not called again.
 
     Notes
     -----
@@ -158,6 +174,7 @@ class FlightLogWriter:
         fsync: bool = True,
         overwrite: bool = False,
         foxglove_hz: float = 20.0,
+        tap: Any = None,
     ) -> None:
         self.path = Path(path)
         self.blocking = blocking
@@ -178,6 +195,8 @@ class FlightLogWriter:
         self._first_encode_error = ""
         self._lost = 0
         self._sequence: dict[int, int] = collections.defaultdict(int)
+        self.tap = tap
+        self.tap_error: BaseException | None = None
         meta = self._meta(dict(metadata or {}), queue_size)
 
         self._file = open(self.path, "wb" if overwrite else "xb")
@@ -185,16 +204,11 @@ class FlightLogWriter:
             self._mcap = Writer(self._file, chunk_size=chunk_size, compression=COMPRESSION)
             self._mcap.start(library=f"aerial-companion/{__version__} {_mcap_writer.LIBRARY_IDENTIFIER}")
             self._channel: dict[str, int] = {}
-            for topic, schema in _SCHEMAS.items():
-                schema_id = self._mcap.register_schema(schema["title"], "jsonschema", dumps(schema))
-                self._channel[topic] = self._mcap.register_channel(
-                    topic, "json", schema_id, {"schema_version": str(SCHEMA_VERSION)}
-                )
             # Foxglove's 3-D panel: /tf and /scene from the cycle records at a reduced rate
             self._fox = FoxgloveEmitter(self.start_epoch_ns, rate_hz=foxglove_hz) if foxglove_hz > 0 else None
-            for topic, schema in self._fox.channels() if self._fox is not None else ():
+            for topic, schema, channel_meta in log_channels(foxglove=self._fox is not None):
                 schema_id = self._mcap.register_schema(schema["title"], "jsonschema", dumps(schema))
-                self._channel[topic] = self._mcap.register_channel(topic, "json", schema_id)
+                self._channel[topic] = self._mcap.register_channel(topic, "json", schema_id, channel_meta)
             self._add(TOPIC_CONFIG, 0.0, dumps({} if config is None else config, lenient=True))
             self._add(TOPIC_META, 0.0, dumps(meta, lenient=True))
             self._mcap.add_metadata(
@@ -329,6 +343,11 @@ class FlightLogWriter:
         sequence = self._sequence[channel_id]
         self._sequence[channel_id] = sequence + 1
         self._mcap.add_message(channel_id, stamp, data, stamp, sequence)
+        if self.tap is not None:
+            try:
+                self.tap(topic, stamp, data)
+            except Exception as exc:  # noqa: BLE001 - the live view must never cost the log
+                self.tap_error, self.tap = exc, None
         self._dirty = True
         if t > self._t_end:
             self._t_end = t

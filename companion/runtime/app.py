@@ -86,6 +86,9 @@ class App:
     on_status : callable, optional
         Called with every status line (e.g. systemd ``STATUS=``).
     loop_options : LoopOptions, optional
+    live : bool
+        Serve the live view (Foxglove WebSocket, ``companion.record.live``) even if
+        ``status.live`` is off.
 
     Attributes
     ----------
@@ -105,6 +108,7 @@ class App:
         print_status: bool = True,
         on_status: Callable[[str], None] | None = None,
         loop_options: LoopOptions | None = None,
+        live: bool = False,
     ) -> None:
         self.cfg = cfg
         self.flight = flight
@@ -122,6 +126,13 @@ class App:
         self._aio: asyncio.AbstractEventLoop | None = None
         self._stop_ev: asyncio.Event | None = None
         self._started = threading.Event()
+        # what `companion status` shows beside the loop's status (companion/runtime/status_server.py)
+        self.started_monotonic = time.monotonic()
+        self.last_failsafe: EventRecord | None = None
+        self.last_failsafe_utc: str | None = None
+        self.live = live or cfg.status.live
+        self.live_url: str | None = None
+        self._live = None  # companion.record.live.LiveView while the live view serves
 
     # ------------------------------------------------------------------ public
 
@@ -131,6 +142,7 @@ class App:
         self._stop_ev = asyncio.Event()
         self._started.set()
         signals = self._install_signals()
+        status = await self._start_status_server()
         try:
             return await self._run()
         except Exception as err:  # noqa: BLE001 - one line and exit 1, after stopping what runs
@@ -138,6 +150,10 @@ class App:
             self._emergency_stop()
             return EXIT_RUNTIME
         finally:
+            if status is not None:
+                await status.close()
+            if self._live is not None:
+                self._live.close()
             for sig in signals:
                 self._aio.remove_signal_handler(sig)
 
@@ -191,8 +207,10 @@ class App:
             "arm_configured_on_ground": on_ground,
             "arm_configure_changes": list(changed),
         }
+        self._start_live()
         self.log = FlightLogWriter(
             self.log_path,
+            tap=self._live.tap if self._live is not None else None,
             blocking=False,
             queue_size=cfg.log.queue_size,
             flush_interval_s=cfg.log.flush_interval_s,
@@ -453,6 +471,8 @@ class App:
             self._echo(loop.events.popleft())
 
     def _echo(self, ev: EventRecord) -> None:
+        if ev.kind == "failsafe":
+            self.last_failsafe, self.last_failsafe_utc = ev, datetime.now(UTC).isoformat(timespec="seconds")
         if self.print_status:
             print(f"companion: [{ev.t:8.3f}] {ev.kind} -> {ev.state}: {ev.reason}", flush=True)
 
@@ -471,6 +491,34 @@ class App:
             f"{'' if st.torque_on else ', torque off'} | ee error {ee} | lateness p99 {p99:.3f} ms, "
             f"overruns {tm.overruns}"
         )
+
+    async def _start_status_server(self):
+        """The socket of `companion status` (``status.socket``); None if off or it cannot be served."""
+        if not self.cfg.status.socket:
+            return None
+        from companion.runtime.status_server import StatusServer, snapshot
+
+        server = StatusServer(self.cfg.status.socket, lambda: snapshot(self, self.live_url))
+        problem = await server.start()
+        if problem:
+            print(f"companion run: status.socket: {problem}; `companion status` cannot see this run", file=sys.stderr)
+            return None
+        return server
+
+    def _start_live(self) -> None:
+        """The live view (``status.live`` or ``--live``), before the log opens: it taps the log's messages."""
+        if not self.live:
+            return
+        from companion.record.live import LiveView
+
+        st = self.cfg.status
+        try:
+            self._live = LiveView(st.live_host, st.live_port)
+        except Exception as err:  # noqa: BLE001 - a viewer that cannot start must not stop the flight
+            print(f"companion run: live view on {st.live_host}:{st.live_port}: {err}; not served", file=sys.stderr)
+            return
+        self.live_url = self._live.url
+        self._event("info", f"live view: {self._live.url} (Foxglove: open a WebSocket connection)")
 
     def _set_status(self, line: str) -> None:
         self.status = line

@@ -1,0 +1,179 @@
+"""`companion status`: the status socket of a running `companion run --sim`, its mode, and no companion at all."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+import signal
+import socket
+import stat
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+from test_runtime_cli import _env, _sitl_config
+
+from companion.cli import main
+from companion.config import StatusConfig, load_config, parse_config
+from companion.runtime.status_server import SOCKET_MODE, StatusServer
+from companion.status_cli import DEFAULT_SOCKET, format_snapshot
+
+STATE_KEYS = {"state", "reason", "flight_controller", "arm", "loop", "last_failsafe", "log", "disk", "live"}
+
+
+def _status(*args: str, cwd: Path) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "companion", "status", *args],
+        cwd=cwd,
+        env=_env(),
+        capture_output=True,
+        text=True,
+        timeout=30,
+    )
+
+
+def test_default_socket_is_in_the_units_runtime_directory():
+    assert StatusConfig().socket == DEFAULT_SOCKET == "/run/aerial-companion/status.sock"
+    unit = (Path(__file__).resolve().parents[1] / "systemd" / "aerial-companion.service").read_text()
+    assert "\nRuntimeDirectory=aerial-companion\n" in unit and "\nRuntimeDirectoryMode=0750\n" in unit
+
+
+def test_status_config_is_validated():
+    url = {"flight_controller": {"url": "udp://127.0.0.1:14540"}}
+    cfg = parse_config({**url, "status": {"socket": "", "live": True, "live_port": 0}})
+    assert cfg.status == StatusConfig(socket="", live=True, live_port=0)
+    for bad, key in (
+        ({"socket": "/tmp/" + "x" * 120}, "status.socket"),
+        ({"live_port": 70000}, "status.live_port"),
+        ({"live_host": " "}, "status.live_host"),
+        ({"sockets": "a"}, "status.sockets"),
+    ):
+        try:
+            parse_config({**url, "status": bad})
+        except ValueError as err:
+            assert key in str(err), err
+        else:
+            raise AssertionError(f"{bad} accepted")
+
+
+def test_no_companion_running(tmp_path, capsys):
+    path = tmp_path / "status.sock"
+    assert main(["status", "--socket", str(path)]) == 1
+    err = capsys.readouterr().err
+    assert f"no companion running (no socket at {path})" in err
+    # a socket left by a process that died: nobody answers
+    s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    s.bind(str(path))
+    s.close()
+    assert main(["status", "--socket", str(path), "--json"]) == 1
+    assert "no companion running (nobody answers" in capsys.readouterr().err
+
+
+def _serve(path: str, snapshot_fn, body) -> None:
+    """Run ``body(server)`` in a thread while a StatusServer serves on this thread's event loop."""
+
+    async def go():
+        server = StatusServer(path, snapshot_fn)
+        problem = await server.start()
+        assert problem == "", problem
+        try:
+            await asyncio.get_running_loop().run_in_executor(None, body, server)
+        finally:
+            await server.close()
+
+    asyncio.run(go())
+
+
+def test_server_mode_snapshot_thread_and_cleanup(tmp_path, capsys):
+    path = str(tmp_path / "run" / "status.sock")  # the directory is created
+    served_on = []
+
+    def snap():
+        served_on.append(threading.current_thread())
+        return {"schema": "companion.status/1", "state": "holding", "reason": "telemetry stale", "x": float("nan")}
+
+    def body(server):
+        st = os.stat(path)
+        assert stat.S_ISSOCK(st.st_mode)
+        assert stat.S_IMODE(st.st_mode) == SOCKET_MODE == 0o660
+        assert st.st_gid == os.getegid()  # the process's group: the service user's under systemd
+        # a client that connects and never reads does not stop the next one
+        idle = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        idle.connect(path)
+        assert main(["status", "--socket", path, "--json"]) == 0
+        idle.close()
+        # a second server on the same path is refused: the first one answers
+        assert asyncio.run(StatusServer(path, snap).start()) == f"another companion already serves {path}"
+
+    _serve(path, snap, body)
+    out = json.loads(capsys.readouterr().out)
+    assert out["state"] == "holding" and out["x"] is None  # NaN is null: strict JSON
+    assert served_on and all(t is threading.main_thread() for t in served_on)  # on the event loop's thread
+    assert not os.path.exists(path)  # removed on close
+
+
+def test_stale_socket_is_replaced(tmp_path):
+    path = str(tmp_path / "status.sock")
+    s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    s.bind(path)
+    s.close()
+    os.chmod(path, 0o777)
+    _serve(path, lambda: {"state": "standby"}, lambda server: None)
+    Path(path).write_text("not a socket")
+    assert asyncio.run(StatusServer(path, dict).start()) == f"{path} exists and is not a socket"
+
+
+def test_status_of_a_running_sim_flight(tmp_path):
+    sock = tmp_path / "status.sock"
+    cfg = _sitl_config(tmp_path, **{'socket = "out/status.sock"': f'socket = "{sock}"'})
+    assert load_config(cfg).status.socket == str(sock)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "companion", "run", "--config", str(cfg), "--sim"],
+        cwd=tmp_path,
+        env=_env(),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    seen: list[dict] = []
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and proc.poll() is None:
+            if sock.exists():
+                p = _status("--json", "--config", str(cfg), cwd=tmp_path)
+                if p.returncode == 0:
+                    seen.append(json.loads(p.stdout))
+                    if seen[-1]["state"] == "tracking":
+                        break
+            time.sleep(0.5)
+        assert seen and seen[-1]["state"] == "tracking", (seen[-1:], proc.poll())
+        st = os.stat(sock)
+        assert stat.S_IMODE(st.st_mode) == 0o660 and st.st_gid == os.getegid()
+        snap = seen[-1]
+        assert STATE_KEYS <= set(snap)
+        assert snap["flight_controller"]["link"] == "ok" and snap["flight_controller"]["armed"] is True
+        assert snap["arm"]["ok"] is True and snap["loop"]["running"] is True and snap["loop"]["cycles"] > 0
+        assert snap["loop"]["lateness_ms"]["p99"] is not None
+        log = Path(snap["log"]["path"])
+        assert log.parent == tmp_path / "logs" and snap["log"]["size_bytes"] > 0
+        assert snap["disk"]["free_bytes"] > 0 and snap["live"] is None
+        # not a terminal: one readable snapshot, no escape codes, lines within 100 characters
+        p = _status("--socket", str(sock), cwd=tmp_path)
+        assert p.returncode == 0, p.stderr
+        lines = p.stdout.splitlines()
+        assert lines[1].startswith("state     tracking"), lines
+        assert "\x1b" not in p.stdout
+        long = [ln for ln in format_snapshot(snap) if len(ln) > 100 and str(log) not in ln]
+        assert not long, long
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err
+    assert not sock.exists()
+    p = _status("--config", str(cfg), cwd=tmp_path)
+    assert p.returncode == 1 and f"no companion running (no socket at {sock})" in p.stderr
