@@ -12,7 +12,6 @@ import json
 import os
 import re
 import selectors
-import signal
 import socket
 import struct
 import subprocess
@@ -25,6 +24,7 @@ import numpy as np
 import pytest
 from test_record import make_record
 from test_runtime_cli import _env, _sitl_config
+from test_status import stop_run
 
 from companion.record import FlightLogWriter
 from companion.record.writer import TOPIC_CONFIG, TOPIC_CYCLE, log_channels
@@ -283,9 +283,6 @@ def test_run_sim_live_serves_the_flight(tmp_path):
         assert cycles == sorted(cycles) and len(set(cycles)) == 50
         client.close()
         assert read_snapshot(str(sock))["live"] == url
-        proc.send_signal(signal.SIGTERM)
-        _, err = proc.communicate(timeout=30)
     finally:
-        if proc.poll() is None:
-            proc.kill()
+        err = stop_run(proc)
     assert proc.returncode == 0, err

@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 import json
 import os
+import re
 import signal
 import socket
 import stat
@@ -33,6 +34,17 @@ def _status(*args: str, cwd: Path) -> subprocess.CompletedProcess:
         text=True,
         timeout=30,
     )
+
+
+def stop_run(proc: subprocess.Popen) -> str:
+    """SIGTERM to a `companion run` (killed if it does not end within 30 s); its stderr."""
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+    try:
+        return proc.communicate(timeout=30)[1]
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        return proc.communicate()[1] + "\n(killed: did not stop within 30 s)"
 
 
 def test_default_socket_is_in_the_units_runtime_directory():
@@ -106,7 +118,7 @@ def test_server_mode_snapshot_thread_and_cleanup(tmp_path, capsys):
         assert main(["status", "--socket", path, "--json"]) == 0
         idle.close()
         # a second server on the same path is refused: the first one answers
-        assert asyncio.run(StatusServer(path, snap).start()) == f"another companion already serves {path}"
+        assert asyncio.run(StatusServer(path, snap).start()) == f"another companion serves {path}"
 
     _serve(path, snap, body)
     out = json.loads(capsys.readouterr().out)
@@ -168,12 +180,50 @@ def test_status_of_a_running_sim_flight(tmp_path):
         assert "\x1b" not in p.stdout
         long = [ln for ln in format_snapshot(snap) if len(ln) > 100 and str(log) not in ln]
         assert not long, long
-        proc.send_signal(signal.SIGTERM)
-        _, err = proc.communicate(timeout=30)
     finally:
-        if proc.poll() is None:
-            proc.kill()
+        err = stop_run(proc)
     assert proc.returncode == 0, err
     assert not sock.exists()
     p = _status("--config", str(cfg), cwd=tmp_path)
     assert p.returncode == 1 and f"no companion running (no socket at {sock})" in p.stderr
+
+
+def test_on_a_terminal_it_redraws_in_place_once_a_second(tmp_path):
+    import pty
+    import select
+
+    path = str(tmp_path / "status.sock")
+    n = [0]
+
+    def snap():
+        n[0] += 1
+        return {"state": "tracking", "cycle": 100 * n[0], "loop": {"rate_hz": 100.0, "running": True}}
+
+    out = bytearray()
+
+    def body(server):
+        master, slave = pty.openpty()
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "companion", "status", "--socket", path],
+            stdin=slave,
+            stdout=slave,
+            stderr=slave,
+            env=_env(),
+            cwd=tmp_path,
+        )
+        os.close(slave)
+        t_end = time.monotonic() + 3.6
+        while time.monotonic() < t_end:
+            if select.select([master], [], [], 0.1)[0]:
+                out.extend(os.read(master, 65536))
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=10) == 0
+        os.close(master)
+
+    _serve(path, snap, body)
+    text = out.decode(errors="replace")
+    frames = text.split("\x1b[H")[1:]  # each redraw starts at the cursor's home
+    assert 2 <= len(frames) <= 5, len(frames)  # ~once a second for 3.6 s (after the start-up)
+    cycles = [int(m) for f in frames for m in re.findall(r"cycle (\d+)", f)]
+    assert cycles == sorted(cycles) and len(set(cycles)) == len(frames), cycles  # a fresh snapshot each time
+    assert all("state     tracking" in f for f in frames)

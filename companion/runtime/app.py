@@ -501,7 +501,7 @@ class App:
         server = StatusServer(self.cfg.status.socket, lambda: snapshot(self, self.live_url))
         problem = await server.start()
         if problem:
-            print(f"companion run: status.socket: {problem}; `companion status` cannot see this run", file=sys.stderr)
+            print(f"companion run: no status socket: {problem}", file=sys.stderr)
             return None
         return server
 
@@ -515,7 +515,7 @@ class App:
         try:
             self._live = LiveView(st.live_host, st.live_port)
         except Exception as err:  # noqa: BLE001 - a viewer that cannot start must not stop the flight
-            print(f"companion run: live view on {st.live_host}:{st.live_port}: {err}; not served", file=sys.stderr)
+            print(f"companion run: no live view on {st.live_host}:{st.live_port}: {err}", file=sys.stderr)
             return
         self.live_url = self._live.url
         self._event("info", f"live view: {self._live.url} (Foxglove: open a WebSocket connection)")

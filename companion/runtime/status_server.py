@@ -208,7 +208,7 @@ class StatusServer:
             if not stat.S_ISSOCK(path.lstat().st_mode):
                 return f"{path} exists and is not a socket"
             if _answers(str(path)):
-                return f"another companion already serves {path}"
+                return f"another companion serves {path}"
             with contextlib.suppress(FileNotFoundError):
                 path.unlink()  # left by a process that died
         tmp = path.with_name(f".{path.name}.{os.getpid()}")
