@@ -28,6 +28,11 @@ style: short awaits, each with a timeout):
    off if disarmed, close the log. In the air: stream hold, request PX4 Hold
    mode and wait for its ACK, keep arm torque (Goal Velocity 0), close the log.
 
+Beside the sequence: from the start to the end of ``run``, the Unix socket of
+``companion status`` (``status.socket``, ``companion.runtime.status_server``) on this event
+loop; with ``status.live`` or ``live=True``, the live view (``companion.record.live``), fed by
+the flight log's writer thread.
+
 Exit codes: 0 clean, 1 runtime failure (control thread died, PX4 Hold not
 acknowledged in the air, log writer failed), 2 config error or missing device.
 """
@@ -44,6 +49,7 @@ import time
 from collections.abc import Callable
 from datetime import UTC, datetime
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from companion import __version__
 from companion.config import Config
@@ -52,6 +58,9 @@ from companion.notify import Notifier
 from companion.record import EventRecord, FlightLogWriter
 from companion.runtime.loop import ControlLoop, LoopOptions, LoopStatus
 from companion.states import ExitCode
+
+if TYPE_CHECKING:
+    from companion.runtime.status_server import StatusServer
 
 EXIT_OK, EXIT_RUNTIME, EXIT_CONFIG = ExitCode.OK, ExitCode.RUNTIME, ExitCode.CONFIG
 
@@ -492,7 +501,7 @@ class App:
             f"overruns {tm.overruns}"
         )
 
-    async def _start_status_server(self):
+    async def _start_status_server(self) -> StatusServer | None:
         """The socket of `companion status` (``status.socket``); None if off or it cannot be served."""
         if not self.cfg.status.socket:
             return None
