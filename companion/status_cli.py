@@ -17,6 +17,7 @@ import os
 import shutil
 import socket
 import sys
+import textwrap
 import time
 from typing import Any
 
@@ -122,7 +123,7 @@ def format_snapshot(s: dict[str, Any]) -> list[str]:
         state += f", phase {s['phase']}"
     lines.append(f"state     {state}  t {_f(s.get('t'), '.1f', ' s')}, cycle {_f(s.get('cycle'), 'd')}")
     if s.get("reason") and s.get("state") in ("failsafe", "holding", "standby"):
-        lines.append(f"          {s['reason']}")
+        lines += textwrap.wrap(s["reason"], 100, initial_indent=" " * 10, subsequent_indent=" " * 10)
     fc = s.get("flight_controller") or {}
     age = fc.get("telemetry_age_s")
     lines.append(

@@ -236,3 +236,31 @@ def test_on_a_terminal_it_redraws_in_place_once_a_second(tmp_path):
     cycles = [int(m) for f in frames for m in re.findall(r"cycle (\d+)", f)]
     assert cycles == sorted(cycles) and len(set(cycles)) == len(frames), cycles  # a fresh snapshot each time
     assert all("state     tracking" in f for f in frames)
+
+
+def test_snapshot_while_still_connecting(tmp_path):
+    """Before the control loop runs (standby, no flight controller yet): the status line's state and reason."""
+    from types import SimpleNamespace
+
+    from companion.runtime.status_server import snapshot
+
+    cfg = parse_config({"flight_controller": {"url": "serial:///dev/ttyAMA0:921600"}, "log": {"dir": str(tmp_path)}})
+    line = "standby: flight controller not found at serial:///dev/ttyAMA0:921600, retrying every 2 s (attempt 3)"
+    app = SimpleNamespace(
+        cfg=cfg,
+        loop=None,
+        status=line,
+        links="real",
+        started_monotonic=time.monotonic() - 12.0,
+        last_failsafe=None,
+        last_failsafe_utc=None,
+        log_path=None,
+        log=None,
+    )
+    s = json.loads(json.dumps(snapshot(app), allow_nan=False))
+    assert s["state"] == "standby" and s["reason"] == line.partition(": ")[2]
+    assert s["loop"]["running"] is False and s["log"] is None and s["arm"] is None
+    assert s["flight_controller"]["link"] == "none" and 11.0 < s["uptime_s"] < 60.0
+    lines = format_snapshot(s)
+    assert all(len(ln) <= 100 for ln in lines), lines
+    assert "retrying every 2 s (attempt 3)" in " ".join(" ".join(lines).split())  # wrapped, not cut
