@@ -2,7 +2,7 @@
 
 One dataclass per TOML table (``[flight_controller]``, ``[arm]``, ``[control]``,
 ``[limits]``, ``[trajectory]``, ``[geofence]``, ``[timeouts]``, ``[log]``,
-``[arming]``, ``[model]``), aggregated in ``Config``. Every table may be left
+``[arming]``, ``[model]``, ``[status]``), aggregated in ``Config``. Every table may be left
 out except ``[flight_controller]``, whose ``url`` has no safe default. The
 annotated examples are package data: ``example_path("airframe")`` and
 ``example_path("sitl")``.
@@ -82,6 +82,7 @@ __all__ = [
     "LimitsConfig",
     "LogConfig",
     "ModelConfig",
+    "StatusConfig",
     "TimeoutsConfig",
     "TrajectoryConfig",
     "controller_from_config",
@@ -308,6 +309,31 @@ class ModelConfig:
     )
 
 
+STATUS_SOCKET = "/run/aerial-companion/status.sock"
+"""Default ``status.socket``: in the unit's RuntimeDirectory (systemd/aerial-companion.service)."""
+
+
+@section
+@dataclass(frozen=True)
+class StatusConfig:
+    """``[status]``: what an operator can see while the process runs."""
+
+    socket: str = setting(
+        STATUS_SOCKET,
+        doc='Unix socket of `companion status` (mode 0660, the service user\'s group), "" for none; at most '
+        "107 bytes (the AF_UNIX limit); relative paths are relative to the working directory",
+    )
+    live: bool = setting(
+        False,
+        doc="Serve the live view (Foxglove WebSocket, the `live` extra) from `companion run` "
+        "(`companion run --live` does the same)",
+    )
+    live_host: str = setting(
+        "127.0.0.1", doc='Address the live view binds to, not empty; "127.0.0.1" serves this machine only'
+    )
+    live_port: int = setting(8765, ge=0, le=65535, doc="TCP port of the live view (0: any free port)")
+
+
 @dataclass(frozen=True)
 class Config:
     """The whole file. ``source`` is the file it came from (``"<dict>"`` for ``parse_config`` data)."""
@@ -322,6 +348,7 @@ class Config:
     log: LogConfig = field(default_factory=LogConfig)
     arming: ArmingConfig = field(default_factory=ArmingConfig)
     model: ModelConfig = field(default_factory=ModelConfig)
+    status: StatusConfig = field(default_factory=StatusConfig)
     source: str = "<dict>"
 
     def to_dict(self) -> dict[str, Any]:
@@ -443,7 +470,9 @@ def _parse(data: dict[str, Any], source: str) -> Config:
     _check_model(model)
     _check_arm_port(arm, arming)
     _check_bus_rate(arm, control)
-    return Config(fc, arm, control, limits, trajectory, geofence, timeouts, log, arming, model, source)
+    status = _read(top, "status", StatusConfig)
+    _check_status(status)
+    return Config(fc, arm, control, limits, trajectory, geofence, timeouts, log, arming, model, status, source)
 
 
 def _read(top: Table, name: str, cls: type, **custom) -> Any:
@@ -566,6 +595,14 @@ def _check_timeouts(to: TimeoutsConfig, fc: FlightControllerConfig) -> None:
 def _check_log(log: LogConfig) -> None:
     if not log.dir.strip():
         raise Invalid("log.dir", 'must not be empty, e.g. "/var/log/aerial-companion"')
+
+
+def _check_status(status: StatusConfig) -> None:
+    n = len(os.fsencode(status.socket))
+    if n > 107:
+        raise Invalid("status.socket", f"must be at most 107 bytes (the AF_UNIX limit), got {n}")
+    if not status.live_host.strip():
+        raise Invalid("status.live_host", 'must not be empty, e.g. "127.0.0.1" (this machine only)')
 
 
 def _land_at_end(t: Table, v: dict[str, Any]) -> bool:
