@@ -2,13 +2,19 @@
 
 Connects to the flight controller and to the arm without moving anything
 (no arming, no mode change, no servo EEPROM or torque writes) and reports
-each item as PASS or FAIL with what to do about a failure. Exit 0 only if
-every item passes: flight is safe to attempt.
+each item as PASS or FAIL with what to do about a failure, and as SKIP (with
+why) an item that could not be checked because one it depends on failed.
+Each fix is printed once. A serial flight-controller URL is opened first
+(`check_serial_port`), so that a missing device or a permission problem is
+named as such instead of "no autopilot found". Exit 0 only if every item
+passes: flight is safe to attempt.
 """
 
 from __future__ import annotations
 
 import asyncio
+import errno
+import logging
 import math
 import os
 import shutil
@@ -22,14 +28,54 @@ import numpy as np
 MIN_FREE_BYTES = 500 * 1024 * 1024  # a 10-minute log is ~100-150 MB
 
 
+ARM_ITEMS = (
+    "arm port",
+    "every servo answers",
+    "FTDI latency_timer 1 ms",
+    "servos in velocity mode",
+    "no servo hardware error",
+    "joints within limits",
+)
+"""The arm's items, in order (an item is checked only if those before it could be)."""
+FLIGHT_ITEMS = (
+    "flight controller found",
+    "COM_OF_LOSS_T (offboard loss timeout)",
+    "COM_OBL_RC_ACT (offboard loss action)",
+    "COM_RC_OVERRIDE",
+    "local position valid",
+)
+"""The flight controller's items, in order."""
+LOG_ITEMS = ("log directory writable", "log disk space")
+
+
 @dataclass
 class Item:
-    """One line of the preflight: what, whether it passed, what was found, how to fix it."""
+    """One line of the preflight: what, whether it passed, what was found, how to fix it.
+
+    ``skipped``: not checked (``detail`` says why); it is not a pass.
+    """
 
     name: str
     ok: bool
     detail: str
     fix: str = ""
+    skipped: bool = False
+
+    @property
+    def verdict(self) -> str:
+        """``PASS``, ``FAIL`` or ``SKIP``."""
+        return "SKIP" if self.skipped else ("PASS" if self.ok else "FAIL")
+
+
+def skipped(names, why: str) -> list[Item]:
+    """SKIP items for ``names``: not checked because ``why``."""
+    return [Item(n, False, f"not checked: {why}", skipped=True) for n in names]
+
+
+def _split_hint(msg: str, default_fix: str) -> tuple[str, str]:
+    """An ArmLinkError message ``"what: hint"`` -> (what, hint); the hint is printed once, as the fix."""
+    what, sep, hint = msg.rpartition(": ")
+    return (what, hint) if sep else (msg, default_fix)
 
 
 def check_log_dir(path: str) -> list[Item]:
@@ -86,8 +132,15 @@ def check_arm(cfg, link_factory) -> list[Item]:
             link.open()
         except ArmLinkError as e:
             msg = str(e)
-            name = "every servo answers" if "does not answer" in msg else "arm port"
-            return [Item(name, False, msg, msg.split(": ", 1)[-1])]
+            if "does not answer" in msg:
+                what, hint = _split_hint(msg, "check the servo's id, baud rate, power and cable")
+                return [
+                    Item("arm port", True, f"{cfg.arm.port} at {cfg.arm.baud} baud"),
+                    Item("every servo answers", False, what, hint),
+                    *skipped(ARM_ITEMS[2:], "not every servo answers"),
+                ]
+            what, hint = _split_hint(msg, f"check arm.port ({cfg.arm.port}) and the U2D2's cable")
+            return [Item("arm port", False, what, hint), *skipped(ARM_ITEMS[1:], "the arm port did not open")]
         items.append(Item("arm port", True, f"{cfg.arm.port} at {cfg.arm.baud} baud"))
         items.append(Item("every servo answers", True, f"ids {list(cfg.arm.ids)}"))
         warn = [w for w in getattr(link, "warnings", []) if "latency_timer" in w]
@@ -143,17 +196,26 @@ def check_arm(cfg, link_factory) -> list[Item]:
 async def check_flight(cfg, link_factory, timeout_s: float = 10.0) -> list[Item]:
     """Flight controller found, offboard-related parameters, local position valid (read-only)."""
     url = cfg.flight_controller.url
+    port_problem = check_serial_port(url)
+    if port_problem is not None:
+        return [port_problem, *skipped(FLIGHT_ITEMS[1:], "no flight controller link")]
     link = link_factory(cfg.flight_controller)
     items: list[Item] = []
+    mavsdk_errors = _MavsdkErrors()
     try:
-        if not await link.connect(timeout_s):
+        with mavsdk_errors:
+            found = await link.connect(timeout_s)
+        if not found:
+            why = getattr(link, "last_error", "") or ""
+            cause = "; ".join(dict.fromkeys(mavsdk_errors.messages)) or why
             return [
                 Item(
                     "flight controller found",
                     False,
-                    f"no autopilot at {url} within {timeout_s:g} s",
+                    f"no autopilot at {url} within {timeout_s:g} s" + (f" ({cause})" if cause else ""),
                     "check the cable/UART, the baud rate in the URL, MAV_x_CONFIG on PX4, mavlink-router",
-                )
+                ),
+                *skipped(FLIGHT_ITEMS[1:], "no flight controller found"),
             ]
         items.append(Item("flight controller found", True, url))
         loss = await link.read_param("COM_OF_LOSS_T")
@@ -212,30 +274,112 @@ async def check_flight(cfg, link_factory, timeout_s: float = 10.0) -> list[Item]
     return items
 
 
+SERIAL_FIX = {
+    errno.ENOENT: "check the device name in flight_controller.url, that the UART is enabled (Raspberry Pi: "
+    "enable_uart=1 and the dtoverlay in config.txt) or that the USB cable is plugged in",
+    errno.EACCES: "add the service user to the dialout group (sudo usermod -aG dialout USER, then log in again) "
+    "or give the port to that group with a udev rule",
+    errno.EBUSY: "stop the other process using the port (mavlink-router, a serial console: systemctl status)",
+}
+
+
+def check_serial_port(url: str) -> Item | None:
+    """For a ``serial://`` URL, a FAIL item naming why the port cannot be opened; None if it can (or not serial).
+
+    MAVSDK itself only says "Connection failed" for these (the cause goes to its log).
+    """
+    if not url.startswith("serial://"):
+        return None
+    path = url[len("serial://") :].rsplit(":", 1)[0] if url.count(":") > 1 else url[len("serial://") :]
+    try:
+        fd = os.open(path, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
+    except OSError as e:
+        what = {errno.ENOENT: "no such file", errno.EACCES: "permission denied", errno.EBUSY: "busy"}.get(
+            e.errno, e.strerror or str(e)
+        )
+        return Item(
+            "flight controller found",
+            False,
+            f"cannot open the serial port {path}: {what}",
+            SERIAL_FIX.get(e.errno, "check the port and its permissions"),
+        )
+    os.close(fd)
+    return None
+
+
+class _MavsdkErrors(logging.Handler):
+    """Collects MAVSDK's error messages while active (``with``): the cause MAVSDK logs but does not raise."""
+
+    def __init__(self) -> None:
+        super().__init__(logging.ERROR)
+        self.messages: list[str] = []
+
+    def emit(self, record: logging.LogRecord) -> None:
+        self.messages.append(record.getMessage())
+
+    def __enter__(self) -> _MavsdkErrors:
+        logging.getLogger("mavsdk").addHandler(self)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        logging.getLogger("mavsdk").removeHandler(self)
+
+
 def print_report(items: list[Item], stream=None) -> bool:
-    """Print PASS/FAIL per item (with the fix for each failure); True when all pass."""
+    """Print PASS/FAIL/SKIP per item (each fix once, under the first failure needing it); True when all pass."""
+    from companion.logging_setup import wrap
+
     stream = stream if stream is not None else sys.stdout
+    said: set[str] = set()
     for it in items:
-        stream.write(f"{'PASS' if it.ok else 'FAIL'}  {it.name:40s} {it.detail}\n")
-        if not it.ok and it.fix:
-            stream.write(f"      fix: {it.fix}\n")
+        stream.write(wrap(f"{it.verdict}  {it.name:40s} {it.detail}", indent=47) + "\n")
+        if not it.ok and not it.skipped and it.fix and it.fix not in said:
+            stream.write(wrap(f"      fix: {it.fix}", indent=11) + "\n")
+            said.add(it.fix)
     ok = all(i.ok for i in items)
+    fails, skips = sum(not i.ok and not i.skipped for i in items), sum(i.skipped for i in items)
     stream.write(
         "preflight passed: flight is safe to attempt\n"
         if ok
-        else f"preflight FAILED: {sum(not i.ok for i in items)} item(s) to fix before flight\n"
+        else f"preflight FAILED: {fails} item(s) to fix before flight"
+        + (f", {skips} not checked (SKIP)" if skips else "")
+        + "\n"
     )
     return ok
+
+
+def config_fix(err) -> str:
+    """The fix for a config that does not load (a ``ConfigError``): one that fits the problem."""
+    problem = getattr(err, "problem", str(err))
+    if problem.startswith("no such file"):
+        return (
+            "give the path of an existing config (--config): start from an example in companion/configs/ "
+            "(airframe.toml, sitl.toml); the service reads /etc/aerial-companion/config.toml"
+        )
+    if problem.startswith("cannot read"):
+        return "give a readable TOML file (--config), not a directory or a file of another user"
+    if problem.startswith("not valid TOML"):
+        return "correct the TOML syntax at the line and column given"
+    if getattr(err, "key", ""):
+        return f"edit {err.key} in the file"
+    return "edit the file"
 
 
 def run_check(config_path: str, flight_factory=None, arm_factory=None, timeout_s: float = 10.0) -> int:
     """The whole preflight; returns the exit code (0 safe, 1 an item failed, 2 bad config)."""
     from companion.config import ConfigError, load_config
 
+    from companion import logging_setup
+
+    logging_setup.configure(sys.stderr, logging.WARNING)  # MAVSDK's warnings and errors, as the companion's
     try:
         cfg = load_config(config_path)
     except ConfigError as e:
-        print_report([Item("config valid", False, str(e), "edit the file: the message names the key")])
+        items = [Item("config valid", False, str(e), config_fix(e))]
+        items += skipped(LOG_ITEMS, "no valid config")
+        items += check_clock()
+        items += skipped(ARM_ITEMS + FLIGHT_ITEMS, "no valid config")
+        print_report(items)
         return 2
     items = [Item("config valid", True, str(config_path))]
     items += check_log_dir(cfg.log.dir)

@@ -17,6 +17,7 @@ import sys
 from pathlib import Path
 
 from companion import __version__
+from companion.logging_setup import HelpFormatter
 from companion.states import ExitCode
 
 EXIT_CONFIG = ExitCode.CONFIG
@@ -82,6 +83,7 @@ def _nonneg(x: str) -> float:
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         prog="companion",
+        formatter_class=HelpFormatter,
         description="aerial-companion: onboard control of a PX4 hexacopter with a 3-joint Dynamixel arm "
         "(kinematic controller + LAMDA sliding-mode control), its simulator and its flight logs.",
     )
@@ -94,7 +96,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Run the paper's four experiments (kinematic, inverse dynamics, SMC, LAMDA) on the lemniscate "
         "under wind and model mismatch in the lockstep simulator, print the ISE table (the paper's Figure 18) and "
         "write results.json, results.md, the figures (Figures 8-18) and one MCAP flight log per run into --out.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=HelpFormatter,
     )
     c.add_argument("--controllers", default="kinematic,inverse_dynamics,smc,lsmc", help="comma-separated subset")
     c.add_argument("--preset", choices=["default", "paper", "both"], default="default", help="gain preset")
@@ -104,7 +106,7 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument(
         "--time-scale", type=_positive, default=1.0, help="lemniscate time scale (1 = the paper's 314 s figure)"
     )
-    c.add_argument("--duration", type=_positive, default=None, help="seconds to fly [default: one full figure]")
+    c.add_argument("--duration", type=_positive, default=None, help="seconds to fly (default: one full figure)")
     c.add_argument("--rate", type=_positive, default=100.0, help="control rate [Hz]")
     c.add_argument("--wind", type=_nonneg, default=8.3, help="mean wind speed [km/h] (the paper's 8.3)")
     c.add_argument("--wind-from", type=float, default=270.0, help="compass heading the wind blows from [deg]")
@@ -156,10 +158,10 @@ def build_parser() -> argparse.ArgumentParser:
         "differ. The SITL policy arms, takes off and enters offboard once; the trajectory is flown with the onboard "
         "process's status line as progress; then it lands and the flight log is summarised. Exit code 0 when the "
         "mission was flown and landed with no failsafe, 1 otherwise (the first failsafe is named), 2 for a bad config.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=HelpFormatter,
     )
     t.add_argument(
-        "--config", type=Path, default=None, help="SITL config [default: the embedded companion/configs/sitl.toml]"
+        "--config", type=Path, default=None, help="SITL config (default: the embedded companion/configs/sitl.toml)"
     )
     t.add_argument("--seed", type=int, default=0, help="seed of gusts and sensor noise")
     t.add_argument("--wind", type=_nonneg, default=8.3, help="mean wind [km/h]")
@@ -175,6 +177,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_replay_parser(sub)
     add_identify_parser(sub)
+    for p in sub.choices.values():  # one way of saying defaults in every --help (HelpFormatter)
+        p.formatter_class = HelpFormatter
     r.add_argument(
         "--sim",
         action="store_true",
@@ -290,12 +294,18 @@ def cmd_sitl(args: argparse.Namespace) -> int:
     print(format_summary(summary))
     if summary["failsafes"]:
         first = summary["failsafes"][0]
-        print(f"sitl: FAILED: the flight failed safe at t = {first['t']:.2f} s: {first['reason']}", file=sys.stderr)
+        from companion.logging_setup import wrap
+
+        print(
+            wrap(f"sitl: FAILED: the flight failed safe at t = {first['t']:.2f} s: {first['reason']}"), file=sys.stderr
+        )
         if run.host.startswith(HOST_STALLED):
             print(
-                f"sitl: {HOST_STALLED}: the failsafe may be this machine's, not the flight software's. Rerun "
-                "on a quieter machine, or fly the lockstep simulation (`companion run --sim`), which does not "
-                "depend on the machine keeping time.",
+                wrap(
+                    f"sitl: {HOST_STALLED}: the failsafe may be this machine's, not the flight software's. Rerun "
+                    "on a quieter machine, or fly the lockstep simulation (`companion run --sim`), which does not "
+                    "depend on the machine keeping time."
+                ),
                 file=sys.stderr,
             )
         return 1

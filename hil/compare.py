@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import math
 import sys
+import threading
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -49,34 +50,123 @@ class Variant:
 
 
 class Progress:
-    """A one-line progress bar on stderr (redrawn at most 5 times a second)."""
+    """Progress of a comparison on stderr, from the first second.
 
-    def __init__(self, total_sim_s: float, stream=None) -> None:
+    On a terminal: one bar redrawn in place (carriage return) at most 5 times a second, and
+    at least every `TICK_S` by a ticker thread, so elapsed time moves while the first run
+    compiles the plant (numba) before it reports. Off a terminal (a file, a pipe, CI): a
+    plain line at the start and one per `step_pct` percent, no carriage return. The time left
+    says "estimating" until there is a rate: at least `MIN_RATE_S` and `MIN_RATE_FRAC` of
+    progress since the first report (the compile time before it is no rate).
+
+    Parameters
+    ----------
+    total_sim_s : float
+        Simulated seconds of all runs together [s].
+    stream : file, optional
+        Default ``sys.stderr``.
+    terminal : bool, optional
+        Draw the bar; default: whether ``stream`` is a terminal.
+    step_pct : float
+        Off a terminal, a line every this many percent [%].
+    """
+
+    TICK_S = 0.5
+    MIN_RATE_S = 1.0
+    MIN_RATE_FRAC = 0.002
+    WIDTH = 30
+
+    def __init__(
+        self,
+        total_sim_s: float,
+        stream=None,
+        terminal: bool | None = None,
+        step_pct: float = 10.0,
+        clock=time.perf_counter,
+    ) -> None:
+        from companion.logging_setup import is_terminal
+
         self.total = max(total_sim_s, 1e-9)
         self.done = 0.0
         self.stream = stream if stream is not None else sys.stderr
-        self.t0 = time.perf_counter()
-        self._last = 0.0
+        self.terminal = is_terminal(self.stream) if terminal is None else bool(terminal)
+        self.step_pct = step_pct
+        self.clock = clock
+        self.t0 = clock()
         self.label = ""
+        self.frac = 0.0
+        self._last = -math.inf
+        self._next_pct = step_pct
+        self._first: tuple[float, float] | None = None  # (time, fraction) of the first report
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._ticker: threading.Thread | None = None
+        if self.terminal:
+            self._draw(self.t0)
+            self._ticker = threading.Thread(target=self._tick, name="compare-progress", daemon=True)
+            self._ticker.start()
+        else:
+            self._line(self.t0, "starting")
+
+    def eta(self, now: float) -> str:
+        """``"~N s left"`` from the rate since the first report, or ``"estimating"`` before there is one."""
+        if self.frac >= 1.0:
+            return "done"
+        if self._first is None:
+            return "estimating"
+        t1, f1 = self._first
+        if now - t1 < self.MIN_RATE_S or self.frac - f1 < self.MIN_RATE_FRAC:
+            return "estimating"
+        left = (now - t1) / (self.frac - f1) * (1.0 - self.frac)
+        return f"~{left:.0f} s left"
 
     def update(self, run_fraction: float, run_sim_s: float) -> None:
-        now = time.perf_counter()
-        if now - self._last < 0.2 and run_fraction < 1.0:
-            return
-        self._last = now
-        frac = min(1.0, (self.done + run_fraction * run_sim_s) / self.total)
-        el = now - self.t0
-        eta = el / frac * (1 - frac) if frac > 0 else math.inf
-        bar = "#" * int(30 * frac) + "." * (30 - int(30 * frac))
-        self.stream.write(f"\r[{bar}] {frac * 100:5.1f}% {self.label:32.32s} {el:6.1f} s, ~{eta:5.0f} s left ")
-        self.stream.flush()
+        """The current run is ``run_fraction`` done; it simulates ``run_sim_s`` seconds in all."""
+        now = self.clock()
+        with self._lock:
+            self.frac = min(1.0, (self.done + run_fraction * run_sim_s) / self.total)
+            if self._first is None:
+                self._first = (now, self.frac)
+            if self.terminal:
+                if now - self._last >= 0.2 or run_fraction >= 1.0:
+                    self._draw(now)
+            elif self.frac * 100.0 >= self._next_pct - 1e-9:
+                self._next_pct = (math.floor(self.frac * 100.0 / self.step_pct + 1e-9) + 1) * self.step_pct
+                self._line(now, self.eta(now))
 
     def finish_run(self, sim_s: float) -> None:
         self.done += sim_s
 
     def close(self) -> None:
-        self.stream.write("\n")
+        self._stop.set()
+        if self._ticker is not None:
+            self._ticker.join(2 * self.TICK_S)
+        with self._lock:
+            if self.terminal:
+                self._draw(self.clock())
+                self.stream.write("\n")
+            self.stream.flush()
+
+    def _tick(self) -> None:
+        while not self._stop.wait(self.TICK_S):
+            with self._lock:
+                now = self.clock()
+                if now - self._last >= self.TICK_S:
+                    self._draw(now)
+
+    def _draw(self, now: float) -> None:
+        n = int(self.WIDTH * self.frac)
+        bar = "#" * n + "." * (self.WIDTH - n)
+        text = f"[{bar}] {self.frac * 100:5.1f}% {self.label:28.28s} {now - self.t0:6.1f} s, {self.eta(now)}"
+        self.stream.write(f"\r{text:<{97}.97s}")
         self.stream.flush()
+        self._last = now
+
+    def _line(self, now: float, what: str) -> None:
+        label = f" ({self.label})" if self.label else ""
+        self.stream.write(f"compare: {self.frac * 100:3.0f}%{label}, {now - self.t0:.0f} s elapsed, {what}\n")
+        self.stream.flush()
+        self._last = now
 
 
 def run_comparison(
@@ -206,26 +296,61 @@ def table_markdown(summary: dict, src: str = "true") -> str:
     return head + "\n".join(rows) + "\n"
 
 
+TABLE_COLUMNS = (
+    ("ISE", "[m^2 s]", "integral of the squared end-effector error over the whole run"),
+    ("ISE after", "[m^2 s]", "the same from the end of the transient on (--transient)"),
+    ("RMS after", "[m]", "root mean square end-effector error after the transient"),
+    ("max after", "[m]", "largest end-effector error after the transient"),
+    ("TV mu_ref", "[-]", "chattering: sum over cycles and channels of |change of mu_ref| (m/s, rad/s)"),
+    ("speed", "[x]", "simulated seconds per wall-clock second (x real time)"),
+)
+"""(name, unit, meaning) of the terminal table's value columns, in order (printed as its legend)."""
+
+
+def _cell(x: float, width: int, fmt: str) -> str:
+    return f"{'-' if not math.isfinite(x) else format(x, fmt):>{width}s}"
+
+
 def print_table(summary: dict, stream=None) -> None:
-    """Plain-text table on stdout: the figures a user reads first."""
+    """Plain-text table on stdout: the figures a user reads first, with units and a legend."""
     stream = stream if stream is not None else sys.stdout
     c = summary["conditions"]
     n = len(summary["seeds"])
     stream.write(
         f"lemniscate {c['time_scale']:g}x, {c['duration_s']:.1f} s at {c['rate_hz']:g} Hz, wind {c['wind_kmh']:g} km/h "
-        f"from {c['wind_from_deg']:g} deg ({c['turbulence']}), mismatch mass {c['mismatch']['mass']:+.0%}, "
-        f"{n} seed{'s' if n > 1 else ''}; errors from the simulator's true end-effector, after {c['transient_s']:g} s\n"
+        f"from {c['wind_from_deg']:g} deg ({c['turbulence']}),\nmismatch mass {c['mismatch']['mass']:+.0%}, "
+        f"{n} seed{'s' if n > 1 else ''} (mean{' over seeds' if n > 1 else ''}); errors from the simulator's true "
+        f"end-effector;\n'after' = from t = {c['transient_s']:g} s on (the end of the transient)\n"
     )
+    widths = (9, 10, 10, 10, 9, 7)
+    key_w = max([26, *(len(k) for k in summary["variants"])])
     stream.write(
-        f"{'controller':34s} {'ISE':>9s} {'ISE after':>10s} {'RMS after':>10s} {'max after':>10s} {'TV':>8s} {'speed':>7s}\n"
+        f"{'controller':{key_w}s}" + "".join(f" {h:>{w}s}" for (h, _, _), w in zip(TABLE_COLUMNS, widths)) + "\n"
     )
+    stream.write(f"{'':{key_w}s}" + "".join(f" {u:>{w}s}" for (_, u, _), w in zip(TABLE_COLUMNS, widths)) + "\n")
+    missing = False
     for key, v in summary["variants"].items():
         m = v["true"]
-        stream.write(
-            f"{key:34s} {m['ise_total']['mean']:9.3f} {m['ise_post_total']['mean']:10.4f} "
-            f"{m['rms_post']['mean']:10.4f} {m['max_post']['mean']:10.4f} {m['chattering_tv']['mean']:8.0f} "
-            f"{v['speed_x']['mean']:6.0f}x\n"
+        vals = (
+            (m["ise_total"]["mean"], ".3f"),
+            (m["ise_post_total"]["mean"], ".4f"),
+            (m["rms_post"]["mean"], ".4f"),
+            (m["max_post"]["mean"], ".4f"),
+            (m["chattering_tv"]["mean"], ".0f"),
+            (v["speed_x"]["mean"], ".0f"),
         )
+        missing |= any(not math.isfinite(x) for x, _ in vals)
+        stream.write(f"{key:{key_w}s}" + "".join(" " + _cell(x, w, f) for (x, f), w in zip(vals, widths)) + "\n")
+    stream.write("\n")
+    for name, unit, meaning in TABLE_COLUMNS:
+        stream.write(f"  {name:10s} {unit:8s} {meaning}\n")
+    if missing:
+        why = (
+            f"no samples after the transient (duration {c['duration_s']:g} s <= transient {c['transient_s']:g} s)"
+            if c["duration_s"] <= c["transient_s"]
+            else "not computable for this run (no samples in its window)"
+        )
+        stream.write(f"  {'-':19s} {why}\n")
 
 
 def write_outputs(summary: dict, runs: dict[str, list[RunResult]], out_dir: Path, plots: bool = True) -> list[Path]:

@@ -90,6 +90,13 @@ def _reader(stream, out: queue.Queue, echo: bool) -> None:
     out.put(None)
 
 
+def _say(line: str, file=None) -> None:
+    """One of ``companion sitl``'s own lines, folded to the console width (`companion.logging_setup.WIDTH`)."""
+    from companion.logging_setup import wrap
+
+    print(wrap(line), file=file if file is not None else sys.stdout, flush=True)
+
+
 HOST_STALLED = "this machine did not keep real time"
 
 
@@ -186,7 +193,7 @@ def run_sitl(
     ]
     if px4_url:
         world_cmd.append("--no-autopilot")
-    print(
+    _say(
         f"sitl: starting the world ({'emulated arm only, PX4 at ' + px4_url if px4_url else 'plant, autopilot, servo bus'})"
     )
     world_log = open(tmp / "world.log", "w")  # a pipe nobody reads would fill and stall the world
@@ -203,7 +210,7 @@ def run_sitl(
         )
         log_dir = Path(cfg.log.dir)
         before = set(log_dir.glob("*.mcap")) if log_dir.exists() else set()
-        print(f"sitl: autopilot {data['flight_controller']['url']}, arm {ep['arm_port']}; starting the onboard process")
+        _say(f"sitl: autopilot {data['flight_controller']['url']}, arm {ep['arm_port']}; starting the onboard process")
         onboard = subprocess.Popen(
             [sys.executable, "-m", "companion", "run", "--config", str(derived)],
             stdout=subprocess.PIPE,
@@ -223,15 +230,15 @@ def run_sitl(
                 continue
             if line is None:
                 break
-            if re.search(r"\btracking\b", line) and "phase" in line:
+            if re.match(r"companion: tracking\b", line):  # the status line (an event starts with "[t]")
                 tracked = True
             if tracked and re.match(r"companion: landed\b", line) and "disarmed" in line:
                 landed = True
                 break
         status = "landed" if landed else ("did not land" if tracked else "never tracked")
-        print(f"sitl: flight {status} after {time.monotonic() - t_start:.0f} s; stopping the onboard process")
+        _say(f"sitl: flight {status} after {time.monotonic() - t_start:.0f} s; stopping the onboard process")
     except RuntimeError as e:
-        print(f"sitl: {e}", file=sys.stderr)
+        _say(f"sitl: {e}", file=sys.stderr)
         return SitlRun(1)
     finally:
         if onboard is not None and onboard.poll() is None:
@@ -250,12 +257,12 @@ def run_sitl(
     try:  # how well the world kept real time (explains a late servo)
         from hil.world import format_stats
 
-        print(f"sitl: world: {format_stats(json.loads(world_stats.read_text()))}")
+        _say(f"sitl: world: {format_stats(json.loads(world_stats.read_text()))}")
     except (OSError, ValueError, KeyError):
         pass
     host = host_report(world_stats, steal0, steal_seconds(), time.monotonic() - t_start, cfg.timeouts.loop_stall_s)
     if host:
-        print(f"sitl: {host}")
+        _say(f"sitl: {host}")
     new = sorted(set(log_dir.glob("*.mcap")) - before, key=os.path.getmtime)
     if not new:
         print("sitl: no flight log was written", file=sys.stderr)

@@ -203,9 +203,14 @@ def test_several_logs_side_by_side(lockstep, second_log, capsys, tmp_path):
     _, path = lockstep
     code, out, _ = run_cli(capsys, path, second_log)
     assert code == 0
-    table = out[out.index("log  ") :].splitlines()
+    table, legend = out[out.index("log  ") :].split("\n\n", 1)
+    table = table.splitlines()
     assert "ISE" in table[0] and len(table) == 4
     assert table[2].startswith("lsmc.mcap") and table[3].startswith("kinematic.mcap")
+    from companion.replay.summary import COMPARISON_COLUMNS
+
+    for head, _, _ in COMPARISON_COLUMNS:  # every column explained under the table, with its unit
+        assert re.search(rf"^  {re.escape(head)}\s+\S", legend, re.M), head
     code, out, _ = run_cli(capsys, path, second_log, "--json", "--plots", tmp_path / "figs")
     logs = orjson.loads(out)["logs"]
     assert [s["label"] for s in logs] == ["lsmc[default]", "kinematic[default]"]

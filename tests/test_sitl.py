@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
+from companion.logging_setup import WIDTH
 from companion.record import read_log
 from companion.replay.loader import PLOT_FIELDS, load_log
 from hil.rerun import rerun
@@ -49,6 +50,15 @@ def test_sitl_flies_the_default_mission_over_mavlink_and_the_servo_bus(tmp_path)
     out = p.stdout
     assert p.returncode == 0, out[-3000:] + p.stderr[-2000:]
     assert "command enter offboard (hold streaming): accepted" in out  # offboard through MAVSDK
+    # output a person can read (stdout and stderr are pipes here, as in `make sitl | tee`): every line
+    # within the console width, no ANSI escape, MAVSDK's lines through the companion's logging with its
+    # relative time and no wall clock of its own
+    for name, text in (("stdout", out), ("stderr", p.stderr)):
+        long = [ln for ln in text.splitlines() if len(ln) > WIDTH]
+        assert not long, f"{len(long)} {name} lines longer than {WIDTH}: {long[:3]}"
+        assert "\x1b" not in text, [ln for ln in text.splitlines() if "\x1b" in ln][:3]
+    assert re.search(r"^mavsdk: \[ *-?\d+\.\d{3}\] info: MAVSDK version", out, re.M), out[:2000]
+    assert not re.search(r"\[\d\d:\d\d:\d\d\|", out)
     assert "state -> tracking" in out and "state -> landed" in out
     logs = sorted((tmp_path / "out" / "logs").glob("*.mcap"))
     assert len(logs) == 1

@@ -193,6 +193,9 @@ class MavsdkFlightLink:
             return True
         from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 
+        from companion.logging_setup import route_mavsdk
+
+        route_mavsdk()  # MAVSDK's log lines through `logging` ("mavsdk" logger), not its coloured stdout
         if self._mavsdk is None:
             self._mavsdk = Mavsdk(Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER))
         if self._connection is None:

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import orjson
 
+from companion.logging_setup import HelpFormatter
 from companion.record import LogError
 from companion.states import ExitCode
 
@@ -41,7 +42,7 @@ def add_replay_parser(subparsers) -> argparse.ArgumentParser:
         "state, failsafes, ISE per axis, RMS/max error after the transient, control effort, chattering, loop timing, "
         "dropped cycles. Several logs are compared side by side. Truncated logs are replayed up to their cut. "
         "Exit code 2 for a file that is not a readable flight log.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=HelpFormatter,
     )
     p.add_argument("logs", nargs="+", type=Path, metavar="LOG.mcap", help="flight log(s)")
     p.add_argument(

@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from companion.logging_setup import wrap
 from companion.metrics import compute_metrics_segments, tracking_segments
 from companion.record import STATES
 from companion.replay.loader import SUMMARY_FIELDS, ReplayLog, load_log
@@ -196,11 +197,15 @@ def format_summary(s: dict[str, Any]) -> str:
         lines += _metric_lines(m, "measured")
         if s["metrics_true"] is not None:
             lines += _metric_lines(s["metrics_true"], "true (sim)")[:2]
-        lines.append("  effort      peak " + " ".join(f"{k} {v:.3f}" for k, v in zip(CHANNELS, m["effort_peak"])))
+        lines.append(
+            "  effort      peak "
+            + " ".join(f"{k} {v:.3f}" for k, v in zip(CHANNELS, m["effort_peak"]))
+            + " [m/s, rad/s]"
+        )
         lines.append("              RMS  " + " ".join(f"{k} {v:.3f}" for k, v in zip(CHANNELS, m["effort_rms"])))
         lines.append(
             f"  chattering  total variation of mu_ref {m['chattering_tv']:.2f} "
-            f"(after the transient {m['chattering_tv_post']:.2f})"
+            f"(after the transient {m['chattering_tv_post']:.2f}; sum of |change| per cycle, m/s and rad/s)"
         )
     tm = s["timing"]
     lines.append(
@@ -210,7 +215,7 @@ def format_summary(s: dict[str, Any]) -> str:
     lines.append(
         f"  dropped     {_f(s['dropped'], '{}')} cycles" + (" (log never closed)" if s["dropped"] is None else "")
     )
-    return "\n".join(lines)
+    return wrap("\n".join(lines), indent=14)  # continuation lines under the values
 
 
 def _metric_lines(m: dict, what: str) -> list[str]:
@@ -219,7 +224,7 @@ def _metric_lines(m: dict, what: str) -> list[str]:
     return [
         (
             f"  ISE         {what}: {ise}, total {m['ise_total']:.4f} m^2 s; after transient {post}, "
-            f"total {m['ise_post_total']:.4f}"
+            f"total {m['ise_post_total']:.4f} m^2 s"
         ),
         (
             f"  error       {what}: after transient RMS {_f(m['rms_post'])} m, max {_f(m['max_post'])} m; "
@@ -236,13 +241,30 @@ COMPARISON_COLUMNS = (
     ("tracking [s]", lambda s: s["tracking"] and s["tracking"]["time_s"], "{:.1f}"),
     ("failsafes", lambda s: len(s["failsafes"]), "{}"),
     ("ISE [m²s]", lambda s: s["metrics"] and s["metrics"]["ise_total"], "{:.4f}"),
-    ("ISE after", lambda s: s["metrics"] and s["metrics"]["ise_post_total"], "{:.4f}"),
+    ("ISE after [m²s]", lambda s: s["metrics"] and s["metrics"]["ise_post_total"], "{:.4f}"),
     ("RMS after [m]", lambda s: s["metrics"] and s["metrics"]["rms_post"], "{:.4f}"),
     ("max after [m]", lambda s: s["metrics"] and s["metrics"]["max_post"], "{:.4f}"),
     ("TV mu_ref", lambda s: s["metrics"] and s["metrics"]["chattering_tv"], "{:.1f}"),
     ("lateness p99 [ms]", lambda s: _scaled((s["timing"].get("lateness_s") or {}).get("p99"), 1e3), "{:.3f}"),
 )
 """(header, value of a summary, format) of the side-by-side table."""
+
+COMPARISON_LEGEND = {
+    "log": "the flight log's file name",
+    "controller": "compensator [gain preset] the log's config names",
+    "duration [s]": "time from the first to the last logged cycle",
+    "rate [Hz]": "control cycles per second achieved",
+    "tracking [s]": "time in state tracking",
+    "failsafes": "failsafe events in the log",
+    "ISE [m²s]": "integral of the squared end-effector error over tracking (measured position)",
+    "ISE after [m²s]": "the same from the end of the transient on (replay --transient)",
+    "RMS after [m]": "root mean square end-effector error after the transient",
+    "max after [m]": "largest end-effector error after the transient",
+    "TV mu_ref": "total variation of the commanded mu_ref (chattering): sum of |change| per cycle [m/s, rad/s]",
+    "lateness p99 [ms]": "99th percentile of how late a control cycle started",
+    "-": "no value: the log has no tracking cycles (or no timing record)",
+}
+"""What each column of the side-by-side table means (printed under it)."""
 
 
 def comparison_rows(summaries: list[dict]) -> tuple[list[str], list[list[str]]]:
@@ -257,4 +279,5 @@ def format_comparison(summaries: list[dict]) -> str:
     head, rows = comparison_rows(summaries)
     widths = [max(len(x) for x in col) for col in zip(head, *rows)]
     line = lambda cells: "  ".join(c.ljust(w) if i < 2 else c.rjust(w) for i, (c, w) in enumerate(zip(cells, widths)))
-    return "\n".join([line(head), line(["-" * w for w in widths])] + [line(r) for r in rows])
+    legend = [f"  {h:<18s} {COMPARISON_LEGEND[h]}" for h in [*head, "-"]]
+    return "\n".join([line(head), line(["-" * w for w in widths])] + [line(r) for r in rows] + ["", *legend])

@@ -45,9 +45,10 @@ from collections.abc import Callable
 from datetime import UTC, datetime
 from pathlib import Path
 
-from companion import __version__
+from companion import __version__, logging_setup
 from companion.config import Config
 from companion.links.base import ArmLink, ArmLinkError, FlightLink, VehicleSample
+from companion.logging_setup import WIDTH, fit, wrap
 from companion.notify import Notifier
 from companion.record import EventRecord, FlightLogWriter
 from companion.runtime.loop import ControlLoop, LoopOptions, LoopStatus
@@ -127,6 +128,8 @@ class App:
 
     async def run(self) -> int:
         """Run until stopped; returns the exit code."""
+        if self.print_status:
+            logging_setup.configure()  # MAVSDK's and the companion's log lines: one format, one time base
         self._aio = asyncio.get_running_loop()
         self._stop_ev = asyncio.Event()
         self._started.set()
@@ -180,6 +183,7 @@ class App:
         loss_t = await self._param("COM_OF_LOSS_T")
 
         t0_ns, t0_wall_ns = time.perf_counter_ns(), time.time_ns()
+        logging_setup.set_time_origin(t0_ns)  # console times from here on: the flight log's t
         self.log_path = _log_path(cfg.log.dir, t0_wall_ns)
         meta = {
             "source": "runtime",
@@ -379,12 +383,14 @@ class App:
         except RuntimeError as err:
             print(f"companion run: {err}", file=sys.stderr)
             code = max(code, EXIT_RUNTIME)
-        summary = (
-            f"timing: {loop.timing.summary_line()}; arm reads failed: {loop.arm_read_failures} "
-            f"(longest run {loop.arm_read_failures_longest}); log {self.log_path} "
-            f"({self.log.dropped} records dropped)"
-        )
-        self._set_status(f"stopped ({reason}): {after}; {summary}")
+        self._set_status(f"stopped ({reason}): {after}")
+        if self.print_status:  # the details, one topic a line (the status line stays short)
+            for line in (
+                f"timing: {loop.timing.summary_line()}",
+                f"arm reads failed: {loop.arm_read_failures} (longest run {loop.arm_read_failures_longest})",
+                f"log: {self.log_path} ({self.log.dropped} records dropped)",
+            ):
+                print(wrap(STATUS_PREFIX + line), flush=True)
         return code
 
     def _emergency_stop(self) -> None:
@@ -454,29 +460,16 @@ class App:
 
     def _echo(self, ev: EventRecord) -> None:
         if self.print_status:
-            print(f"companion: [{ev.t:8.3f}] {ev.kind} -> {ev.state}: {ev.reason}", flush=True)
+            print(wrap(f"companion: [{ev.t:8.3f}] {ev.kind} -> {ev.state}: {ev.reason}"), flush=True)
 
     def _status_line(self) -> str:
-        st = self.loop.status
-        state = st.state + (f" ({st.hold_cause})" if st.hold_cause else "")
-        if st.state in ("failsafe", "holding", "standby"):
-            state += f": {st.reason}"
-        age = f"{st.telemetry_age_s * 1e3:.0f} ms" if math.isfinite(st.telemetry_age_s) else "none"
-        ee = f"{st.ee_error_m:.3f} m" if math.isfinite(st.ee_error_m) else "-"
-        tm = self.loop.timing
-        p99 = tm.lateness.percentile(99) * 1e3
-        return (
-            f"{state} | phase {st.phase or '-'} | fc: {st.flight_mode}, {'armed' if st.armed else 'disarmed'}, "
-            f"{st.landed_state}, telemetry age {age} | arm: {'ok' if st.arm_ok else 'NOT ANSWERING'}"
-            f"{'' if st.torque_on else ', torque off'} | ee error {ee} | lateness p99 {p99:.3f} ms, "
-            f"overruns {tm.overruns}"
-        )
+        return status_line(self.loop.status, self.loop.timing.lateness.percentile(99), self.loop.timing.overruns)
 
     def _set_status(self, line: str) -> None:
         self.status = line
         self.notifier.status(line)
         if self.print_status:
-            print(f"companion: {line}", flush=True)
+            print(fit(f"companion: {line}"), flush=True)
         if self.on_status is not None:
             self.on_status(line)
 
@@ -517,3 +510,51 @@ def _log_path(directory: str, t_wall_ns: int) -> Path:
         n += 1
         path = Path(directory) / f"{stem}-{n}.mcap"
     return path
+
+
+STATUS_PREFIX = "companion: "
+"""What the console puts before a status line (`App._set_status`)."""
+
+
+def status_line(st: LoopStatus, lateness_p99_s: float, overruns: int, width: int = WIDTH - len(STATUS_PREFIX)) -> str:
+    """The once-a-second status line, at most ``width`` characters.
+
+    ``state (hold cause): reason | phase P | mode, armed, landed state | tel age | arm | ee error | p99``.
+    When too long, the lateness, the ee error, the phase and the telemetry age are left out, then the reason
+    is shortened (``...``): the whole status is in the log's events and `LoopStatus` (``companion status``).
+
+    Parameters
+    ----------
+    st : LoopStatus
+    lateness_p99_s : float
+        99th percentile of the control cycle's lateness so far [s].
+    overruns : int
+        Control cycles that missed their deadline so far.
+    width : int
+        The longest line [characters].
+    """
+    head = st.state + (f" ({st.hold_cause})" if st.hold_cause else "")
+    reason = st.reason if st.state in ("failsafe", "holding", "standby") and st.reason else ""
+    age = f"{st.telemetry_age_s * 1e3:.0f} ms" if math.isfinite(st.telemetry_age_s) else "none"
+    arm = ("ok" if st.arm_ok else "not answering") + ("" if st.torque_on else ", torque off")
+    # (priority, text): the highest numbers are left out first when the line is too long
+    fields = [
+        (3, f"phase {st.phase or '-'}"),
+        (0, f"{st.flight_mode}, {'armed' if st.armed else 'disarmed'}, {st.landed_state}"),
+        (2, f"tel {age}"),
+        (0, f"arm {arm}"),
+        (3, f"ee {st.ee_error_m:.3f} m" if math.isfinite(st.ee_error_m) else "ee -"),
+        (4, f"p99 {lateness_p99_s * 1e3:.2f} ms" + (f", {overruns} late" if overruns else "")),
+    ]
+
+    def join(reason: str, fields: list[tuple[int, str]]) -> str:
+        return head + (f": {reason}" if reason else "") + "".join(f" | {f}" for _, f in fields)
+
+    line = join(reason, fields)
+    while len(line) > width and max(p for p, _ in fields) > 0:
+        worst = max(range(len(fields)), key=lambda i: (fields[i][0], i))
+        fields.pop(worst)
+        line = join(reason, fields)
+    if len(line) > width and reason:
+        line = join(fit(reason, max(width - (len(line) - len(reason)), 4)), fields)
+    return fit(line, width)
