@@ -520,7 +520,7 @@ def status_line(st: LoopStatus, lateness_p99_s: float, overruns: int, width: int
     """The once-a-second status line, at most ``width`` characters.
 
     ``state (hold cause): reason | phase P | mode, armed, landed state | tel age | arm | ee error | p99``.
-    When too long, the lateness, the ee error, the phase and the telemetry age are left out, then the reason
+    When too long, the lateness, the ee error, the telemetry age and the phase are left out, then the reason
     is shortened (``...``): the whole status is in the log's events and `LoopStatus` (``companion status``).
 
     Parameters
@@ -539,13 +539,14 @@ def status_line(st: LoopStatus, lateness_p99_s: float, overruns: int, width: int
     arm = ("ok" if st.arm_ok else "not answering") + ("" if st.torque_on else ", torque off")
     # (priority, text): the highest numbers are left out first when the line is too long
     fields = [
-        (3, f"phase {st.phase or '-'}"),
+        (1, f"phase {st.phase}" if st.phase else ""),
         (0, f"{st.flight_mode}, {'armed' if st.armed else 'disarmed'}, {st.landed_state}"),
         (2, f"tel {age}"),
         (0, f"arm {arm}"),
-        (3, f"ee {st.ee_error_m:.3f} m" if math.isfinite(st.ee_error_m) else "ee -"),
+        (3, f"ee {st.ee_error_m:.3f} m" if math.isfinite(st.ee_error_m) else ""),
         (4, f"p99 {lateness_p99_s * 1e3:.2f} ms" + (f", {overruns} late" if overruns else "")),
     ]
+    fields = [(p, f) for p, f in fields if f]  # no phase outside the mission, no error while there is none
 
     def join(reason: str, fields: list[tuple[int, str]]) -> str:
         return head + (f": {reason}" if reason else "") + "".join(f" | {f}" for _, f in fields)
