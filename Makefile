@@ -5,7 +5,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: all sitl compare bench test clean
+.PHONY: all sitl compare bench test test-fast clean
 
 all: sitl
 
@@ -35,6 +35,12 @@ bench: $(STAMP)
 ## test: run the whole test suite
 test: $(STAMP)
 	$(PY) -m pytest -q
+
+## test-fast: the pure core, config, record, replay and output tests (no SITL, no closed-loop runs; ~1.5 min)
+FAST_TESTS := control dynamics kinematics lamda trajectory frames servo_units states metrics \
+              config record replay imports output
+test-fast: $(STAMP)
+	$(PY) -m pytest -q -m "not slow" $(FAST_TESTS:%=tests/test_%.py)
 
 clean:
 	rm -rf $(VENV) build *.egg-info

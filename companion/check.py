@@ -367,9 +367,8 @@ def config_fix(err) -> str:
 
 def run_check(config_path: str, flight_factory=None, arm_factory=None, timeout_s: float = 10.0) -> int:
     """The whole preflight; returns the exit code (0 safe, 1 an item failed, 2 bad config)."""
-    from companion.config import ConfigError, load_config
-
     from companion import logging_setup
+    from companion.config import ConfigError, load_config
 
     logging_setup.configure(sys.stderr, logging.WARNING)  # MAVSDK's warnings and errors, as the companion's
     try:

@@ -325,9 +325,13 @@ def print_table(summary: dict, stream=None) -> None:
     widths = (9, 10, 10, 10, 9, 7)
     key_w = max([26, *(len(k) for k in summary["variants"])])
     stream.write(
-        f"{'controller':{key_w}s}" + "".join(f" {h:>{w}s}" for (h, _, _), w in zip(TABLE_COLUMNS, widths)) + "\n"
+        f"{'controller':{key_w}s}"
+        + "".join(f" {h:>{w}s}" for (h, _, _), w in zip(TABLE_COLUMNS, widths, strict=True))
+        + "\n"
     )
-    stream.write(f"{'':{key_w}s}" + "".join(f" {u:>{w}s}" for (_, u, _), w in zip(TABLE_COLUMNS, widths)) + "\n")
+    stream.write(
+        f"{'':{key_w}s}" + "".join(f" {u:>{w}s}" for (_, u, _), w in zip(TABLE_COLUMNS, widths, strict=True)) + "\n"
+    )
     missing = False
     for key, v in summary["variants"].items():
         m = v["true"]
@@ -340,7 +344,9 @@ def print_table(summary: dict, stream=None) -> None:
             (v["speed_x"]["mean"], ".0f"),
         )
         missing |= any(not math.isfinite(x) for x, _ in vals)
-        stream.write(f"{key:{key_w}s}" + "".join(" " + _cell(x, w, f) for (x, f), w in zip(vals, widths)) + "\n")
+        stream.write(
+            f"{key:{key_w}s}" + "".join(" " + _cell(x, w, f) for (x, f), w in zip(vals, widths, strict=True)) + "\n"
+        )
     stream.write("\n")
     for name, unit, meaning in TABLE_COLUMNS:
         stream.write(f"  {name:10s} {unit:8s} {meaning}\n")

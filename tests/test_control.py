@@ -128,6 +128,7 @@ def _after(r, t0=30.0):
     return np.linalg.norm(r["xi_tilde"][m], axis=1), np.abs(r["mu_tilde"][m])
 
 
+@pytest.mark.slow
 def test_closed_loop_errors_after_30_s(closed_loop_runs):
     figures = {}
     for name, r in closed_loop_runs.items():
@@ -139,6 +140,7 @@ def test_closed_loop_errors_after_30_s(closed_loop_runs):
         assert figures[name] < 0.5 * figures["kinematic"], name
 
 
+@pytest.mark.slow
 def test_closed_loop_velocity_error_after_30_s(closed_loop_runs):
     for name in ("inverse_dynamics", "smc", "lsmc"):
         _, ve = _after(closed_loop_runs[name])
@@ -146,6 +148,7 @@ def test_closed_loop_velocity_error_after_30_s(closed_loop_runs):
         assert ve.max() < 0.05, name
 
 
+@pytest.mark.slow
 def test_closed_loop_never_exceeds_the_velocity_limits(closed_loop_runs):
     lim = VelocityLimits()
     for name, r in closed_loop_runs.items():

@@ -48,17 +48,17 @@ def test_sitl_flies_the_default_mission_over_mavlink_and_the_servo_bus(tmp_path)
         print(f"\nfirst SITL flight not evidence ({host}); flying again")
         p, tmp_path = fly(tmp_path.parent / "2")
     out = p.stdout
-    assert p.returncode == 0, out[-3000:] + p.stderr[-2000:]
-    assert "command enter offboard (hold streaming): accepted" in out  # offboard through MAVSDK
-    # output a person can read (stdout and stderr are pipes here, as in `make sitl | tee`): every line
-    # within the console width, no ANSI escape, MAVSDK's lines through the companion's logging with its
-    # relative time and no wall clock of its own
+    # output a person can read, whether the flight succeeded or not (stdout and stderr are pipes here,
+    # as in `make sitl | tee`): every line within the console width, no ANSI escape, MAVSDK's lines
+    # through the companion's logging with its relative time and no wall clock of its own
     for name, text in (("stdout", out), ("stderr", p.stderr)):
         long = [ln for ln in text.splitlines() if len(ln) > WIDTH]
         assert not long, f"{len(long)} {name} lines longer than {WIDTH}: {long[:3]}"
         assert "\x1b" not in text, [ln for ln in text.splitlines() if "\x1b" in ln][:3]
     assert re.search(r"^mavsdk: \[ *-?\d+\.\d{3}\] info: MAVSDK version", out, re.M), out[:2000]
     assert not re.search(r"\[\d\d:\d\d:\d\d\|", out)
+    assert p.returncode == 0, out[-3000:] + p.stderr[-2000:]
+    assert "command enter offboard (hold streaming): accepted" in out  # offboard through MAVSDK
     assert "state -> tracking" in out and "state -> landed" in out
     logs = sorted((tmp_path / "out" / "logs").glob("*.mcap"))
     assert len(logs) == 1
