@@ -275,6 +275,8 @@ def table_markdown(summary: dict, src: str = "true") -> str:
     n = len(summary["seeds"])
 
     def f(s: dict, scale: float = 1.0, fmt: str = "{:.3f}") -> str:
+        if not math.isfinite(s["mean"]):
+            return "-"
         txt = fmt.format(s["mean"] * scale)
         return txt + (" ± " + fmt.format(s["std"] * scale) if n > 1 else "")
 
@@ -284,16 +286,27 @@ def table_markdown(summary: dict, src: str = "true") -> str:
         "|---|---|---|---|---|---|---|---|---|---|\n"
     )
     rows = []
+    c = summary["conditions"]
     for key, v in summary["variants"].items():
         m = v[src]
+        post = m["ise_post_total"] if c["duration_s"] > c["transient_s"] else {"mean": math.nan}  # an empty window
         rows.append(
-            f"| {key} | {f(m['ise_total'])} | {f(m['ise_post_total'])} | "
+            f"| {key} | {f(m['ise_total'])} | {f(post)} | "
             + " / ".join(f"{x:.3f}" for x in m["ise_post_xyz"])
             + f" | {f(m['rms_post'])} | {f(m['max_post'])} | {f(m['max_all'])} | "
             + ", ".join(f"{x:.2f}" for x in m["effort_peak"][:3])
             + f" | {f(m['chattering_tv'], fmt='{:.0f}')} | {v['speed_x']['mean']:.0f} |"
         )
-    return head + "\n".join(rows) + "\n"
+    note = (
+        f"\n'-': no samples after the transient (duration {c['duration_s']:g} s <= transient {c['transient_s']:g} s).\n"
+        if any("| - |" in r for r in rows)
+        else ""
+    )
+    legend = (
+        "\nTV of mu_ref: chattering, the sum over cycles and channels of |change of mu_ref| (m/s and rad/s "
+        "added). Speed: simulated seconds per wall-clock second.\n"
+    )
+    return head + "\n".join(rows) + "\n" + legend + note
 
 
 TABLE_COLUMNS = (
@@ -337,7 +350,7 @@ def print_table(summary: dict, stream=None) -> None:
         m = v["true"]
         vals = (
             (m["ise_total"]["mean"], ".3f"),
-            (m["ise_post_total"]["mean"], ".4f"),
+            (m["ise_post_total"]["mean"] if c["duration_s"] > c["transient_s"] else math.nan, ".4f"),
             (m["rms_post"]["mean"], ".4f"),
             (m["max_post"]["mean"], ".4f"),
             (m["chattering_tv"]["mean"], ".0f"),

@@ -229,6 +229,11 @@ def _metric_lines(m: dict, what: str) -> list[str]:
         (
             f"  error       {what}: after transient RMS {_f(m['rms_post'])} m, max {_f(m['max_post'])} m; "
             f"max overall {m['max_all']:.4f} m"
+            + (
+                ""
+                if m["rms_post"] is not None and np.isfinite(m["rms_post"])
+                else " ('-': no tracking cycle after the transient)"
+            )
         ),
     ]
 
