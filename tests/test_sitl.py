@@ -82,7 +82,7 @@ def test_sitl_flies_the_default_mission_over_mavlink_and_the_servo_bus(tmp_path)
     print(f"lockstep ({sim.label}): max error after 30 s {sim.metrics['max_post']:.3f} m; SITL / lockstep {ratio:.2f}")
     assert ratio < 2.0
     # the arm was commanded every cycle: the emulated bus counted the Sync Writes of Goal Velocity
-    m = re.search(r"(\d+) Goal Velocity writes, longest gap ([\d.]+) ms", out)
+    m = re.search(r"(\d+)\s+Goal\s+Velocity\s+writes,\s+longest\s+gap\s+([\d.]+)\s+ms", out)  # lines are folded
     assert m, out[-2000:]
     writes, gap_ms = int(m.group(1)), float(m.group(2))
     # every cycle out of standby writes Goal Velocity until the shutdown turns the torque off

@@ -35,6 +35,7 @@ acknowledged in the air, log writer failed), 2 config error or missing device.
 from __future__ import annotations
 
 import asyncio
+import logging
 import math
 import os
 import signal
@@ -53,6 +54,8 @@ from companion.notify import Notifier
 from companion.record import EventRecord, FlightLogWriter
 from companion.runtime.loop import ControlLoop, LoopOptions, LoopStatus
 from companion.states import ExitCode
+
+log = logging.getLogger(__name__)
 
 EXIT_OK, EXIT_RUNTIME, EXIT_CONFIG = ExitCode.OK, ExitCode.RUNTIME, ExitCode.CONFIG
 
@@ -183,7 +186,9 @@ class App:
         loss_t = await self._param("COM_OF_LOSS_T")
 
         t0_ns, t0_wall_ns = time.perf_counter_ns(), time.time_ns()
+        before = logging_setup.rel_time()
         logging_setup.set_time_origin(t0_ns)  # console times from here on: the flight log's t
+        log.info("times from here on count from the flight log's start (%.3f s after the process's)", before)
         self.log_path = _log_path(cfg.log.dir, t0_wall_ns)
         meta = {
             "source": "runtime",
