@@ -93,7 +93,8 @@ def check_log_dir(path: str) -> list[Item]:
                 False,
                 f"{d}: {e.strerror or e}",
                 f"create {d} writable by the service user (systemd: LogsDirectory=aerial-companion)",
-            )
+            ),
+            *skipped(LOG_ITEMS[1:], "the log directory is not writable"),
         ]
     free = shutil.disk_usage(d).free
     return [
@@ -294,14 +295,15 @@ def check_serial_port(url: str) -> Item | None:
     try:
         fd = os.open(path, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
     except OSError as e:
+        code = e.errno or 0
         what = {errno.ENOENT: "no such file", errno.EACCES: "permission denied", errno.EBUSY: "busy"}.get(
-            e.errno, e.strerror or str(e)
+            code, e.strerror or str(e)
         )
         return Item(
             "flight controller found",
             False,
             f"cannot open the serial port {path}: {what}",
-            SERIAL_FIX.get(e.errno, "check the port and its permissions"),
+            SERIAL_FIX.get(code, "check the port and its permissions"),
         )
     os.close(fd)
     return None

@@ -325,3 +325,12 @@ def test_check_of_a_missing_config_says_no_such_file_with_a_fix_that_fits(tmp_pa
     assert re.search(r"^PASS\s+system clock", out, re.M)
     for name in ARM_ITEMS + FLIGHT_ITEMS:
         assert re.search(rf"^SKIP\s+{re.escape(name)}\s+not checked: no valid config", out, re.M), name
+
+
+def test_check_of_an_unwritable_log_dir_skips_its_disk_space(tmp_path):
+    from companion.check import check_log_dir
+
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    items = check_log_dir(str(blocker / "logs"))  # a directory below a file cannot be created
+    assert [(i.name, i.verdict) for i in items] == [("log directory writable", "FAIL"), ("log disk space", "SKIP")]
