@@ -1,6 +1,7 @@
 """The runtime under a fake NOTIFY_SOCKET: READY=1, WATCHDOG=1 from the loop's own tick, STATUS, stall."""
 
 import asyncio
+import re
 import threading
 
 from test_notify import NotifyCapture, check_watchdog_contract
@@ -47,4 +48,8 @@ def test_runtime_feeds_systemd_from_its_control_loop(tmp_path):
     assert runner.get("code") == 0
     assert any(text.startswith("STOPPING=1") for _, _, text in cap.messages)
     status = [text for _, _, text in cap.messages if text.startswith("STATUS=")]
-    assert len(status) >= 3 and any("standby" in x for x in status) and any(" | fc: " in x for x in status)
+    assert (
+        len(status) >= 3
+        and any("standby" in x for x in status)
+        and any(re.search(r" \| \w+, (armed|disarmed), \w+ \| tel ", x) for x in status)
+    )
