@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
+from companion.logging_setup import WIDTH
 from companion.record import read_log
 from companion.replay.loader import PLOT_FIELDS, load_log
 from hil.rerun import rerun
@@ -47,6 +48,15 @@ def test_sitl_flies_the_default_mission_over_mavlink_and_the_servo_bus(tmp_path)
         print(f"\nfirst SITL flight not evidence ({host}); flying again")
         p, tmp_path = fly(tmp_path.parent / "2")
     out = p.stdout
+    # output a person can read, whether the flight succeeded or not (stdout and stderr are pipes here,
+    # as in `make sitl | tee`): every line within the console width, no ANSI escape, MAVSDK's lines
+    # through the companion's logging with its relative time and no wall clock of its own
+    for name, text in (("stdout", out), ("stderr", p.stderr)):
+        long = [ln for ln in text.splitlines() if len(ln) > WIDTH]
+        assert not long, f"{len(long)} {name} lines longer than {WIDTH}: {long[:3]}"
+        assert "\x1b" not in text, [ln for ln in text.splitlines() if "\x1b" in ln][:3]
+    assert re.search(r"^mavsdk: \[ *-?\d+\.\d{3}\] info: MAVSDK version", out, re.M), out[:2000]
+    assert not re.search(r"\[\d\d:\d\d:\d\d\|", out)
     assert p.returncode == 0, out[-3000:] + p.stderr[-2000:]
     assert "command enter offboard (hold streaming): accepted" in out  # offboard through MAVSDK
     assert "state -> tracking" in out and "state -> landed" in out
@@ -72,7 +82,7 @@ def test_sitl_flies_the_default_mission_over_mavlink_and_the_servo_bus(tmp_path)
     print(f"lockstep ({sim.label}): max error after 30 s {sim.metrics['max_post']:.3f} m; SITL / lockstep {ratio:.2f}")
     assert ratio < 2.0
     # the arm was commanded every cycle: the emulated bus counted the Sync Writes of Goal Velocity
-    m = re.search(r"(\d+) Goal Velocity writes, longest gap ([\d.]+) ms", out)
+    m = re.search(r"(\d+)\s+Goal\s+Velocity\s+writes,\s+longest\s+gap\s+([\d.]+)\s+ms", out)  # lines are folded
     assert m, out[-2000:]
     writes, gap_ms = int(m.group(1)), float(m.group(2))
     # every cycle out of standby writes Goal Velocity until the shutdown turns the torque off
