@@ -64,6 +64,7 @@ from companion.states import ExitCode
 log = logging.getLogger(__name__)
 
 if TYPE_CHECKING:
+    from companion.record.live import LiveView
     from companion.runtime.status_server import StatusServer
 
 EXIT_OK, EXIT_RUNTIME, EXIT_CONFIG = ExitCode.OK, ExitCode.RUNTIME, ExitCode.CONFIG
@@ -145,7 +146,30 @@ class App:
         self.last_failsafe_utc: str | None = None
         self.live = live or cfg.status.live
         self.live_url: str | None = None
-        self._live = None  # companion.record.live.LiveView while the live view serves
+        self._live: LiveView | None = None  # while the live view serves
+
+    # ------------------------------------------------------------------ built by run() / _run()
+
+    @property
+    def _ctl(self) -> ControlLoop:
+        """The control loop; every caller runs after ``_run`` built it."""
+        if self.loop is None:
+            raise RuntimeError("the control loop is not built yet")
+        return self.loop
+
+    @property
+    def _writer(self) -> FlightLogWriter:
+        """The flight log; every caller runs after ``_run`` opened it."""
+        if self.log is None:
+            raise RuntimeError("the flight log is not open yet")
+        return self.log
+
+    @property
+    def _stop(self) -> asyncio.Event:
+        """The stop request; made by ``run`` before anything waits on it."""
+        if self._stop_ev is None:
+            raise RuntimeError("run() has not started")
+        return self._stop_ev
 
     # ------------------------------------------------------------------ public
 
@@ -156,7 +180,7 @@ class App:
         self._aio = asyncio.get_running_loop()
         self._stop_ev = asyncio.Event()
         self._started.set()
-        signals = self._install_signals()
+        signals = self._install_signals(self._aio)
         status = await self._start_status_server()
         try:
             return await self._run()
@@ -238,7 +262,7 @@ class App:
         )
         self.loop = ControlLoop(cfg, self.flight, self.arm, self.log, t0_ns=t0_ns, options=self.loop_options)
         self.loop.notifier = self.notifier
-        self.log.write_event(
+        self._writer.write_event(
             EventRecord(
                 0.0,
                 "info",
@@ -247,9 +271,9 @@ class App:
                 {"arm_configure_changes": list(changed), "on_ground": on_ground},
             )
         )
-        self.loop.start()
+        self._ctl.start()
         feeder.cancel()  # from now on the control loop's own tick feeds systemd's watchdog
-        self.log.write_event(EventRecord(0.0, "info", "standby", "control loop: " + "; ".join(self.loop.notes)))
+        self._writer.write_event(EventRecord(0.0, "info", "standby", "control loop: " + "; ".join(self._ctl.notes)))
 
         policy = asyncio.create_task(self._sitl_policy()) if cfg.arming.policy == "sitl" else None
         code = await self._supervise()
@@ -269,13 +293,13 @@ class App:
         fc = self.cfg.flight_controller
         attempt = 0
         self._set_status(f"standby: connecting to the flight controller at {fc.url}")
-        while not self._stop_ev.is_set():
+        while not self._stop.is_set():
             attempt += 1
             found = await self._until_stop(self.flight.connect(timeout_s=fc.connect_retry_s))
             if found:
                 self._set_status(f"standby: flight controller found at {fc.url}")
                 return True
-            if self._stop_ev.is_set():
+            if self._stop.is_set():
                 break
             self._set_status(
                 f"standby: flight controller not found at {fc.url}, retrying every "
@@ -302,14 +326,14 @@ class App:
     async def _supervise(self) -> int:
         """Status and events until a stop request or a dead control thread; returns the exit code so far."""
         next_status = 0.0
-        while not self._stop_ev.is_set():
+        while not self._stop.is_set():
             try:
-                await asyncio.wait_for(self._stop_ev.wait(), 0.1)
+                await asyncio.wait_for(self._stop.wait(), 0.1)
             except TimeoutError:
                 pass
             self._print_events()
-            if self.loop.error is not None:
-                print(f"companion run: control thread died: {self.loop.error!r}", file=sys.stderr)
+            if self._ctl.error is not None:
+                print(f"companion run: control thread died: {self._ctl.error!r}", file=sys.stderr)
                 self.stop_reason = "control thread died"
                 return EXIT_RUNTIME
             now = time.monotonic()
@@ -330,14 +354,14 @@ class App:
             )
             return
         if not await self._wait_for(lambda s: s.state == "ready", READY_TIMEOUT_S):
-            self._event("error", f"sitl policy: not ready after {READY_TIMEOUT_S:g} s ({self.loop.status.reason})")
+            self._event("error", f"sitl policy: not ready after {READY_TIMEOUT_S:g} s ({self._ctl.status.reason})")
             return
         # PX4 refuses to arm (TEMPORARILY_REJECTED) until its estimator is ready (~8 s after boot on a
         # real PX4 SITL): retry once a second, in 'ready' and disarmed on the ground only
         t_end = time.monotonic() + ARM_RETRY_S
         while not await self._command("arm", self.flight.arm()):
-            st = self.loop.status
-            if time.monotonic() > t_end or st.state != "ready" or self._stop_ev.is_set():
+            st = self._ctl.status
+            if time.monotonic() > t_end or st.state != "ready" or self._stop.is_set():
                 self._event("error", f"sitl policy: could not arm within {ARM_RETRY_S:g} s")
                 return
             await asyncio.sleep(1.0)
@@ -348,8 +372,8 @@ class App:
         if not await self._wait_for(lambda s: s.landed_state == "in_air" or s.state == "failsafe", TAKEOFF_TIMEOUT_S):
             self._event("error", f"sitl policy: not in the air {TAKEOFF_TIMEOUT_S:g} s after take-off")
             return
-        if self.loop.status.state != "ready":
-            self._event("error", f"sitl policy: not entering offboard in state {self.loop.status.state}")
+        if self._ctl.status.state != "ready":
+            self._event("error", f"sitl policy: not entering offboard in state {self._ctl.status.state}")
             return
         if not await self._command("enter offboard (hold streaming)", self.flight.start_offboard()):
             return
@@ -362,13 +386,13 @@ class App:
         await self._wait_for(
             lambda s: (s.state == "holding" and s.hold_cause == "done") or s.state == "failsafe", math.inf
         )
-        why = "mission done" if self.loop.status.state == "holding" else f"failsafe: {self.loop.status.reason}"
+        why = "mission done" if self._ctl.status.state == "holding" else f"failsafe: {self._ctl.status.reason}"
         await self._command(f"land ({why})", self.flight.land())
 
     async def _shutdown(self, code: int) -> int:
         reason = self.stop_reason or "stop"
         self.notifier.stopping(f"stopping ({reason})")
-        loop = self.loop
+        loop = self._ctl
         loop.request_shutdown()
         await asyncio.sleep(3 * loop.period_s)  # the loop leaves tracking for holding
         s = self.flight.latest()
@@ -391,7 +415,7 @@ class App:
             after = "arm torque off" if disarmed else "armed: arm torque stays on"
         self._print_events()
         t = loop.t_now()
-        self.log.write_event(
+        self._writer.write_event(
             EventRecord(
                 t,
                 "info",
@@ -411,7 +435,7 @@ class App:
         except Exception as err:  # noqa: BLE001 - the log must still be closed
             print(f"companion run: closing the links: {err!r}", file=sys.stderr)
         try:
-            self.log.close()
+            self._writer.close()
         except RuntimeError as err:
             print(f"companion run: {err}", file=sys.stderr)
             code = max(code, EXIT_RUNTIME)
@@ -420,7 +444,7 @@ class App:
             for line in (
                 f"timing: {loop.timing.summary_line()}",
                 f"arm reads failed: {loop.arm_read_failures} (longest run {loop.arm_read_failures_longest})",
-                f"log: {self.log_path} ({self.log.dropped} records dropped)",
+                f"log: {self.log_path} ({self._writer.dropped} records dropped)",
             ):
                 print(wrap(STATUS_PREFIX + line), flush=True)
         return code
@@ -429,10 +453,10 @@ class App:
         """After an unexpected error: stop the loop (arm Goal Velocity 0, torque kept), close the log."""
         try:
             if self.loop is not None and self.loop.running:
-                self.loop.stop(torque_off=False)
+                self._ctl.stop(torque_off=False)
             self.arm.close()
             if self.log is not None:
-                self.log.close()
+                self._writer.close()
         except Exception as err:  # noqa: BLE001
             print(f"companion run: while stopping: {err!r}", file=sys.stderr)
 
@@ -442,7 +466,7 @@ class App:
         """Poll the loop's status every 50 ms until ``cond`` holds; False on timeout or stop."""
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
-            if cond(self.loop.status):
+            if cond(self._ctl.status):
                 return True
             await asyncio.sleep(0.05)
         return False
@@ -464,7 +488,7 @@ class App:
     async def _until_stop(self, coro):
         """Await ``coro`` unless a stop request comes first (then cancel it and return None)."""
         task = asyncio.ensure_future(coro)
-        stop = asyncio.ensure_future(self._stop_ev.wait())
+        stop = asyncio.ensure_future(self._stop.wait())
         done, _ = await asyncio.wait({task, stop}, return_when=asyncio.FIRST_COMPLETED)
         stop.cancel()
         if task in done:
@@ -497,7 +521,7 @@ class App:
             print(wrap(f"companion: [{ev.t:8.3f}] {ev.kind} -> {ev.state}: {ev.reason}"), flush=True)
 
     def _status_line(self) -> str:
-        return status_line(self.loop.status, self.loop.timing.lateness.percentile(99), self.loop.timing.overruns)
+        return status_line(self._ctl.status, self._ctl.timing.lateness.percentile(99), self._ctl.timing.overruns)
 
     async def _start_status_server(self) -> StatusServer | None:
         """The socket of `companion status` (``status.socket``); None if off or it cannot be served."""
@@ -536,15 +560,15 @@ class App:
             self.on_status(line)
 
     def _set_stop(self, reason: str) -> None:
-        if not self._stop_ev.is_set():
+        if not self._stop.is_set():
             self.stop_reason = reason
-            self._stop_ev.set()
+            self._stop.set()
 
-    def _install_signals(self) -> list[int]:
+    def _install_signals(self, aio: asyncio.AbstractEventLoop) -> list[signal.Signals]:
         installed = []
         for sig, name in ((signal.SIGINT, "SIGINT"), (signal.SIGTERM, "SIGTERM")):
             try:
-                self._aio.add_signal_handler(sig, self._set_stop, name)
+                aio.add_signal_handler(sig, self._set_stop, name)
                 installed.append(sig)
             except (RuntimeError, ValueError, NotImplementedError):  # not the main thread (tests)
                 pass

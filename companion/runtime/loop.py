@@ -116,6 +116,7 @@ import numpy as np
 from companion.config import Config
 from companion.links.base import ArmLink, ArmSample, FlightLink, VehicleSample
 from companion.model import ModelParams
+from companion.notify import Notifier
 from companion.record import EventRecord, FlightLogWriter, ServoHealth
 from companion.runtime import safety
 from companion.runtime.state_machine import Inputs, StateMachine
@@ -314,7 +315,7 @@ class ControlLoop:
         self.flight = flight
         self.arm = arm
         self.log = log
-        self.notifier = None  # companion.notify.Notifier: WATCHDOG=1 from this loop's own tick
+        self.notifier: Notifier | None = None  # WATCHDOG=1 from this loop's own tick
         self.options = options or LoopOptions()
         self.params = params or ModelParams()
         self.t0_ns = time.perf_counter_ns() if t0_ns is None else int(t0_ns)
