@@ -40,7 +40,7 @@ def _numeric(hint) -> bool:
 
 def test_every_section_is_covered():
     assert set(CLASSES) | {"trajectory"} == set(SECTIONS)
-    expected = "arm arming control flight_controller geofence limits log model timeouts trajectory"
+    expected = "arm arming control flight_controller geofence limits log model status timeouts trajectory"
     assert set(SECTIONS) == set(expected.split())
 
 
@@ -60,7 +60,7 @@ def test_every_key_has_its_doc_and_bounds_in_the_metadata(section):
         assert len(s.doc) > 10, key
         if _numeric(hints[f.name]) and not s.custom and not s.choices and key not in CROSS_CHECKED:
             assert s.le is not None and (s.ge is not None or s.gt is not None), f"{key}: no bounds"
-            assert s.unit or f.name in ("queue_size", "servo_read_failures"), f"{key}: no unit"
+            assert s.unit or f.name in ("queue_size", "servo_read_failures", "live_port"), f"{key}: no unit"
 
 
 def test_defaults_of_every_section_are_the_dataclass_defaults():
@@ -74,6 +74,8 @@ def _candidates(value, s: Setting, hint) -> list:
     """Other valid-looking values for a default: towards each bound, or scaled."""
     if s.choices:
         return [c for c in s.choices if c != value]
+    if hint is bool:
+        return [not value]
     if hint is str:
         return [value + "x"]
     if hint is int:
