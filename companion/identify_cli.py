@@ -13,6 +13,7 @@ from companion.model import BASE_PARAMETERS, ModelParams, VelocityRefModel
 from companion.model.identify import CHANNELS, identify
 from companion.parameter_table import table_to_toml
 from companion.record import LogError, read_log
+from companion.states import OpState
 
 
 def add_identify_parser(sub) -> None:
@@ -43,7 +44,7 @@ def cmd_identify(args) -> int:
         if log.warning:
             print(f"companion identify: {path}: {log.warning}", file=sys.stderr)
         a = log.arrays()
-        keep = np.array([s == "tracking" for s in a["state"]]) if "state" in a else np.ones(len(a["t"]), bool)
+        keep = np.array([s == OpState.TRACKING for s in a["state"]]) if "state" in a else np.ones(len(a["t"]), bool)
         ts.append(a["t"][keep])
         qs.append(a["q"][keep])
         mus.append(a["mu"][keep])

@@ -21,7 +21,7 @@ import textwrap
 import time
 from typing import Any
 
-from companion.states import ExitCode
+from companion.states import ExitCode, OpState
 
 DEFAULT_SOCKET = "/run/aerial-companion/status.sock"
 """``status.socket``'s default (``companion.config.STATUS_SOCKET``), without importing the config."""
@@ -122,7 +122,7 @@ def format_snapshot(s: dict[str, Any]) -> list[str]:
     if s.get("phase"):
         state += f", phase {s['phase']}"
     lines.append(f"state     {state}  t {_f(s.get('t'), '.1f', ' s')}, cycle {_f(s.get('cycle'), 'd')}")
-    if s.get("reason") and s.get("state") in ("failsafe", "holding", "standby"):
+    if s.get("reason") and s.get("state") in (OpState.FAILSAFE, OpState.HOLDING, OpState.STANDBY):
         lines += textwrap.wrap(s["reason"], 100, initial_indent=" " * 10, subsequent_indent=" " * 10)
     fc = s.get("flight_controller") or {}
     age = fc.get("telemetry_age_s")

@@ -31,6 +31,7 @@ import math
 import numpy as np
 
 from companion.links.base import LANDED_STATES, MODES
+from companion.states import FlightMode, LandedState
 
 __all__ = [
     "PX4_MAIN_MODES",
@@ -64,27 +65,27 @@ PX4_MAIN_MODES = {
 }
 # (main, sub) -> product mode; main modes whose sub-mode does not matter use sub None.
 _PX4_TO_MODE = {
-    (1, None): "manual",
-    (2, None): "altitude",
-    (3, None): "position",
-    (6, None): "offboard",
-    (4, 2): "takeoff",
-    (4, 3): "hold",
-    (4, 4): "mission",
-    (4, 5): "return",
-    (4, 6): "land",
-    (4, 9): "land",  # precision land is a landing too
+    (1, None): FlightMode.MANUAL,
+    (2, None): FlightMode.ALTITUDE,
+    (3, None): FlightMode.POSITION,
+    (6, None): FlightMode.OFFBOARD,
+    (4, 2): FlightMode.TAKEOFF,
+    (4, 3): FlightMode.HOLD,
+    (4, 4): FlightMode.MISSION,
+    (4, 5): FlightMode.RETURN,
+    (4, 6): FlightMode.LAND,
+    (4, 9): FlightMode.LAND,  # precision land is a landing too
 }
 _MODE_TO_PX4 = {
-    "manual": (1, 0),
-    "altitude": (2, 0),
-    "position": (3, 0),
-    "offboard": (6, 0),
-    "takeoff": (4, 2),
-    "hold": (4, 3),
-    "mission": (4, 4),
-    "return": (4, 5),
-    "land": (4, 6),
+    FlightMode.MANUAL: (1, 0),
+    FlightMode.ALTITUDE: (2, 0),
+    FlightMode.POSITION: (3, 0),
+    FlightMode.OFFBOARD: (6, 0),
+    FlightMode.TAKEOFF: (4, 2),
+    FlightMode.HOLD: (4, 3),
+    FlightMode.MISSION: (4, 4),
+    FlightMode.RETURN: (4, 5),
+    FlightMode.LAND: (4, 6),
 }
 
 
@@ -253,7 +254,7 @@ def split_px4_custom_mode(custom_mode: int) -> tuple[int, int]:
     return (c >> 16) & 0xFF, (c >> 24) & 0xFF
 
 
-def decode_px4_mode(custom_mode: int) -> str:
+def decode_px4_mode(custom_mode: int) -> FlightMode:
     """The product's mode (one of ``MODES``) of a PX4 HEARTBEAT ``custom_mode``.
 
     Parameters
@@ -275,8 +276,8 @@ def decode_px4_mode(custom_mode: int) -> str:
     if mode is not None:
         return mode
     if main in PX4_MAIN_MODES.values():
-        return "other"
-    return "unknown"
+        return FlightMode.OTHER
+    return FlightMode.UNKNOWN
 
 
 def mode_to_px4(mode: str) -> tuple[int, int]:
@@ -298,32 +299,32 @@ def mode_to_px4(mode: str) -> tuple[int, int]:
         For ``"other"``, ``"unknown"`` or a name not in ``MODES``.
     """
     try:
-        return _MODE_TO_PX4[mode]
-    except KeyError:
+        return _MODE_TO_PX4[FlightMode(mode)]
+    except (KeyError, ValueError):
         raise ValueError(f"no PX4 mode for {mode!r}") from None
 
 
 # MAVSDK telemetry FlightMode (by name, so this module does not import mavsdk).
 _MAVSDK_FLIGHT_MODE = {
-    "UNKNOWN": "unknown",
-    "READY": "other",
-    "TAKEOFF": "takeoff",
-    "HOLD": "hold",
-    "MISSION": "mission",
-    "RETURN_TO_LAUNCH": "return",
-    "LAND": "land",
-    "OFFBOARD": "offboard",
-    "FOLLOW_ME": "other",
-    "MANUAL": "manual",
-    "ALTCTL": "altitude",
-    "POSCTL": "position",
-    "ACRO": "other",
-    "STABILIZED": "other",
-    "RATTITUDE": "other",
+    "UNKNOWN": FlightMode.UNKNOWN,
+    "READY": FlightMode.OTHER,
+    "TAKEOFF": FlightMode.TAKEOFF,
+    "HOLD": FlightMode.HOLD,
+    "MISSION": FlightMode.MISSION,
+    "RETURN_TO_LAUNCH": FlightMode.RETURN,
+    "LAND": FlightMode.LAND,
+    "OFFBOARD": FlightMode.OFFBOARD,
+    "FOLLOW_ME": FlightMode.OTHER,
+    "MANUAL": FlightMode.MANUAL,
+    "ALTCTL": FlightMode.ALTITUDE,
+    "POSCTL": FlightMode.POSITION,
+    "ACRO": FlightMode.OTHER,
+    "STABILIZED": FlightMode.OTHER,
+    "RATTITUDE": FlightMode.OTHER,
 }
 
 
-def mavsdk_flight_mode_to_mode(flight_mode) -> str:
+def mavsdk_flight_mode_to_mode(flight_mode) -> FlightMode:
     """MAVSDK's ``telemetry.FlightMode`` to one of ``MODES``.
 
     Parameters
@@ -337,19 +338,19 @@ def mavsdk_flight_mode_to_mode(flight_mode) -> str:
         One of ``MODES``; ``"unknown"`` for anything not recognised.
     """
     name = getattr(flight_mode, "name", flight_mode)
-    return _MAVSDK_FLIGHT_MODE.get(str(name), "unknown")
+    return _MAVSDK_FLIGHT_MODE.get(str(name), FlightMode.UNKNOWN)
 
 
 _MAVSDK_LANDED = {
-    "UNKNOWN": "unknown",
-    "ON_GROUND": "on_ground",
-    "IN_AIR": "in_air",
-    "TAKING_OFF": "taking_off",
-    "LANDING": "landing",
+    "UNKNOWN": LandedState.UNKNOWN,
+    "ON_GROUND": LandedState.ON_GROUND,
+    "IN_AIR": LandedState.IN_AIR,
+    "TAKING_OFF": LandedState.TAKING_OFF,
+    "LANDING": LandedState.LANDING,
 }
 
 
-def mavsdk_landed_state_to_landed(landed_state) -> str:
+def mavsdk_landed_state_to_landed(landed_state) -> LandedState:
     """MAVSDK's ``telemetry.LandedState`` to one of ``LANDED_STATES``.
 
     Parameters
@@ -363,7 +364,7 @@ def mavsdk_landed_state_to_landed(landed_state) -> str:
         One of ``LANDED_STATES``; ``"unknown"`` for anything not recognised.
     """
     name = getattr(landed_state, "name", landed_state)
-    return _MAVSDK_LANDED.get(str(name), "unknown")
+    return _MAVSDK_LANDED.get(str(name), LandedState.UNKNOWN)
 
 
 assert set(_PX4_TO_MODE.values()) <= set(MODES)

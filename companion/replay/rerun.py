@@ -40,6 +40,7 @@ from companion.control.presets import gains_for
 from companion.metrics import compute_metrics, tracking_segments
 from companion.replay.loader import ReplayLog
 from companion.replay.summary import run_label
+from companion.states import OpState
 
 
 class RerunError(ValueError):
@@ -147,7 +148,7 @@ def first_segment(rl: ReplayLog) -> np.ndarray:
     segs = (
         []
         if rl.n == 0 or "xi_tilde" not in c
-        else tracking_segments((c["state"] == "tracking") & np.all(np.isfinite(c["xi_tilde"]), axis=1))
+        else tracking_segments((c["state"] == OpState.TRACKING) & np.all(np.isfinite(c["xi_tilde"]), axis=1))
     )
     if not segs:
         raise RerunError(f"{rl.path}: no tracking cycles to compare a rerun with")

@@ -18,6 +18,7 @@ from companion.logging_setup import wrap
 from companion.metrics import compute_metrics_segments, tracking_segments
 from companion.record import STATES
 from companion.replay.loader import SUMMARY_FIELDS, ReplayLog, load_log
+from companion.states import OpState
 
 CHANNELS = ("u_l", "u_m", "u_n", "omega", "dq1", "dq2", "dq3")
 """Names of the seven entries of mu (m/s for the first three, rad/s for the rest)."""
@@ -93,7 +94,7 @@ def summarise(rl: ReplayLog, transient_s: float = 30.0) -> dict[str, Any]:
 def tracking_figures(rl: ReplayLog, transient_s: float) -> dict[str, Any]:
     """``tracking`` (start, segments, time), ``metrics`` and ``metrics_true`` of a log."""
     c = rl.columns
-    tracking = c["state"] == "tracking" if "state" in c else np.zeros(rl.n, bool)
+    tracking = c["state"] == OpState.TRACKING if "state" in c else np.zeros(rl.n, bool)
     out: dict[str, Any] = {"tracking": None, "metrics": None, "metrics_true": None}
     if "xi_tilde" not in c or "mu_ref" not in c:
         return out

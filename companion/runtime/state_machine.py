@@ -88,8 +88,8 @@ class Inputs:
     t: float
     links_healthy: bool
     armed: bool = False
-    flight_mode: str = "unknown"
-    landed_state: str = "unknown"
+    flight_mode: str = FlightMode.UNKNOWN
+    landed_state: str = LandedState.UNKNOWN
     phase: str = ""
     triggers: tuple[Trigger, ...] = ()
     shutdown: bool = False
