@@ -348,6 +348,11 @@ class SimFlightLink:
     stopped_at, nan_reported_at, offset_reported_at : float or None
         Monotonic time of the last sample before `stop_telemetry`, of the first
         sample with NaN, of the first sample with the offset.
+    status_texts : deque of tuple
+        ``(t_monotonic, severity, text)`` of every ``send_status``: what the ground station would
+        read (the in-process stand-in has no ground-station link to forward it to).
+    named_values : deque of tuple
+        ``(t_monotonic, name, value)`` of every ``send_named_value``.
     """
 
     def __init__(self, world: SimWorld) -> None:
@@ -363,6 +368,8 @@ class SimFlightLink:
         self.offset_reported_at: float | None = None
         self.commands: list[tuple[float, str, bool]] = []
         """``(t_monotonic, command, accepted)`` of every command (arm, takeoff, modes)."""
+        self.status_texts: collections.deque[tuple] = collections.deque(maxlen=RECORD_LEN)
+        self.named_values: collections.deque[tuple] = collections.deque(maxlen=RECORD_LEN)
         self._setpoint: tuple = (-math.inf, 0.0, 0.0, 0.0, 0.0)
         self._sample = VehicleSample()
         self._status: Heartbeat | None = None
@@ -379,6 +386,12 @@ class SimFlightLink:
         sp = (t, float(forward), float(left), float(up), float(yaw_rate))
         self._setpoint = sp  # one reference assignment: atomic for the sim thread
         self.sent.append(sp)
+
+    def send_status(self, severity: int, text: str) -> None:
+        self.status_texts.append((time.monotonic(), int(severity), str(text)[:50]))
+
+    def send_named_value(self, name: str, value: float) -> None:
+        self.named_values.append((time.monotonic(), str(name)[:10], float(value)))
 
     # ------------------------------------------------------------------ FlightLink (asyncio side)
 

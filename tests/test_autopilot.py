@@ -633,12 +633,15 @@ async def fly_to_hover(ap, system):
 
 
 class GcsPeer(threading.Thread):
-    """A ground station with pymavlink: listens where the autopilot's GCS link sends, heartbeats 1 Hz."""
+    """A ground station with pymavlink: listens where the autopilot's GCS link sends, heartbeats 1 Hz.
 
-    def __init__(self) -> None:
+    ``port``: the port to listen on (0: a free one, see ``self.port``).
+    """
+
+    def __init__(self, port: int = 0) -> None:
         super().__init__(daemon=True, name="test-gcs")
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(("127.0.0.1", 0))
+        self.sock.bind(("127.0.0.1", port))
         self.sock.settimeout(0.05)
         self.port = self.sock.getsockname()[1]
         self.mav = mavlink.MAVLink(None, 255, 190)

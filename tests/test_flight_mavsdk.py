@@ -208,7 +208,8 @@ def test_setpoint_on_the_wire_and_never_resent():
             assert sp.vz == pytest.approx(-0.2)
             assert sp.yaw_rate == pytest.approx(-0.1)
             assert (sp.target_system, sp.target_component) == (1, 1)
-            assert sp.src == (1, 195)  # MAVSDK as ComponentType.COMPANION_COMPUTER uses component 195, as in the traces
+            # our own component: MAV_COMP_ID_ONBOARD_COMPUTER (MAVSDK's COMPANION_COMPUTER default is 195, the traces')
+            assert sp.src == (1, 191)
             assert sp.time_boot_ms > 0
             assert len(st.setpoints) == len(ctl.call_t)  # each call exactly once
             # The caller stopped: nothing more may arrive (MAVSDK's offboard plugin would

@@ -114,6 +114,19 @@ class FlightLink(Protocol):
         """
         ...
 
+    def send_status(self, severity: int, text: str) -> None:
+        """One STATUSTEXT to the ground station (MAV_SEVERITY 0-7; text within 50 ASCII characters).
+
+        Called from the control thread: only queues the message (never blocks, never raises). The
+        autopilot forwards it to its ground-station link; ``companion.runtime.gcs_status`` decides
+        what is sent and merges repeats.
+        """
+        ...
+
+    def send_named_value(self, name: str, value: float) -> None:
+        """One NAMED_VALUE_FLOAT (name within 10 characters, e.g. ``"ee_err"`` [m]); queued like `send_status`."""
+        ...
+
     async def start_offboard(self) -> bool:
         """Request PX4 offboard mode (setpoints must already stream); True on ACK accepted."""
         ...

@@ -62,6 +62,10 @@ MAV_CMD_DO_SET_MODE = 176
 MAV_FRAME_BODY_NED = 8
 MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
 MAV_COMP_ID_AUTOPILOT1 = 1
+MAV_COMP_ID_ONBOARD_COMPUTER = 191
+"""The companion's own MAVLink component id (MAVSDK's COMPANION_COMPUTER default would be 195, the path planner)."""
+STATUSTEXT_LEN = 50
+NAMED_VALUE_NAME_LEN = 10
 
 # SET_POSITION_TARGET_LOCAL_NED.type_mask (POSITION_TARGET_TYPEMASK), bit set = field ignored:
 #   0x0001 X, 0x0002 Y, 0x0004 Z ignored (no position)          -> set
@@ -84,6 +88,16 @@ _SETPOINT_JSON = (
 )
 
 _STOP = object()
+
+
+class _Message:
+    """A non-setpoint message for the sender thread (never coalesced): name and JSON fields."""
+
+    __slots__ = ("name", "fields")
+
+    def __init__(self, name: str, fields: str) -> None:
+        self.name = name
+        self.fields = fields
 
 
 def _set_if_pending(fut: asyncio.Future, value: Any) -> None:
@@ -109,6 +123,10 @@ class MavsdkFlightLink:
         Send setpoints from the caller's thread instead of the sender thread.
     attitude_rate_hz : float
         Requested ATTITUDE rate [Hz].
+    component_id : int
+        Our own MAVLink component id: MAV_COMP_ID_ONBOARD_COMPUTER (191) by default, with MAVSDK's
+        companion-computer identity otherwise (HEARTBEAT type 18, MAV_TYPE_ONBOARD_CONTROLLER, 1 Hz),
+        so that a ground station shows our STATUSTEXT as from the onboard computer (docs/sitl.md).
     """
 
     def __init__(
@@ -119,12 +137,14 @@ class MavsdkFlightLink:
         clock: Callable[[], float] = time.monotonic,
         inline_send: bool = False,
         attitude_rate_hz: float = 100.0,
+        component_id: int = MAV_COMP_ID_ONBOARD_COMPUTER,
     ) -> None:
         self.url = url
         self.command_timeout_s = float(command_timeout_s)
         self._clock = clock
         self._inline_send = bool(inline_send)
         self._attitude_rate_hz = float(attitude_rate_hz)
+        self.component_id = int(component_id)
 
         self._mavsdk = None  # mavsdk.asyncio.Mavsdk
         self._connection = None  # handle of the one connection we added
@@ -158,6 +178,8 @@ class MavsdkFlightLink:
         self.send_errors = 0
         self.coalesced_count = 0  # setpoints superseded in the outbox before they were sent
         self.dropped_count = 0  # send_velocity before connect()
+        self.status_sent = 0  # STATUSTEXT and NAMED_VALUE_FLOAT sent by the sender thread
+        self.status_dropped = 0  # send_status / send_named_value before connect()
         self.last_setpoint_t = -math.inf  # clock() of the newest send_velocity call
         self._time = {
             "attitude_t_rx": math.nan,
@@ -194,7 +216,9 @@ class MavsdkFlightLink:
         from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 
         if self._mavsdk is None:
-            self._mavsdk = Mavsdk(Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER))
+            config = Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER)
+            config.component_id = self.component_id  # keeps the onboard-controller heartbeat (type 18)
+            self._mavsdk = Mavsdk(config)
         if self._connection is None:
             try:
                 self._connection = await self._mavsdk.add_any_connection(self.url)
@@ -226,7 +250,7 @@ class MavsdkFlightLink:
         self._param = Param(raw)
         self._direct = MavlinkDirect(raw)
         self._MavlinkMessage = MavlinkMessage
-        if not self._inline_send and self._sender is None:
+        if self._sender is None:  # setpoints (unless inline_send) and status messages
             self._sender = threading.Thread(target=self._sender_main, name="mavsdk-setpoint", daemon=True)
             self._sender.start()
 
@@ -473,24 +497,66 @@ class MavsdkFlightLink:
             self.send_errors += 1
             self.last_error = f"setpoint not sent: {e}"
 
+    def send_status(self, severity: int, text: str) -> None:
+        """Queue one STATUSTEXT (MAV_SEVERITY ``severity``, ``text`` cut to 50 ASCII characters).
+
+        From our own component (:attr:`component_id`), not addressed (STATUSTEXT has no target):
+        PX4 forwards it to its ground-station link. Never blocks: the sender thread sends it,
+        after any setpoint waiting (statuses are never coalesced away).
+        """
+        if self._direct is None:
+            self.status_dropped += 1
+            return
+        raw = str(text).encode("ascii", "replace")[:STATUSTEXT_LEN].decode("ascii")
+        fields = json.dumps({"severity": int(severity), "text": raw, "id": 0, "chunk_seq": 0})
+        self._outbox.put(_Message("STATUSTEXT", fields))
+
+    def send_named_value(self, name: str, value: float) -> None:
+        """Queue one NAMED_VALUE_FLOAT (``name`` cut to 10 characters); never blocks."""
+        if self._direct is None:
+            self.status_dropped += 1
+            return
+        boot_ms = int(time.monotonic() * 1000.0) & 0xFFFFFFFF
+        v = float(value)
+        fields = json.dumps({"time_boot_ms": boot_ms, "name": str(name)[:NAMED_VALUE_NAME_LEN], "value": v})
+        self._outbox.put(_Message("NAMED_VALUE_FLOAT", fields))
+
     def _sender_main(self) -> None:
-        """Sender thread: send each queued setpoint once, newest first if several are waiting."""
+        """Sender thread: each queued setpoint once (only the newest if several wait), then the statuses."""
         outbox = self._outbox
         while True:
-            msg = outbox.get()
+            item = outbox.get()
+            setpoint, others, stop = None, [], False
             while True:  # coalesce: only the newest pending setpoint is still meaningful
+                if item is _STOP:
+                    stop = True
+                elif isinstance(item, _Message):
+                    others.append(item)
+                else:
+                    if setpoint is not None:
+                        self.coalesced_count += 1
+                    setpoint = item
                 try:
-                    newer = outbox.get_nowait()
+                    item = outbox.get_nowait()
                 except queue.Empty:
                     break
-                if msg is not _STOP:
-                    self.coalesced_count += 1
-                msg = newer
-            if msg is _STOP:
-                return
             direct = self._direct
             if direct is not None:
-                self._send_now(direct, msg)
+                if setpoint is not None:
+                    self._send_now(direct, setpoint)
+                for m in others:
+                    self._send_other(direct, m)
+            if stop:
+                return
+
+    def _send_other(self, direct, m: _Message) -> None:
+        try:
+            # source system/component 0: MAVSDK's own identity; target 0: broadcast
+            direct.send_message(self._MavlinkMessage(m.name, 0, 0, 0, 0, m.fields))
+            self.status_sent += 1
+        except Exception as e:  # noqa: BLE001 - as for setpoints: count it, never raise
+            self.send_errors += 1
+            self.last_error = f"{m.name} not sent: {e}"
 
     def send_timing(self) -> dict:
         """Call times of :meth:`send_velocity` so far (the last 20000 calls) [us].
@@ -508,6 +574,7 @@ class MavsdkFlightLink:
             "send_errors": self.send_errors,
             "coalesced": self.coalesced_count,
             "nonfinite": self.nonfinite_count,
+            "status_sent": self.status_sent,
         }
         if ns.size:
             out.update(

@@ -67,7 +67,9 @@ One cycle
 5. ``FlightLink.send_velocity(mu_ref[0:4])`` (FLU), then
    ``ArmLink.write_velocity(mu_ref[4:7])``;
 6. after the send: the torque policy on the ground (``steps.ArmPower``), the
-   ``CycleRecord`` (``steps.cycle_record``) to the ``FlightLogWriter`` (non-blocking queue), then,
+   ``CycleRecord`` (``steps.cycle_record``) to the ``FlightLogWriter`` (non-blocking queue), the
+   events and two values to the ground station (``companion.runtime.gcs_status``: merged STATUSTEXT,
+   NAMED_VALUE_FLOAT at 2 Hz, queued to the flight link's sender), then,
    in the idle time before the next deadline, a due servo-health read
    (``arm.health_rate_hz``; postponed while the slack left is shorter than the
    longest recent health read, so it never costs a cycle) and, with
@@ -118,6 +120,7 @@ from companion.links.base import ArmLink, ArmSample, FlightLink, VehicleSample
 from companion.model import ModelParams
 from companion.record import EventRecord, FlightLogWriter, ServoHealth
 from companion.runtime import safety
+from companion.runtime.gcs_status import reporter_for
 from companion.runtime.state_machine import Inputs, StateMachine
 from companion.runtime.steps import (
     ArmPower,
@@ -337,6 +340,7 @@ class ControlLoop:
         self.error: BaseException | None = None
         self.notes: list[str] = []
         self.events: collections.deque[EventRecord] = collections.deque(maxlen=1000)
+        self.gcs = reporter_for(flight)  # events as STATUSTEXT to the ground station (gcs_status.py)
         self._posted: collections.deque[EventRecord] = collections.deque()
         self._send_lock = threading.Lock()
         self._stop = threading.Event()
@@ -520,6 +524,8 @@ class ControlLoop:
         if self.log is not None:
             self.log.write_cycle(rec)
         self._publish_status(cycle, t, s, v, a)
+        if self.gcs is not None:
+            self.gcs.on_cycle(t, self.status.ee_error_m, lateness * 1e-9)
 
     def _take_watchdog_stall(self) -> int:
         """The stall the watchdog saw since the last cycle [ns] (0: none), and clear it."""
@@ -700,6 +706,8 @@ class ControlLoop:
 
     def _emit(self, ev: EventRecord) -> None:
         self.events.append(ev)
+        if self.gcs is not None:
+            self.gcs.on_event(ev.t, ev)
         if self.log is not None:
             self.log.write_event(ev)
 

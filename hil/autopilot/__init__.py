@@ -8,7 +8,7 @@ fast tests, :class:`PlantVehicle` in front of ``hil.plant.Plant``. See
 ``docs/sitl.md``.
 """
 
-from hil.autopilot.autopilot import Autopilot, AutopilotState, Event
+from hil.autopilot.autopilot import Autopilot, AutopilotState, Event, Forwarded
 from hil.autopilot.commander import Commander
 from hil.autopilot.endpoint import NORMAL_RATES, ONBOARD_RATES, MavlinkEndpoint
 from hil.autopilot.px4 import MODES, PARAM_DEFS, Px4Mode, default_params, mode
@@ -30,6 +30,7 @@ __all__ = [
     "AutopilotState",
     "Commander",
     "Event",
+    "Forwarded",
     "Home",
     "KinematicVehicle",
     "KinematicVehicleConfig",

@@ -30,6 +30,46 @@ from hil.autopilot.telemetry import STREAMABLE, Home, Telemetry
 from hil.autopilot.vehicle import VehicleModel, VehicleState
 
 SETPOINT_MESSAGES = ("SET_POSITION_TARGET_LOCAL_NED", "SET_POSITION_TARGET_GLOBAL_INT", "SET_ATTITUDE_TARGET")
+RECORDED_FORWARDS = ("STATUSTEXT", "NAMED_VALUE_FLOAT")
+"""Messages from other components that :attr:`Autopilot.forwarded` records (what a pilot reads)."""
+
+
+@dataclass(frozen=True)
+class Forwarded:
+    """A STATUSTEXT or NAMED_VALUE_FLOAT from another component, as it arrived and where it went.
+
+    Attributes
+    ----------
+    t_monotonic : float
+        ``time.monotonic()`` of this process right after ``recvfrom`` [s]; the forward to the other
+        links is sent in the same handler, microseconds later.
+    t : float
+        The autopilot's clock at arrival [s].
+    link : str
+        The link it arrived on (``"onboard"``).
+    src : tuple of int
+        ``(sysid, compid)`` of the sender.
+    name : str
+        ``"STATUSTEXT"`` or ``"NAMED_VALUE_FLOAT"``.
+    severity : int
+        MAV_SEVERITY (STATUSTEXT; -1 otherwise).
+    text : str
+        STATUSTEXT.text, or NAMED_VALUE_FLOAT.name.
+    value : float
+        NAMED_VALUE_FLOAT.value (NaN for STATUSTEXT).
+    to : tuple of str
+        The links it was forwarded to (``("gcs",)`` when a ground-station link exists).
+    """
+
+    t_monotonic: float
+    t: float
+    link: str
+    src: tuple[int, int]
+    name: str
+    severity: int
+    text: str
+    value: float
+    to: tuple[str, ...]
 
 
 @dataclass(frozen=True)
@@ -154,6 +194,12 @@ class Autopilot:
         Forward messages between the links as PX4 SITL does (``-f``).
     setpoint_record : int
         How many setpoint arrivals :attr:`setpoint_arrivals` keeps.
+
+    Attributes
+    ----------
+    forwarded : deque of Forwarded
+        Every STATUSTEXT / NAMED_VALUE_FLOAT another component sent (the companion's status), with
+        where it was forwarded: what the ground station was given (:meth:`gcs_texts`).
     """
 
     def __init__(
@@ -184,6 +230,7 @@ class Autopilot:
         self._lock = threading.RLock()
         self.events: list[Event] = []
         self.setpoint_arrivals: collections.deque = collections.deque(maxlen=int(setpoint_record))
+        self.forwarded: collections.deque[Forwarded] = collections.deque(maxlen=20000)
         self.params: dict[str, float | int] = px4.default_params()
         self._param_kind: dict[str, str] = {k: v.kind for k, v in PARAM_DEFS.items()}
         for k, v in (params or {}).items():
@@ -355,6 +402,14 @@ class Autopilot:
         """The events of one kind, oldest first."""
         return [e for e in list(self.events) if e.kind == kind]
 
+    def gcs_texts(self, src: tuple[int, int] | None = None) -> list[Forwarded]:
+        """The STATUSTEXTs of other components forwarded to the ground-station link (from ``src`` only if given)."""
+        return [
+            f
+            for f in list(self.forwarded)
+            if f.name == "STATUSTEXT" and "gcs" in f.to and (src is None or f.src == src)
+        ]
+
     # ================================================================================ the tick
     def step(self, now: float | None = None) -> None:
         """Advance the commander to ``now`` and send every stream that is due."""
@@ -437,8 +492,11 @@ class Autopilot:
             return  # our own, looped back
         ts = getattr(m, "target_system", 0)
         tc = getattr(m, "target_component", 0)
+        to: tuple[str, ...] = ()
         if ep.forwarding and not (ts == px4.SYSTEM_ID and tc == px4.COMPONENT_ID):
-            self._forward(ep, m, ts, tc)
+            to = self._forward(ep, m, ts, tc)
+        if name in RECORDED_FORWARDS:
+            self._record_forwarded(ep, m, now, t_mono, src, to)
         for_us = ts in (0, px4.SYSTEM_ID) and tc in (0, px4.COMPONENT_ID)
 
         if name == "HEARTBEAT":
@@ -452,7 +510,7 @@ class Autopilot:
         elif name in ("COMMAND_LONG", "COMMAND_INT"):
             self._on_command(ep, m, now)
         elif name == "PARAM_REQUEST_READ":
-            pid = _param_id(m.param_id)
+            pid = _chars(m.param_id)
             if pid in self.params:
                 self._send_param(ep, pid)
             elif pid == "" and 0 <= int(m.param_index) < len(self.params):
@@ -462,7 +520,7 @@ class Autopilot:
             for pid in sorted(self.params):
                 self._send_param(ep, pid)
         elif name == "PARAM_SET":
-            pid = _param_id(m.param_id)
+            pid = _chars(m.param_id)
             if pid in self.params:
                 value = px4.param_from_wire(m.param_value, int(m.param_type))
                 kind = self._param_kind[pid]
@@ -480,13 +538,27 @@ class Autopilot:
         elif name == "MISSION_REQUEST_LIST":
             ep.send(mavlink.MAVLink_mission_count_message(src[0], src[1], 0, int(getattr(m, "mission_type", 0))))
 
-    def _forward(self, ep: MavlinkEndpoint, m, ts: int, tc: int) -> None:
-        """PX4's ``forward_message``: to every other forwarding link that has seen the target."""
+    def _forward(self, ep: MavlinkEndpoint, m, ts: int, tc: int) -> tuple[str, ...]:
+        """PX4's ``forward_message``: to every other forwarding link that has seen the target.
+
+        Sent as it arrived (the sender's system, component and sequence): a ground station sees the
+        companion's STATUSTEXT from the companion's component. Returns the links it went to.
+        """
         buf = None
+        to = []
         for other in self.links.values():
             if other is not ep and other.forwarding and other.component_seen(ts, tc):
                 buf = bytes(m.get_msgbuf()) if buf is None else buf
                 other.send_bytes(buf)
+                to.append(other.name)
+        return tuple(to)
+
+    def _record_forwarded(self, ep: MavlinkEndpoint, m, now: float, t_mono: float, src, to) -> None:
+        if m.get_type() == "STATUSTEXT":
+            severity, text, value = int(m.severity), _chars(m.text), math.nan
+        else:
+            severity, text, value = -1, _chars(m.name), float(m.value)
+        self.forwarded.append(Forwarded(t_mono, now, ep.name, src, m.get_type(), severity, text, value, tuple(to)))
 
     def _on_setpoint(self, ep, m, now: float, t_ns: int, t_mono: float, for_us: bool) -> None:
         d = m.to_dict()
@@ -606,7 +678,8 @@ class Autopilot:
         self.events.append(Event(self._now, kind, data))
 
 
-def _param_id(raw) -> str:
+def _chars(raw) -> str:
+    """A MAVLink char array as text (pymavlink gives str or bytes, NUL-padded): param ids, STATUSTEXT."""
     if isinstance(raw, bytes):
         raw = raw.decode("ascii", "replace")
     return str(raw).split("\x00", 1)[0]
@@ -623,4 +696,4 @@ def _msg_name(msg_id: int) -> str:
     return _MSG_NAMES.get(int(msg_id), "")
 
 
-__all__ = ["Autopilot", "AutopilotState", "Event", "MODES"]
+__all__ = ["MODES", "Autopilot", "AutopilotState", "Event", "Forwarded"]
