@@ -28,6 +28,11 @@ decisions"):
   TX buffer would block; the hand-off costs p50 40-65 us, p99 60-160 us there
   at 100 Hz (~2 us back to back: waking the sleeping sender thread and a CPU
   just back from sleep are most of it). ``inline_send=True`` sends from the caller's thread instead.
+- Status to the ground station: :meth:`MavsdkFlightLink.send_status` (STATUSTEXT) and
+  :meth:`MavsdkFlightLink.send_named_value` (NAMED_VALUE_FLOAT) queue to the same sender thread,
+  which sends them after any waiting setpoint and never coalesces them. MAVSDK's identity is set to
+  component 191 (MAV_COMP_ID_ONBOARD_COMPUTER; its companion-computer default is 195), so a ground
+  station shows them as from the onboard computer (docs/sitl.md, "Status to the ground station").
 - Commands that wait for an ACK (mode changes, arm, takeoff, land) use the
   callback forms of MAVSDK's API (``send_command_async``, ``arm_async``, ...):
   no thread waits, the callback resolves an asyncio future, and we wait for it
