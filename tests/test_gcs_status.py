@@ -70,7 +70,11 @@ def state(to: str, reason: str) -> EventRecord:
         ),
         (state("ready", "links healthy: ready (streaming hold, arm stowed)"), gs.INFO, "ready: links healthy"),
         (state("landed", "on the ground after a flight"), gs.INFO, "landed: on the ground"),
-        (EventRecord(0.0, "error", "ready", "sitl policy: could not arm within 30 s"), gs.ERROR, "error: sitl policy"),
+        (
+            EventRecord(0.0, "error", "ready", "sitl policy: could not arm within 30 s"),
+            gs.ERROR,
+            "error: sitl policy: could not arm within 30 s",
+        ),
     ],
 )
 def test_event_text_and_severity(ev, severity, text):

@@ -117,13 +117,14 @@ def event_text(ev: EventRecord) -> tuple[int, str] | None:
 
     The text is ``"<state>: <short reason>"``, e.g. ``"failsafe: telemetry stale"``,
     ``"holding: pilot left offboard"``, ``"tracking: offboard entered"``; errors read
-    ``"error: <reason>"``.
+    ``"error: <reason>"`` (cut to fit).
     """
     sev = severity_of(ev)
     if sev is None:
         return None
-    head = "error" if ev.kind == "error" else (ev.state or "companion")
-    return sev, fit(f"{head}: {_label(ev)}")
+    if ev.kind == "error":  # rare and each different: the reason itself, as far as it fits
+        return sev, fit(f"error: {ev.reason}")
+    return sev, fit(f"{ev.state or 'companion'}: {_label(ev)}")
 
 
 def fit(text: str, limit: int = TEXT_MAX) -> str:
