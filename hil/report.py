@@ -28,13 +28,13 @@ def _paper_row(summary: dict) -> str:
     rows = []
     for key, v in summary["variants"].items():
         name = key.split("[")[0].split("-")[0]
+        t = v["true"]
         rows.append(
-            f"| {key} | {v['true']['max_all']['mean']:.3f} | {v['true']['max_post']['mean']:.3f} | ~{PAPER_MAX_ERROR[name]:g} |"
+            f"| {key} | {t['max_all']['mean']:.3f} | {t['max_post']['mean']:.3f} | ~{PAPER_MAX_ERROR[name]:g} |"
         )
     return (
-        "| controller | max error, whole run [m] | max error after transient [m] | paper's max error [m] |\n|---|---|---|---|\n"
-        + "\n".join(rows)
-        + "\n"
+        "| controller | max error, whole run [m] | max error after the transient [m] | paper's max error [m] |\n"
+        "|---|---|---|---|\n" + "\n".join(rows) + "\n"
     )
 
 
@@ -68,11 +68,16 @@ def write_report(path: Path, base: Experiment, seeds: list[int], out_dir: Path) 
         f"vehicle loops with dead time and steady-gain loss, sensor noise {'on' if c.noise else 'off'}, "
         f"control {c.rate_hz:g} Hz, plant {c.plant_rate_hz:g} Hz RK4, seeds {seeds}. The initial condition is the "
         "paper's (end-effector at [-1.30, -0.05, 1.70] m in the reference frame, joints at zero), no approach "
-        f"segment. 'After the transient' is t >= {c.transient_s:g} s. Errors are the simulator's true "
+        f"segment. 'After the transient' is after {c.transient_s:g} s of tracking (t >= {c.transient_s:g} s: a "
+        "lockstep run tracks from t = 0). Errors are the simulator's true "
         "end-effector errors; values are mean ± std over the seeds.\n\n"
         f"{PAPER_TEXT}\n\n"
         "`lsmc-mode_bare` is eq. 38 as printed (mu_ref = u_LSMC); `lsmc` applies it as a correction on top of "
         "the kinematic command (mu_ref = mu_c + u_LSMC), the DESIGN.md decision.\n\n"
+        "Each section's figures (first seed): Figures 8-15 the trajectory and the error of each controller (the "
+        "whole run beside the steady state after the transient), 16-17 its commanded (mu_c) and applied (mu_ref) "
+        "signals, 18 the ISE bars (log scale where they differ by orders of magnitude; error bars = std over the "
+        "seeds when there are several).\n\n"
     )
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(head + "\n".join(sections))

@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from companion import __version__
-from companion.replay.summary import CHANNELS, comparison_rows, format_summary
+from companion.replay.summary import CHANNELS, comparison_rows
 
 _STYLE = """
 body { font-family: sans-serif; margin: 2em auto; max-width: 1100px; color: #222; }
@@ -23,6 +23,8 @@ th, td { border: 1px solid #ccc; padding: 0.25em 0.6em; text-align: right; }
 th { background: #f2f2f2; } td:first-child, th:first-child { text-align: left; }
 pre { background: #f8f8f8; padding: 0.8em; font-size: 0.8em; overflow-x: auto; }
 img { max-width: 100%; display: block; margin: 0.6em 0; }
+figure { margin: 1em 0; } figcaption { font-size: 0.85em; color: #555; }
+.note { font-size: 0.8em; color: #555; }
 .warn { color: #a40; }
 """
 
@@ -42,24 +44,38 @@ def _fmt(x: Any, fmt: str = "{:.4f}") -> str:
     return "-" if x is None or x != x else fmt.format(x)  # None or NaN
 
 
+TV_NOTE = (
+    "TV: total variation of mu_ref, sum over the cycles of |mu_ref[k+1] - mu_ref[k]| summed over the seven "
+    "channels (m/s for u_l, u_m, u_n; rad/s for omega, dq1-dq3): a chattering index."
+)
+
+METRICS_HEAD = [
+    "run",
+    "ISE x [m² s]",
+    "ISE y [m² s]",
+    "ISE z [m² s]",
+    "ISE total [m² s]",
+    "ISE after the transient [m² s]",
+    "RMS after [m]",
+    "max after [m]",
+    "max overall [m]",
+    "TV mu_ref [m/s, rad/s]",
+    "TV after [m/s, rad/s]",
+]
+"""Header of `metrics_table`: 'after' = after the transient."""
+
+TIMING_HEAD = ["loop timing", "p50 [ms]", "p99 [ms]", "max [ms]"]
+"""Header of `timing_table`; its rows are the logged ``*_s`` columns, shown in ms."""
+
+TIMING_ROWS = {"lateness_s": "lateness (start of the cycle after its due time)", "compute_s": "compute", "io_s": "io"}
+
+
 def metrics_table(rows: list[tuple[str, dict | None]]) -> str:
     """Tracking figures, one row per (label, RunMetrics dict)."""
-    head = [
-        "run",
-        "ISE x",
-        "ISE y",
-        "ISE z",
-        "ISE total [m²s]",
-        "ISE after",
-        "RMS after [m]",
-        "max after [m]",
-        "max overall [m]",
-        "TV mu_ref",
-    ]
     out = []
     for label, m in rows:
         if m is None:
-            out.append([label] + ["-"] * (len(head) - 1))
+            out.append([label] + ["-"] * (len(METRICS_HEAD) - 1))
             continue
         out.append(
             [
@@ -71,31 +87,88 @@ def metrics_table(rows: list[tuple[str, dict | None]]) -> str:
                 _fmt(m["max_post"]),
                 f"{m['max_all']:.4f}",
                 f"{m['chattering_tv']:.2f}",
+                f"{m['chattering_tv_post']:.2f}",
             ]
         )
-    return _table(head, out)
+    return _table(METRICS_HEAD, out)
+
+
+def timing_table(timing: dict[str, dict]) -> str:
+    """Loop timing percentiles: the summary's seconds as milliseconds, rows named without the ``_s``."""
+    rows = [
+        [
+            TIMING_ROWS.get(k, k.removesuffix("_s")),
+            *(_fmt(None if d[q] is None else d[q] * 1e3, "{:.3f}") for q in ("p50", "p99", "max")),
+        ]
+        for k, d in timing.items()
+    ]
+    return _table(TIMING_HEAD, rows)
+
+
+def run_table(s: dict) -> str:
+    """What was flown and how the loop ran: each fact once, with its unit (what `format_summary` prints as text)."""
+    r, tr = s["rate"], s["tracking"]
+    rows: list[list[Any]] = [
+        ["file", s["file"]],
+        ["source", s["source"]],
+        ["controller", s["label"]],
+    ]
+    if s["start_time_utc"]:
+        rows.append(["start (UTC)", s["start_time_utc"]])
+    rows += [
+        ["cycles", s["cycles"]],
+        ["duration [s]", f"{s['duration_s']:.2f}"],
+        ["control rate achieved [Hz]", _fmt(r["achieved_hz"], "{:.2f}")],
+        ["control rate nominal [Hz]", _fmt(r["nominal_hz"], "{:g}")],
+        ["cycle period median [ms]", _fmt(None if r["dt_median_s"] is None else r["dt_median_s"] * 1e3, "{:.2f}")],
+        ["cycle period max [ms]", _fmt(None if r["dt_max_s"] is None else r["dt_max_s"] * 1e3, "{:.2f}")],
+        ["gaps (periods > 1.5 x nominal)", r["gaps"]],
+        ["cycles dropped by the log writer", "- (log never closed)" if s["dropped"] is None else s["dropped"]],
+    ]
+    rows += [[f"time {k} [s] (cycles)", f"{v['time_s']:.2f} ({v['cycles']})"] for k, v in s["states"].items()]
+    if tr is None:
+        rows.append(["tracking", "no tracking cycles: no error figures"])
+    else:
+        rows += [
+            ["tracking from t [s]", f"{tr['start_s']:.2f}"],
+            ["tracking time [s] (segments)", f"{tr['time_s']:.2f} ({tr['segments']})"],
+            ["transient [s of tracking]", f"{s['transient_s']:g}"],
+        ]
+    return _table(["quantity", "value"], rows)
+
+
+def _effort_table(m: dict) -> str:
+    head = ["effort", *(f"{k} [{'m/s' if i < 3 else 'rad/s'}]" for i, k in enumerate(CHANNELS))]
+    return _table(
+        head, [["peak", *(f"{v:.3f}" for v in m["effort_peak"])], ["RMS", *(f"{v:.3f}" for v in m["effort_rms"])]]
+    )
+
+
+def _figure(png: bytes, name: str, caption: str) -> str:
+    return f"<figure>{img(png, name)}<figcaption>{html.escape(caption)}</figcaption></figure>"
+
+
+CAPTIONS = {
+    "trajectory": "Desired (dashed) and actual end-effector path.",
+    "errors": "End-effector error xi_d - xi: the whole run, with the end of the transient marked, beside the "
+    "steady state after the transient on its own scale.",
+    "control": "Vehicle channels: mu_c, the kinematic command (dashed black), and mu_ref, what was applied "
+    "(sent to the vehicle).",
+    "joints": "Joint velocities: mu_c (commanded), mu_ref (applied) and mu (measured).",
+    "ise": "ISE per axis, the whole run beside after the transient (log scale when they differ by orders of "
+    "magnitude).",
+}
+
+
+def _caption(name: str) -> str:
+    return next((text for key, text in CAPTIONS.items() if name.endswith(key)), name)
 
 
 def _log_section(s: dict, figures: list[tuple[str, bytes]]) -> str:
     parts = [f"<h2>{html.escape(Path(s['file']).name)}: {html.escape(s['label'])}</h2>"]
     if s["warning"]:
         parts.append(f'<p class="warn">{html.escape(s["warning"])}</p>')
-    parts.append(f"<pre>{html.escape(format_summary(s))}</pre>")
-    rows = [("measured", s["metrics"])] + ([("true (sim)", s["metrics_true"])] if s["metrics_true"] else [])
-    parts.append(metrics_table(rows))
-    if s["metrics"] is not None:
-        m = s["metrics"]
-        parts.append(
-            _table(
-                ["effort", *CHANNELS],
-                [["peak", *(f"{v:.3f}" for v in m["effort_peak"])], ["RMS", *(f"{v:.3f}" for v in m["effort_rms"])]],
-            )
-        )
-    timing = [
-        [k, *(_fmt(None if d[q] is None else d[q] * 1e3, "{:.3f}") for q in ("p50", "p99", "max"))]
-        for k, d in s["timing"].items()
-    ]
-    parts.append(_table(["loop timing [ms]", "p50", "p99", "max"], timing))
+    parts.append(run_table(s))
     if s["failsafes"] or s["errors"]:
         parts.append(
             _table(
@@ -106,7 +179,13 @@ def _log_section(s: dict, figures: list[tuple[str, bytes]]) -> str:
                 ],
             )
         )
-    parts += [img(png, name) for name, png in figures]
+    else:
+        parts.append("<p>No failsafe, no error.</p>")
+    if s["metrics"] is not None:
+        rows = [("measured", s["metrics"])] + ([("true (sim)", s["metrics_true"])] if s["metrics_true"] else [])
+        parts += [metrics_table(rows), f'<p class="note">{html.escape(TV_NOTE)}</p>', _effort_table(s["metrics"])]
+    parts.append(timing_table(s["timing"]))
+    parts += [_figure(png, name, _caption(name)) for name, png in figures]
     return "\n".join(parts)
 
 
@@ -133,6 +212,7 @@ def write_report(
         ``{"traces": [(label, metrics dict)], "figures": [(name, PNG bytes)]}`` of a what-if rerun.
     """
     now = datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC")
+    transient = "/".join(sorted({f"{s['transient_s']:g}" for s in summaries})) or "-"
     parts = [
         "<!DOCTYPE html>",
         '<html lang="en"><head><meta charset="utf-8">',
@@ -141,17 +221,18 @@ def write_report(
         "<h1>companion replay</h1>",
         (
             f"<p>{len(summaries)} log(s); aerial-companion {html.escape(__version__)}; generated {now}. Errors "
-            "in m, ISE in m² s, efforts in the units of mu; 'after' = after the transient, counted from the first "
-            "tracking cycle.</p>"
+            "in m, ISE in m² s, efforts in m/s (u_l, u_m, u_n) and rad/s (omega, dq1-dq3). 'After' = after the "
+            f"transient: after {transient} s of tracking, counted from each log's first tracking cycle.</p>"
         ),
     ]
     if len(summaries) > 1:
         head, rows = comparison_rows(summaries)
-        parts += ["<h2>Comparison</h2>", _table(head, rows)] + [img(png, n) for n, png in comparison]
+        parts += ["<h2>Comparison</h2>", _table(head, rows)]
+        parts += [_figure(png, n, "ISE of each log: whole run and after the transient.") for n, png in comparison]
     if rerun is not None:
         parts += ["<h2>What-if rerun</h2>", metrics_table(rerun["traces"])]
-        parts += [img(png, n) for n, png in rerun["figures"]]
-    parts += [_log_section(s, f) for s, f in zip(summaries, figures)]
+        parts += [_figure(png, n, "The flown run beside its simulated reruns.") for n, png in rerun["figures"]]
+    parts += [_log_section(s, f) for s, f in zip(summaries, figures, strict=True)]
     parts.append("</body></html>")
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text("\n".join(parts), encoding="utf-8")
