@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import base64
 import html
+import re
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -24,15 +25,22 @@ th { background: #f2f2f2; } td:first-child, th:first-child { text-align: left; }
 pre { background: #f8f8f8; padding: 0.8em; font-size: 0.8em; overflow-x: auto; }
 img { max-width: 100%; display: block; margin: 0.6em 0; }
 figure { margin: 1em 0; } figcaption { font-size: 0.85em; color: #555; }
-.note { font-size: 0.8em; color: #555; }
+.note { font-size: 0.8em; color: #555; } .unit { white-space: nowrap; }
+table.kv td { text-align: left; } h3 { font-size: 1em; margin: 1.2em 0 0.3em; }
 .warn { color: #a40; }
 """
 
 
-def _table(head: list[str], rows: list[list[Any]]) -> str:
-    th = "".join(f"<th>{html.escape(str(h))}</th>" for h in head)
+def _head_cell(h: Any) -> str:
+    """A header cell; its ``[unit]`` kept on one line."""
+    return "<th>" + re.sub(r"(\[[^\]]*\])", r'<span class="unit">\1</span>', html.escape(str(h))) + "</th>"
+
+
+def _table(head: list[str], rows: list[list[Any]], cls: str = "") -> str:
+    th = "".join(_head_cell(h) for h in head)
     body = "".join("<tr>" + "".join(f"<td>{html.escape(str(c))}</td>" for c in r) + "</tr>" for r in rows)
-    return f"<table><tr>{th}</tr>{body}</table>"
+    attr = f' class="{cls}"' if cls else ""
+    return f"<table{attr}><tr>{th}</tr>{body}</table>"
 
 
 def img(png: bytes, alt: str) -> str:
@@ -48,6 +56,8 @@ TV_NOTE = (
     "TV: total variation of mu_ref, sum over the cycles of |mu_ref[k+1] - mu_ref[k]| summed over the seven "
     "channels (m/s for u_l, u_m, u_n; rad/s for omega, dq1-dq3): a chattering index."
 )
+
+COMPARISON_NOTE = "'after' columns: after the transient; ISE in m² s; failsafes: how many the log records. " + TV_NOTE
 
 METRICS_HEAD = [
     "run",
@@ -134,7 +144,7 @@ def run_table(s: dict) -> str:
             ["tracking time [s] (segments)", f"{tr['time_s']:.2f} ({tr['segments']})"],
             ["transient [s of tracking]", f"{s['transient_s']:g}"],
         ]
-    return _table(["quantity", "value"], rows)
+    return _table(["quantity", "value"], rows, cls="kv")
 
 
 def _effort_table(m: dict) -> str:
@@ -168,7 +178,7 @@ def _log_section(s: dict, figures: list[tuple[str, bytes]]) -> str:
     parts = [f"<h2>{html.escape(Path(s['file']).name)}: {html.escape(s['label'])}</h2>"]
     if s["warning"]:
         parts.append(f'<p class="warn">{html.escape(s["warning"])}</p>')
-    parts.append(run_table(s))
+    parts += ["<h3>Run</h3>", run_table(s), "<h3>Failsafes and errors</h3>"]
     if s["failsafes"] or s["errors"]:
         parts.append(
             _table(
@@ -183,8 +193,9 @@ def _log_section(s: dict, figures: list[tuple[str, bytes]]) -> str:
         parts.append("<p>No failsafe, no error.</p>")
     if s["metrics"] is not None:
         rows = [("measured", s["metrics"])] + ([("true (sim)", s["metrics_true"])] if s["metrics_true"] else [])
-        parts += [metrics_table(rows), f'<p class="note">{html.escape(TV_NOTE)}</p>', _effort_table(s["metrics"])]
-    parts.append(timing_table(s["timing"]))
+        parts += ["<h3>Tracking error</h3>", metrics_table(rows), f'<p class="note">{html.escape(TV_NOTE)}</p>']
+        parts.append(_effort_table(s["metrics"]))
+    parts += [timing_table(s["timing"]), "<h3>Figures</h3>"]
     parts += [_figure(png, name, _caption(name)) for name, png in figures]
     return "\n".join(parts)
 
@@ -227,7 +238,7 @@ def write_report(
     ]
     if len(summaries) > 1:
         head, rows = comparison_rows(summaries)
-        parts += ["<h2>Comparison</h2>", _table(head, rows)]
+        parts += ["<h2>Comparison</h2>", _table(head, rows), f'<p class="note">{html.escape(COMPARISON_NOTE)}</p>']
         parts += [_figure(png, n, "ISE of each log: whole run and after the transient.") for n, png in comparison]
     if rerun is not None:
         parts += ["<h2>What-if rerun</h2>", metrics_table(rerun["traces"])]
