@@ -132,6 +132,11 @@ def test_steady_state_panel_of_a_run_shorter_than_the_transient_says_so():
     a = lockstep_arrays(duration_s=10.0)
     fig = hp.figure_errors(a, "errors", TRANSIENT)
     assert any("no tracking after the transient" in s for s in texts(fig.axes[1]))
+    assert not [ln for ln in fig.axes[0].get_lines() if ln.get_linestyle() == ":"]  # no line past the data
+    fig = hp.figure_ise(
+        {k: [fake_run(k.split("[")[0], 0, 1.0, duration_s=10.0)] for k in ("kinematic[default]", "lsmc[default]")}
+    )
+    assert [t.get_text() for t in fig.axes[1].texts] == ["no tracking after the transient"]  # not bars of height 0
 
 
 # --------------------------------------------------------------------------- commanded and applied

@@ -152,9 +152,11 @@ def figure_error_panels(
     ax_all.set_title("whole run", fontsize=9)
     ax_post.set_title(f"steady state: after the transient ({seconds(transient_s)} s of tracking)", fontsize=9)
     lim = None if t_end is None else steady_ylim([y[t >= t_end] for t, y, _, _ in series])
-    if t_end is not None:
+    t_last = max((float(np.nanmax(t)) for t, _, _, _ in series if len(t)), default=0.0)
+    if t_end is not None and t_end <= t_last:
         mark_transient(ax_all, t_end, transient_label(t_end, transient_s, t0))
-    if lim is None:
+    if t_end is None or lim is None:
+        _empty(ax_post)
         ax_post.text(
             0.5,
             0.5,
@@ -168,7 +170,6 @@ def figure_error_panels(
         )
     else:
         ax_post.set_ylim(*lim)
-        t_last = max(float(np.nanmax(t)) for t, _, _, _ in series)
         ax_post.set_xlim(t_end, max(t_last, t_end + 1e-3))
     for ax in (ax_all, ax_post):
         ax.set_xlabel(xlabel)
@@ -177,6 +178,12 @@ def figure_error_panels(
     _finish(fig, title)
     fig.legend(*ax_all.get_legend_handles_labels(), loc="outside lower center", ncol=min(len(series), 4), fontsize=8)
     return fig
+
+
+def _empty(ax: Axes) -> None:
+    """No data to show in ``ax``: no ticks either."""
+    ax.set_xticks([])
+    ax.set_yticks([])
 
 
 def xyz_series(t: np.ndarray, xi_tilde: np.ndarray) -> list[Series]:
@@ -323,10 +330,14 @@ def figure_ise_bars(
         (axes[1], post, post_sd, "tab:blue", f"after the transient ({seconds(transient_s)} s of tracking)"),
     )
     for ax, values, sd, color, name in panels:
+        ax.set_title(name, fontsize=9)
+        if not any(np.isfinite(v) and v > 0 for v in values):
+            ax.text(0.5, 0.5, "no tracking after the transient", transform=ax.transAxes, ha="center", color="0.3")
+            _empty(ax)
+            continue
         log = use_log(values)
         _bars(ax, x, values, sd, log, 0.7, color=color)
         _scale(ax, values, sd, log)
-        ax.set_title(name, fontsize=9)
         ax.set_xticks(x, [_wrap(lab) for lab in labels], fontsize=7)
     return _finish(fig, title + (f" ({spread})" if spread else ""))
 
@@ -432,12 +443,18 @@ def log_figures(rl: ReplayLog, s: dict) -> Iterator[tuple[str, Callable[[], Figu
     tr = s.get("tracking")
     t_end = tr["start_s"] + s["transient_s"] if tr else None
     i_end = transient_index(c["t"], t_end)
-    end = "" if t_end is None else transient_label(t_end, s["transient_s"], tr["start_s"]).replace("\n", " ")
+    end = "" if not tr else transient_label(tr["start_s"] + s["transient_s"], s["transient_s"], tr["start_s"])
     if has("xi_d", "xi"):
         yield (
             "trajectory",
             lambda: figure_trajectory(
-                c["xi_d"], c["xi"], f"Trajectory, {title}", "end-effector xi (measured)", c.get("xi_true"), i_end, end
+                c["xi_d"],
+                c["xi"],
+                f"Trajectory, {title}",
+                "end-effector xi (measured)",
+                c.get("xi_true"),
+                i_end,
+                end.replace("\n", " "),
             ),
         )
     yield "errors", lambda: figure_errors(c, s, f"End-effector error, {title}")

@@ -9,6 +9,7 @@ from __future__ import annotations
 import base64
 import html
 import re
+from collections.abc import Sequence
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -204,7 +205,7 @@ def write_report(
     path: Path,
     summaries: list[dict],
     figures: list[list[tuple[str, bytes]]],
-    comparison: list[tuple[str, bytes]] = (),
+    comparison: Sequence[tuple[str, bytes]] = (),
     rerun: dict | None = None,
 ) -> Path:
     """Write the report page.
