@@ -307,3 +307,17 @@ def test_html_report_says_each_thing_once_with_units(tmp_path):
     assert run["tracking from t [s]"] == "2.00" and run["transient [s of tracking]"] == "30"
     counts = ("file", "source", "controller", "start (UTC)", "cycles", "gaps", "cycles dropped")
     assert all(re.search(r"\[.+\]", k) for k in run if not k.startswith(counts)), run
+
+
+def test_html_report_captions_each_figure_once(tmp_path):
+    log = flight_log(tmp_path / "flight.mcap")
+    s = summarise(load_log(log, PLOT_FIELDS), TRANSIENT)
+    png = rp.png_bytes(plt.figure())
+    kinds = ("trajectory", "errors", "control", "joints", "ise")
+    rerun = {"traces": [("flown", s["metrics"])], "figures": [("f_rerun_errors", png), ("f_rerun_ise", png)]}
+    page = write_report(
+        tmp_path / "r.html", [s, s], [[(f"f_{k}", png) for k in kinds]] * 2, [("compare_ise", png)], rerun
+    ).read_text()
+    captions = re.findall(r"<figcaption>(.*?)</figcaption>", page)
+    assert len(captions) == 13 and len(set(captions)) == 8  # 5 per log (the same kinds twice), 3 across
+    assert "<pre>" not in page

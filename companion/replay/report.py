@@ -160,6 +160,9 @@ def _figure(png: bytes, name: str, caption: str) -> str:
 
 
 CAPTIONS = {
+    "rerun_errors": "Error norm of the flown run and of its simulated reruns: the whole run beside the steady state.",
+    "rerun_ise": "ISE of the flown run and of its simulated reruns.",
+    "compare_ise": "ISE of each log: the whole run and after the transient.",
     "trajectory": "Desired (dashed) and actual end-effector path.",
     "errors": "End-effector error xi_d - xi: the whole run, with the end of the transient marked, beside the "
     "steady state after the transient on its own scale.",
@@ -172,7 +175,8 @@ CAPTIONS = {
 
 
 def _caption(name: str) -> str:
-    return next((text for key, text in CAPTIONS.items() if name.endswith(key)), name)
+    """The caption of figure ``name`` (``<log>_<kind>``), by its kind (the longest that matches)."""
+    return next((CAPTIONS[k] for k in sorted(CAPTIONS, key=len, reverse=True) if name.endswith(k)), name)
 
 
 def _log_section(s: dict, figures: list[tuple[str, bytes]]) -> str:
@@ -240,10 +244,10 @@ def write_report(
     if len(summaries) > 1:
         head, rows = comparison_rows(summaries)
         parts += ["<h2>Comparison</h2>", _table(head, rows), f'<p class="note">{html.escape(COMPARISON_NOTE)}</p>']
-        parts += [_figure(png, n, "ISE of each log: whole run and after the transient.") for n, png in comparison]
+        parts += [_figure(png, n, _caption(n)) for n, png in comparison]
     if rerun is not None:
         parts += ["<h2>What-if rerun</h2>", metrics_table(rerun["traces"])]
-        parts += [_figure(png, n, "The flown run beside its simulated reruns.") for n, png in rerun["figures"]]
+        parts += [_figure(png, n, _caption(n)) for n, png in rerun["figures"]]
     parts += [_log_section(s, f) for s, f in zip(summaries, figures, strict=True)]
     parts.append("</body></html>")
     path.parent.mkdir(parents=True, exist_ok=True)
