@@ -60,6 +60,7 @@ import numpy as np
 
 from companion.links import frames
 from companion.links.base import VehicleSample
+from companion.states import FlightMode
 
 log = logging.getLogger(__name__)
 
@@ -680,7 +681,7 @@ class MavsdkFlightLink:
         bool
             True on COMMAND_ACK result 0 within ``command_timeout_s``.
         """
-        main, sub = frames.mode_to_px4("offboard")
+        main, sub = frames.mode_to_px4(FlightMode.OFFBOARD)
         return await self._command_long("offboard", MAV_CMD_DO_SET_MODE, (MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, sub))
 
     async def hold_mode(self) -> bool:
@@ -691,7 +692,7 @@ class MavsdkFlightLink:
         bool
             True on COMMAND_ACK result 0 within ``command_timeout_s``.
         """
-        main, sub = frames.mode_to_px4("hold")
+        main, sub = frames.mode_to_px4(FlightMode.HOLD)
         return await self._command_long("hold", MAV_CMD_DO_SET_MODE, (MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, sub))
 
     async def arm(self) -> bool:

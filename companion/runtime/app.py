@@ -59,7 +59,7 @@ from companion.logging_setup import WIDTH, fit, wrap
 from companion.notify import Notifier
 from companion.record import EventRecord, FlightLogWriter
 from companion.runtime.loop import ControlLoop, LoopOptions, LoopStatus
-from companion.states import ExitCode
+from companion.states import ExitCode, LandedState, OpState
 
 log = logging.getLogger(__name__)
 
@@ -230,7 +230,7 @@ class App:
             cfg.flight_controller.command_timeout_s,
         )
         first = await self._first_status(FIRST_TELEMETRY_TIMEOUT_S)
-        on_ground = first.landed_state == "on_ground"
+        on_ground = first.landed_state == LandedState.ON_GROUND
         changed = self.arm.configure(on_ground=on_ground)
         loss_t = await self._param("COM_OF_LOSS_T")
 
@@ -346,14 +346,14 @@ class App:
         """arm -> take off -> (hold streams) -> offboard, once; land when the mission is done."""
         cfg = self.cfg
         first = self.flight.latest()
-        if first.armed or first.landed_state != "on_ground":
+        if first.armed or first.landed_state != LandedState.ON_GROUND:
             self._event(
                 "info",
                 f"sitl policy: not flying by itself (vehicle {'armed' if first.armed else 'disarmed'}, "
                 f"landed state {first.landed_state}); only the pilot may fly",
             )
             return
-        if not await self._wait_for(lambda s: s.state == "ready", READY_TIMEOUT_S):
+        if not await self._wait_for(lambda s: s.state == OpState.READY, READY_TIMEOUT_S):
             self._event("error", f"sitl policy: not ready after {READY_TIMEOUT_S:g} s ({self._ctl.status.reason})")
             return
         # PX4 refuses to arm (TEMPORARILY_REJECTED) until its estimator is ready (~8 s after boot on a
@@ -361,7 +361,7 @@ class App:
         t_end = time.monotonic() + ARM_RETRY_S
         while not await self._command("arm", self.flight.arm()):
             st = self._ctl.status
-            if time.monotonic() > t_end or st.state != "ready" or self._stop.is_set():
+            if time.monotonic() > t_end or st.state != OpState.READY or self._stop.is_set():
                 self._event("error", f"sitl policy: could not arm within {ARM_RETRY_S:g} s")
                 return
             await asyncio.sleep(1.0)
@@ -369,24 +369,26 @@ class App:
             f"take off to {cfg.arming.takeoff_alt_m:g} m", self.flight.takeoff(cfg.arming.takeoff_alt_m)
         ):
             return
-        if not await self._wait_for(lambda s: s.landed_state == "in_air" or s.state == "failsafe", TAKEOFF_TIMEOUT_S):
+        if not await self._wait_for(
+            lambda s: s.landed_state == LandedState.IN_AIR or s.state == OpState.FAILSAFE, TAKEOFF_TIMEOUT_S
+        ):
             self._event("error", f"sitl policy: not in the air {TAKEOFF_TIMEOUT_S:g} s after take-off")
             return
-        if self._ctl.status.state != "ready":
+        if self._ctl.status.state != OpState.READY:
             self._event("error", f"sitl policy: not entering offboard in state {self._ctl.status.state}")
             return
         if not await self._command("enter offboard (hold streaming)", self.flight.start_offboard()):
             return
-        if not await self._wait_for(lambda s: s.state != "ready", TRACKING_TIMEOUT_S):
+        if not await self._wait_for(lambda s: s.state != OpState.READY, TRACKING_TIMEOUT_S):
             self._event("error", f"sitl policy: no tracking {TRACKING_TIMEOUT_S:g} s after entering offboard")
             return
         if not cfg.arming.land_at_end:
             return
         # the end of the mission, or a failsafe (hold in the air): either way the SITL flight lands
         await self._wait_for(
-            lambda s: (s.state == "holding" and s.hold_cause == "done") or s.state == "failsafe", math.inf
+            lambda s: (s.state == OpState.HOLDING and s.hold_cause == "done") or s.state == OpState.FAILSAFE, math.inf
         )
-        why = "mission done" if self._ctl.status.state == "holding" else f"failsafe: {self._ctl.status.reason}"
+        why = "mission done" if self._ctl.status.state == OpState.HOLDING else f"failsafe: {self._ctl.status.reason}"
         await self._command(f"land ({why})", self.flight.land())
 
     async def _shutdown(self, code: int) -> int:
@@ -396,7 +398,9 @@ class App:
         loop.request_shutdown()
         await asyncio.sleep(3 * loop.period_s)  # the loop leaves tracking for holding
         s = self.flight.latest()
-        in_air = s.landed_state in ("in_air", "taking_off", "landing") or (s.landed_state == "unknown" and s.armed)
+        in_air = s.landed_state in (LandedState.IN_AIR, LandedState.TAKING_OFF, LandedState.LANDING) or (
+            s.landed_state == LandedState.UNKNOWN and s.armed
+        )
         if in_air:
             self._event(
                 "info", f"shutdown ({reason}) in the air: streaming hold, requesting PX4 Hold mode, arm keeps torque"
@@ -409,7 +413,9 @@ class App:
             after = "PX4 Hold acknowledged" if ok else "PX4 Hold NOT acknowledged (offboard-loss failsafe follows)"
         else:
             self._event("info", f"shutdown ({reason}) on the ground: hold, stow, torque off once disarmed")
-            await self._wait_for(lambda st: st.stowed or st.state not in ("ready", "landed"), SHUTDOWN_STOW_S)
+            await self._wait_for(
+                lambda st: st.stowed or st.state not in (OpState.READY, OpState.LANDED), SHUTDOWN_STOW_S
+            )
             disarmed = not self.flight.latest().armed
             loop.stop(torque_off=disarmed)
             after = "arm torque off" if disarmed else "armed: arm torque stays on"
@@ -500,7 +506,7 @@ class App:
     def _event(self, kind: str, reason: str, detail: dict | None = None) -> None:
         """An event from the asyncio side: through the loop while it runs (one log producer)."""
         loop = self.loop
-        state = loop.status.state if loop is not None else "standby"
+        state = loop.status.state if loop is not None else OpState.STANDBY
         ev = EventRecord(loop.t_now() if loop is not None else 0.0, kind, state, reason, detail or {})
         if loop is not None and loop.running:
             loop.post_event(ev)  # written by the control thread, echoed by _print_events
@@ -620,7 +626,7 @@ def status_line(st: LoopStatus, lateness_p99_s: float, overruns: int, width: int
         The longest line [characters].
     """
     head = st.state + (f" ({st.hold_cause})" if st.hold_cause else "")
-    reason = st.reason if st.state in ("failsafe", "holding", "standby") and st.reason else ""
+    reason = st.reason if st.state in (OpState.FAILSAFE, OpState.HOLDING, OpState.STANDBY) and st.reason else ""
     age = f"{st.telemetry_age_s * 1e3:.0f} ms" if math.isfinite(st.telemetry_age_s) else "none"
     arm = ("ok" if st.arm_ok else "not answering") + ("" if st.torque_on else ", torque off")
     # (priority, text): the highest numbers are left out first when the line is too long
