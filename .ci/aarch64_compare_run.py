@@ -36,7 +36,8 @@ TIMING = re.compile(
 
 def run_timing(path: str) -> dict:
     """The exit line's figures of a ``companion run`` output, in ms."""
-    text = Path(path).read_text()
+    # the console folds lines over 100 characters onto indented continuation lines: unfold them
+    text = re.sub(r"\n {4}(?=\S)", " ", Path(path).read_text())
     found = list(TIMING.finditer(text))
     if not found:
         raise SystemExit(f"{path}: no 'timing: N cycles, M overruns; ...' line (did the run exit cleanly?)")
