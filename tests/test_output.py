@@ -18,6 +18,7 @@ from companion.config import example_path
 from companion.logging_setup import WIDTH, ConsoleFormatter, clean_mavsdk_line, fit, wrap
 from companion.runtime.app import STATUS_PREFIX, status_line
 from companion.runtime.loop import LoopStatus
+from hil.world import free_udp_port
 
 LONG_REASON = (
     "telemetry stale: the newest local position is 312 ms old (limit 200 ms); holding the arm still and "
@@ -314,7 +315,7 @@ def test_check_names_a_permission_problem_on_the_serial_port(monkeypatch):
     assert item is not None and not item.ok
     assert item.detail == "cannot open the serial port /dev/ttyAMA0: permission denied"
     assert "dialout" in item.fix and "udev" in item.fix
-    assert check_serial_port("udpin://0.0.0.0:14540") is None
+    assert check_serial_port(f"udpin://0.0.0.0:{free_udp_port()}") is None  # parsed only, never bound
 
 
 def test_check_of_a_missing_config_says_no_such_file_with_a_fix_that_fits(tmp_path):

@@ -22,6 +22,7 @@ from companion.cli import main
 from companion.config import StatusConfig, load_config, parse_config
 from companion.runtime.status_server import SOCKET_MODE, StatusServer
 from companion.status_cli import DEFAULT_SOCKET, NoCompanion, format_snapshot, read_snapshot
+from hil.world import free_udp_port
 
 STATE_KEYS = {"state", "reason", "flight_controller", "arm", "loop", "last_failsafe", "log", "disk", "live"}
 
@@ -55,7 +56,7 @@ def test_default_socket_is_in_the_units_runtime_directory():
 
 
 def test_status_config_is_validated():
-    url = {"flight_controller": {"url": "udp://127.0.0.1:14540"}}
+    url = {"flight_controller": {"url": f"udp://127.0.0.1:{free_udp_port()}"}}  # parsed only
     cfg = parse_config({**url, "status": {"socket": "", "live": True, "live_port": 0}})
     assert cfg.status == StatusConfig(socket="", live=True, live_port=0)
     for bad, key in (
