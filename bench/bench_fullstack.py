@@ -16,8 +16,12 @@ stamps every setpoint's arrival (``time.monotonic()``, one clock for all process
 3. The highest rate that holds with zero overruns: 100, 200, 250, 400 Hz for
    ``--rate-seconds`` (default 15) of tracking each.
 
+0. A bare MAVSDK sender (``bench/_bare_send.py``: the same link, inline send, a plain sleep
+   loop at 100 Hz) against the same kind of world: send -> arrival, the floor of the path.
+
 Targets (issue 5): p99 lateness < 1 ms at 100 Hz; read done -> arrival p99 < 1 ms; cycle start
--> arrival p99 < 3 ms; >= 250 Hz sustained.
+-> arrival p99 < 3 ms. Issue 14: read done -> arrival p99 within 2x of the bare sender's send ->
+arrival p99 (same run); >= 400 Hz sustained with zero overruns.
 
 Usage: python bench/bench_fullstack.py [--quick] [--seconds S] [--rate-seconds S]
 """
@@ -167,6 +171,31 @@ def fly(world: World, tmp: Path, rate_hz: int, track_s: float, inline: bool = Fa
     }
 
 
+def bare(world: World, tmp: Path, seconds: float, rate_hz: int = 100) -> np.ndarray:
+    """Send -> arrival of a bare MAVSDK sender (bench/_bare_send.py) against the same world [s]."""
+    stamps = tmp / "bare.json"
+    url = world.endpoints()["mavlink_url"]
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "bench" / "_bare_send.py"), url, str(seconds), str(rate_hz), str(stamps)],
+        cwd=tmp,
+        capture_output=True,
+        text=True,
+        preexec_fn=_normal_priority,
+        timeout=seconds + 60.0,
+    )
+    if proc.returncode != 0:
+        raise SystemExit("bare sender failed:\n" + proc.stderr[-2000:])
+    sends = json.loads(stamps.read_text())["send"]
+    by_ms = {d["time_boot_ms"]: d["t_monotonic"] for _, d in list(world.autopilot.setpoint_arrivals)}
+    out = []
+    for send in sends:
+        ms = int(send * 1000.0) & 0xFFFFFFFF
+        t_arr = by_ms.get(ms, by_ms.get(ms + 1))
+        if t_arr is not None and t_arr >= send:
+            out.append(t_arr - send)
+    return np.array(out)
+
+
 def _normal_priority() -> None:
     """In the onboard child: leave the world's SCHED_FIFO (inherited through fork), as under systemd."""
     if hasattr(os, "sched_setscheduler"):
@@ -207,6 +236,8 @@ def main() -> int:
                 r = fly(world, tmp, rate, seconds, inline)
                 return r, world.stats()
 
+        with World(WorldConfig.from_companion_config(cfg, seed=0, boot_ready_s=0.5)) as world:
+            base = bare(world, tmp, min(args.seconds, 20.0))
         flights = [one(100, args.seconds), one(100, args.seconds, inline=True)]
         print(
             f"\n2. flights at 100 Hz, {args.seconds:g} s of tracking each, LSMC; flight_controller.setpoint_send "
@@ -225,6 +256,11 @@ def main() -> int:
         ]
         for label, key, target in rows:
             print(f"   {label:34s}{pct(flights[0][0][key])} | {pct(flights[1][0][key])}  {target}")
+        print(f"   bare MAVSDK send -> arrival (baseline)  {pct(base)}  ({len(base)} setpoints)")
+        b99 = np.percentile(base, 99) if len(base) else float("nan")
+        for (r, _st), what in zip(flights, ("sender thread", "inline"), strict=True):
+            ratio = np.percentile(r["from_read"], 99) / b99 if len(r["from_read"]) else float("nan")
+            print(f"   {what}: arm read done -> arrival p99 = {ratio:.2f}x the bare send -> arrival p99 (target <= 2)")
         for (r, st), what in zip(flights, ("sender thread", "inline"), strict=True):
             print(
                 f"   {what}: {r['cycles']} cycles, setpoints matched {r['matched']}, overruns {r['overruns']}, "
@@ -247,7 +283,7 @@ def main() -> int:
             )
             if r["overruns"] == 0 and (best is None or r["rate_hz"] > best):
                 best = r["rate_hz"]
-        print(f"   highest rate with zero overruns: {best} Hz (target >= 250)")
+        print(f"   highest rate with zero overruns: {best} Hz (target >= 400)")
     steal1 = steal_seconds()
     if steal0 is not None and steal1 is not None:
         print(
