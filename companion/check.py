@@ -46,6 +46,15 @@ FLIGHT_ITEMS = (
 )
 """The flight controller's items, in order."""
 LOG_ITEMS = ("log directory writable", "log disk space")
+SIGNING_ITEMS = ("MAVLink signing key file", "MAVLink signing on the wire")
+"""MAVLink 2 signing: the key file, and what the autopilot's frames themselves show (flags, signatures)."""
+SIGNING_WINDOW_S = 2.0
+"""How long `check` listens to the raw link to tell signed frames from unsigned ones [s]."""
+
+PROVISION_FIX = (
+    "provision the key on the autopilot with SETUP_SIGNING (firmware with PX4-Autopilot PR 25284; PX4 1.14 has "
+    "no signing), then check again (docs/airframe.md, MAVLink signing)"
+)
 
 
 @dataclass
@@ -275,6 +284,93 @@ async def check_flight(cfg, link_factory, timeout_s: float = 10.0) -> list[Item]
     return items
 
 
+def check_signing(cfg, window_s: float = SIGNING_WINDOW_S) -> tuple[list[Item], bytes | None]:
+    """The key file (signing on) and the autopilot's frames: signed with our key, another, or not at all.
+
+    PX4 with signing configured but no key accepts and sends everything unsigned, so whether the link
+    is signed is told by the frames themselves (the incompatibility flag and the signature), listened
+    to for ``window_s`` before MAVSDK opens the link.
+
+    Returns
+    -------
+    items : list of Item
+        :data:`SIGNING_ITEMS`.
+    key : bytes or None
+        The key, when signing is on and the file is good.
+    """
+    from companion.links.signing import KeyFileError, observe, read_key_file
+
+    fc = cfg.flight_controller
+    key = None
+    if fc.signing == "on":
+        try:
+            key = read_key_file(fc.signing_key_file)
+        except KeyFileError as e:
+            fix = (
+                f"chmod 600 {fc.signing_key_file} (owned by the service user)"
+                if "mode" in str(e) or "owned" in str(e)
+                else f"put the 32-byte key in {fc.signing_key_file} (docs/airframe.md, MAVLink signing)"
+            )
+            return [
+                Item(SIGNING_ITEMS[0], False, str(e), fix),
+                *skipped(SIGNING_ITEMS[1:], "no usable signing key"),
+            ], None
+        items = [Item(SIGNING_ITEMS[0], True, f"{fc.signing_key_file} (32-byte key, owner-only)")]
+    else:
+        items = [Item(SIGNING_ITEMS[0], True, 'not used (flight_controller.signing = "off")')]
+    if check_serial_port(fc.url) is not None:
+        return [*items, *skipped(SIGNING_ITEMS[1:], "the serial port does not open")], key
+    obs = observe(fc.url, key, window_s)
+    name = SIGNING_ITEMS[1]
+    if obs.error:
+        return [*items, Item(name, False, obs.error, "check flight_controller.url (port in use? MAVSDK running?)")], key
+    if obs.frames == 0:
+        return [*items, Item(name, False, f"no MAVLink frames within {window_s:g} s", skipped=True)], key
+    seen = (
+        f"{obs.frames} frames: {obs.signed} signed"
+        + (f" ({obs.good} with our key, {obs.bad} not)" if key is not None else "")
+        + f", {obs.unsigned} unsigned"
+        + (f", {obs.mavlink1} MAVLink 1" if obs.mavlink1 else "")
+    )
+    if key is None:
+        if obs.signed:
+            items.append(
+                Item(
+                    name,
+                    False,
+                    f"the autopilot signs ({seen}) but signing is off: it will drop the companion's commands",
+                    'set flight_controller.signing = "on" with the autopilot\'s key in signing_key_file',
+                )
+            )
+        else:
+            items.append(Item(name, True, f"unsigned, as configured ({seen}): the link is not authenticated"))
+        return items, key
+    if obs.good == obs.frames:
+        items.append(Item(name, True, f"signed ({seen})"))
+    elif obs.signed == 0:
+        items.append(
+            Item(
+                name,
+                False,
+                f"the autopilot does not sign ({seen}): no key on it (PX4 without a key accepts everything) "
+                "or firmware without signing",
+                PROVISION_FIX,
+            )
+        )
+    else:
+        items.append(
+            Item(
+                name,
+                False,
+                f"not every frame verifies ({seen})",
+                "give both ends the same key; find the sender of unsigned frames"
+                if obs.unsigned
+                else "give both ends the same key",
+            )
+        )
+    return items, key
+
+
 SERIAL_FIX = {
     errno.ENOENT: "check the device name in flight_controller.url, that the UART is enabled (Raspberry Pi: "
     "enable_uart=1 and the dtoverlay in config.txt) or that the USB cable is plugged in",
@@ -385,16 +481,23 @@ def run_check(config_path: str, flight_factory=None, arm_factory=None, timeout_s
     items = [Item("config valid", True, str(config_path))]
     items += check_log_dir(cfg.log.dir)
     items += check_clock()
+    signing_items, key = check_signing(cfg)
     if flight_factory is None:
         from companion.links.flight_mavsdk import MavsdkFlightLink
 
         def flight_factory(fc):
-            return MavsdkFlightLink(fc.url, command_timeout_s=fc.command_timeout_s)
+            return MavsdkFlightLink(
+                fc.url, command_timeout_s=fc.command_timeout_s, signing_key=key, signing_link_id=fc.signing_link_id
+            )
 
     if arm_factory is None:
         from companion.links.arm_dynamixel import DynamixelArmLink
 
         arm_factory = DynamixelArmLink
     items += check_arm(cfg, arm_factory)
-    items += asyncio.run(check_flight(cfg, flight_factory, timeout_s))
+    items += signing_items
+    if cfg.flight_controller.signing == "on" and key is None:
+        items += skipped(FLIGHT_ITEMS, "signing is on but the key file is not usable")
+    else:
+        items += asyncio.run(check_flight(cfg, flight_factory, timeout_s))
     return 0 if print_report(items) else 1

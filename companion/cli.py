@@ -227,12 +227,15 @@ def cmd_run(args: argparse.Namespace) -> int:
         flight, arm, links = world.flight, world.arm, "sim"
     else:
         from companion.links.arm_dynamixel import DynamixelArmLink
-        from companion.links.flight_mavsdk import MavsdkFlightLink
+        from companion.links.flight_mavsdk import flight_link_from_config
+        from companion.links.signing import KeyFileError
 
         fc = cfg.flight_controller
-        flight = MavsdkFlightLink(
-            fc.url, command_timeout_s=fc.command_timeout_s, inline_send=fc.setpoint_send == "inline"
-        )
+        try:
+            flight = flight_link_from_config(fc, inline_send=fc.setpoint_send == "inline")
+        except KeyFileError as e:
+            print(f"companion run: flight_controller.signing_key_file: {e}", file=sys.stderr)
+            return EXIT_CONFIG
         arm, links = DynamixelArmLink(cfg.arm), "real"
     from companion.runtime.app import App
 

@@ -105,5 +105,6 @@ def test_the_base_install_declares_none_of_the_sim_extra():
     project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
     base = {d.split(">")[0].split("=")[0].split("<")[0].strip().lower() for d in project["dependencies"]}
     sim = {d.split(">")[0].split("=")[0].split("<")[0].strip().lower() for d in project["optional-dependencies"]["sim"]}
-    assert {"pymavlink", "matplotlib", "numba"} <= sim
+    assert {"matplotlib", "numba"} <= sim
+    assert "pymavlink" in base  # MAVLink signing on the airframe (companion/links/signing.py)
     assert base.isdisjoint(sim)

@@ -26,6 +26,9 @@ BAUD_RATES = (57600, 115200, 1000000, 2000000, 3000000, 4000000)
 SETPOINT_SEND = ("thread", "inline")
 """``flight_controller.setpoint_send`` values."""
 
+SIGNING = ("off", "on")
+"""``flight_controller.signing`` values (MAVLink 2 message signing, companion/links/signing.py)."""
+
 TWO_PI = 2.0 * math.pi
 
 
@@ -58,6 +61,20 @@ class FlightControllerConfig:
     setpoint_send: str = setting(
         "thread", choices=SETPOINT_SEND, doc="Who sends the setpoints: a sender thread or the control thread"
     )
+    signing: str = setting(
+        "off",
+        choices=SIGNING,
+        doc='MAVLink 2 message signing on the autopilot link: "on" signs what the companion sends and drops '
+        "every frame from the autopilot that does not verify. Off by default: PX4 1.14 (the shared flights) has "
+        "no signing; turn it on for firmware with PX4-Autopilot PR 25284 once the key is provisioned "
+        "(docs/airframe.md)",
+    )
+    signing_key_file: str = setting(
+        "/etc/aerial-companion/mavlink-signing.key",
+        doc="The 32-byte signing key (32 raw bytes or 64 hex digits), owner-only (mode 0600); read at start "
+        'when signing = "on"',
+    )
+    signing_link_id: int = setting(1, ge=0, le=255, doc="Our link id in the signatures we add (0..255)")
 
 
 _URL = "flight_controller.url"

@@ -133,6 +133,13 @@ class MavsdkFlightLink:
         Our own MAVLink component id: MAV_COMP_ID_ONBOARD_COMPUTER (191) by default, with MAVSDK's
         companion-computer identity otherwise (HEARTBEAT type 18, MAV_TYPE_ONBOARD_CONTROLLER, 1 Hz),
         so that a ground station shows our STATUSTEXT as from the onboard computer (docs/sitl.md).
+    signing_key : bytes, optional
+        MAVLink 2 signing key (32 bytes). MAVSDK cannot sign or verify, so the link then runs a
+        :class:`~companion.links.signing.SigningProxy` on ``url`` and points MAVSDK at its loopback
+        port: frames from the autopilot that do not verify never reach MAVSDK, and everything MAVSDK
+        sends is signed.
+    signing_link_id : int
+        Our link id in the signatures (0..255).
     """
 
     def __init__(
@@ -144,8 +151,13 @@ class MavsdkFlightLink:
         inline_send: bool = False,
         attitude_rate_hz: float = 100.0,
         component_id: int = MAV_COMP_ID_ONBOARD_COMPUTER,
+        signing_key: bytes | None = None,
+        signing_link_id: int = 1,
     ) -> None:
         self.url = url
+        self._signing_key = signing_key
+        self._signing_link_id = int(signing_link_id)
+        self.signing: Any = None  # the SigningProxy, while connected with a key
         self.command_timeout_s = float(command_timeout_s)
         self._clock = clock
         self._inline_send = bool(inline_send)
@@ -230,8 +242,20 @@ class MavsdkFlightLink:
             config.component_id = self.component_id  # keeps the onboard-controller heartbeat (type 18)
             self._mavsdk = Mavsdk(config)
         if self._connection is None:
+            url = self.url
+            if self._signing_key is not None:
+                if self.signing is None:
+                    from companion.links.signing import SigningProxy
+
+                    try:
+                        self.signing = SigningProxy(self.url, self._signing_key, self._signing_link_id).start()
+                    except Exception as e:  # noqa: BLE001 - OSError (port in use), SerialException, ValueError (tcp)
+                        self.last_error = f"cannot open {self.url} for MAVLink signing: {e}"
+                        log.warning(self.last_error)
+                        return False
+                url = self.signing.mavsdk_url
             try:
-                self._connection = await self._mavsdk.add_any_connection(self.url)
+                self._connection = await self._mavsdk.add_any_connection(url)
             except Exception as e:  # noqa: BLE001 - MavsdkConnectionError: bad URL, port in use
                 self.last_error = f"cannot open {self.url}: {e}"
                 log.warning(self.last_error)
@@ -239,6 +263,10 @@ class MavsdkFlightLink:
         system = await self._mavsdk.first_autopilot(timeout_s=float(timeout_s))
         if system is None:
             self.last_error = f"no autopilot on {self.url} within {timeout_s:g} s"
+            if self.signing is not None:
+                st = self.signing.snapshot()
+                dropped = st["dropped"] or "none"
+                self.last_error += f" (signing on: {st['accepted']} frames verified, dropped {dropped})"
             return False
         self._attach(system)
         self.last_error = ""
@@ -810,3 +838,24 @@ class MavsdkFlightLink:
             self._mavsdk.destroy()
             self._mavsdk = None
         self._connection = None
+        if self.signing is not None:
+            self.signing.stop()
+            self.signing = None
+
+
+def flight_link_from_config(fc, **kw) -> MavsdkFlightLink:
+    """The link of a ``[flight_controller]`` record, with its signing key read if signing is on.
+
+    Raises
+    ------
+    companion.links.signing.KeyFileError
+        ``signing = "on"`` and the key file is missing, unreadable, not owner-only or not a key.
+    """
+    key = None
+    if fc.signing == "on":
+        from companion.links.signing import read_key_file
+
+        key = read_key_file(fc.signing_key_file)
+    return MavsdkFlightLink(
+        fc.url, command_timeout_s=fc.command_timeout_s, signing_key=key, signing_link_id=fc.signing_link_id, **kw
+    )

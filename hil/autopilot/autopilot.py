@@ -194,6 +194,9 @@ class Autopilot:
         Forward messages between the links as PX4 SITL does (``-f``).
     setpoint_record : int
         How many setpoint arrivals :attr:`setpoint_arrivals` keeps.
+    signing_key : bytes, optional
+        MAVLink 2 signing key (32 bytes) of both links, as PX4 with a provisioned key: everything
+        sent is signed, anything that does not verify is dropped (:attr:`MavlinkEndpoint.rejected`).
 
     Attributes
     ----------
@@ -222,6 +225,7 @@ class Autopilot:
         home: Home | None = None,
         forwarding: bool = True,
         setpoint_record: int = 20000,
+        signing_key: bytes | None = None,
     ) -> None:
         self.vehicle = vehicle
         self.clock = clock
@@ -253,11 +257,25 @@ class Autopilot:
 
         self.links: dict[str, MavlinkEndpoint] = {}
         self.links["onboard"] = MavlinkEndpoint(
-            "onboard", onboard_port_out, listen_port, {**ONBOARD_RATES, **(onboard_rates or {})}, host, forwarding
+            "onboard",
+            onboard_port_out,
+            listen_port,
+            {**ONBOARD_RATES, **(onboard_rates or {})},
+            host,
+            forwarding,
+            signing_key=signing_key,
+            signing_link_id=0,
         )
         if gcs_port is not None:
             self.links["gcs"] = MavlinkEndpoint(
-                "gcs", gcs_port, gcs_listen_port, {**NORMAL_RATES, **(gcs_rates or {})}, host, forwarding
+                "gcs",
+                gcs_port,
+                gcs_listen_port,
+                {**NORMAL_RATES, **(gcs_rates or {})},
+                host,
+                forwarding,
+                signing_key=signing_key,
+                signing_link_id=1,
             )
         for ep in self.links.values():
             for name in STREAMABLE:  # off by default on this link; SET_MESSAGE_INTERVAL can enable it

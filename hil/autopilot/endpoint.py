@@ -11,6 +11,11 @@
   mode (``onboard`` or ``normal``) and SET_MESSAGE_INTERVAL changes.
 - It learns that a ground station sits behind it from a HEARTBEAT with
   MAV_TYPE_GCS; only such links get STATUSTEXT.
+- Signing (``signing_key``), as PX4 with a provisioned key (PX4-Autopilot PR 25284): everything it
+  sends is signed (its link id, a timestamp from the wall clock), and a frame that does not verify
+  (unsigned, MAVLink 1, another key, a replayed timestamp) is dropped and counted in
+  :attr:`MavlinkEndpoint.rejected`; only a sender whose frame verified can become the partner.
+  Unlike PX4 there is no unsigned allow-list (PX4 accepts unsigned HEARTBEAT and RADIO_STATUS).
 """
 
 from __future__ import annotations
@@ -21,6 +26,7 @@ import socket
 import time
 from dataclasses import dataclass
 
+from companion.links.signing import Verifier, timestamp_now
 from hil.autopilot import px4
 from hil.autopilot.px4 import mavlink
 
@@ -111,6 +117,10 @@ class MavlinkEndpoint:
     forwarding : bool
         Pass messages that are not only for the autopilot on to other links
         (PX4 SITL runs both links with ``-f``).
+    signing_key : bytes, optional
+        The 32-byte MAVLink 2 signing key: sign what is sent, accept only what verifies.
+    signing_link_id : int
+        Our link id in the signatures (0..255).
     """
 
     def __init__(
@@ -121,6 +131,8 @@ class MavlinkEndpoint:
         rates: dict[str, float] | None = None,
         host: str = "127.0.0.1",
         forwarding: bool = True,
+        signing_key: bytes | None = None,
+        signing_link_id: int = 0,
     ) -> None:
         self.name = name
         self.host = host
@@ -132,6 +144,17 @@ class MavlinkEndpoint:
         self.listen_port: int = self.sock.getsockname()[1]
         self.mav = mavlink.MAVLink(None, srcSystem=px4.SYSTEM_ID, srcComponent=px4.COMPONENT_ID)
         self.mav.robust_parsing = True
+        self.verifier: Verifier | None = None
+        self.rejected: dict[str, int] = {}  # reason -> frames dropped by the signature check
+        if signing_key is not None:
+            self.verifier = Verifier(signing_key)
+            self._rx = mavlink.MAVLink(None)  # parses without checking (the verifier does, signature first)
+            self._rx.robust_parsing = True
+            self.mav.signing.secret_key = bytes(signing_key)
+            self.mav.signing.link_id = int(signing_link_id) & 0xFF
+            self.mav.signing.sign_outgoing = True
+        else:
+            self._rx = self.mav
         self.partner: tuple[str, int] | None = None
         self.forwarding = bool(forwarding)
         self.gcs_seen = False
@@ -162,7 +185,9 @@ class MavlinkEndpoint:
 
     # ------------------------------------------------------------------------------ sending
     def send(self, msg) -> None:
-        """Pack with this link's sequence numbers and send to the partner (or the fixed target)."""
+        """Pack with this link's sequence numbers (signed if configured) and send to the partner (or the target)."""
+        if self.verifier is not None:  # pymavlink adds only 1 per frame: follow the wall clock as the spec asks
+            self.mav.signing.timestamp = max(self.mav.signing.timestamp, timestamp_now())
         buf = msg.pack(self.mav)
         self.send_bytes(buf)
         n = msg.get_type()
@@ -192,16 +217,31 @@ class MavlinkEndpoint:
             t_ns = time.perf_counter_ns()
             t_mono = time.monotonic()
             t = clock()
-            if self.partner is None:
-                self.partner = addr
             try:
-                msgs = self.mav.parse_buffer(data) or []
+                msgs = self._rx.parse_buffer(data) or []
             except Exception:  # noqa: BLE001 - robust parsing: a garbled datagram is dropped
                 msgs = []
+            if self.verifier is not None:
+                msgs = self._verified(msgs)
+            if self.partner is None and (msgs or self.verifier is None):
+                self.partner = addr
             for m in msgs:
                 n = m.get_type()
                 self.received[n] = self.received.get(n, 0) + 1
             out.append(Datagram(t, t_ns, t_mono, addr, msgs))
+        return out
+
+    def _verified(self, msgs: list) -> list:
+        """The messages whose frames verify; the others counted in :attr:`rejected` by reason."""
+        out = []
+        verifier = self.verifier
+        assert verifier is not None
+        for m in msgs:
+            reason = "garbage" if m.get_type() == "BAD_DATA" else verifier.check(bytes(m.get_msgbuf()))
+            if reason is None:
+                out.append(m)
+            else:
+                self.rejected[reason] = self.rejected.get(reason, 0) + 1
         return out
 
     def note_heartbeat(self, msg, now: float, addr) -> None:
