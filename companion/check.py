@@ -48,6 +48,7 @@ FLIGHT_ITEMS = (
 LOG_ITEMS = ("log directory writable", "log disk space")
 SIGNING_ITEMS = ("MAVLink signing key file", "MAVLink signing on the wire")
 """MAVLink 2 signing: the key file, and what the autopilot's frames themselves show (flags, signatures)."""
+BIND_ITEM = "MAVLink bind address"
 SIGNING_WINDOW_S = 2.0
 """How long `check` listens to the raw link to tell signed frames from unsigned ones [s]."""
 
@@ -284,6 +285,25 @@ async def check_flight(cfg, link_factory, timeout_s: float = 10.0) -> list[Item]
     return items
 
 
+def check_bind(fc) -> Item:
+    """A ``udpin`` URL on every interface (0.0.0.0) takes MAVLink from any host: FAIL unless signing is on."""
+    scheme, _, rest = fc.url.partition("://")
+    host = rest.rpartition(":")[0]
+    if scheme not in ("udpin", "udp", "tcpin"):
+        return Item(BIND_ITEM, True, "serial link" if scheme == "serial" else f"{scheme}: MAVSDK contacts {host}")
+    if host not in ("0.0.0.0", "::", "[::]", ""):
+        return Item(BIND_ITEM, True, f"listens on {host} only")
+    if fc.signing == "on":
+        return Item(BIND_ITEM, True, f"listens on every interface ({fc.url}), but only signed frames count")
+    return Item(
+        BIND_ITEM,
+        False,
+        f"{fc.url} takes MAVLink from any host on the network, unauthenticated (signing off)",
+        "use the serial link, or listen on 127.0.0.1 (mavlink-router) or the autopilot's interface address "
+        "(docs/airframe.md, Wiring)",
+    )
+
+
 def check_signing(cfg, window_s: float = SIGNING_WINDOW_S) -> tuple[list[Item], bytes | None]:
     """The key file (signing on) and the autopilot's frames: signed with our key, another, or not at all.
 
@@ -495,7 +515,7 @@ def run_check(config_path: str, flight_factory=None, arm_factory=None, timeout_s
 
         arm_factory = DynamixelArmLink
     items += check_arm(cfg, arm_factory)
-    items += signing_items
+    items += [check_bind(cfg.flight_controller), *signing_items]
     if cfg.flight_controller.signing == "on" and key is None:
         items += skipped(FLIGHT_ITEMS, "signing is on but the key file is not usable")
     else:

@@ -23,7 +23,7 @@ from companion.states import ExitCode
 EXIT_CONFIG = ExitCode.CONFIG
 
 SIM_EXTRA = "pip install 'aerial-companion[sim]'"
-"""How to install the ``sim`` extra (pyproject.toml): pymavlink, matplotlib, numba."""
+"""How to install the ``sim`` extra (pyproject.toml): matplotlib, numba."""
 LIVE_EXTRA = "pip install 'aerial-companion[live]'"
 """How to install the ``live`` extra (pyproject.toml): foxglove-sdk (module ``foxglove``)."""
 
@@ -176,12 +176,14 @@ def build_parser() -> argparse.ArgumentParser:
     )
     t.add_argument("--timeout", type=_positive, default=None, help="give up after this many seconds")
     from companion.identify_cli import add_identify_parser
+    from companion.links.signing_cli import add_signing_parser
     from companion.replay.cli import add_replay_parser
     from companion.status_cli import add_status_parser
 
     add_replay_parser(sub)
     add_identify_parser(sub)
     add_status_parser(sub)
+    add_signing_parser(sub)
     for p in sub.choices.values():  # one way of saying defaults in every --help (HelpFormatter)
         p.formatter_class = HelpFormatter
     r.add_argument(
@@ -378,6 +380,10 @@ def main(argv: list[str] | None = None) -> int:
         from companion.identify_cli import cmd_identify
 
         return cmd_identify(args)
+    if args.command == "signing":
+        from companion.links.signing_cli import cmd_signing
+
+        return cmd_signing(args)
     ap.error(f"unknown command {args.command}")  # pragma: no cover
     return EXIT_CONFIG
 

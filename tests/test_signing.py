@@ -381,3 +381,69 @@ def test_check_refuses_a_key_file_others_can_read(tmp_path):
     assert re.search(r"FAIL\s+MAVLink signing key file\s*.*mode 0644", flat)
     assert f"fix: chmod 600 {key_file}" in flat
     assert re.search(r"SKIP\s+flight controller found", text)
+
+
+# ============================================================================================ provisioning
+def test_keygen_then_provision_gives_the_autopilot_the_key(tmp_path, capsys):
+    from companion.cli import main
+
+    port = S.free_loopback_port()
+    key_file = str(tmp_path / "fc.key")
+    cfg = _check_config(tmp_path, f"udpin://127.0.0.1:{port}", "on", key_file)
+    assert main(["signing", "keygen", "--config", cfg]) == 0
+    assert os.stat(key_file).st_mode & 0o777 == 0o600
+    assert main(["signing", "keygen", "--config", cfg]) == 2  # never overwritten
+    key = S.read_key_file(key_file)
+    ap = Autopilot(KinematicVehicle(), port, boot_ready_s=0.0).start()  # no key yet, as PX4 out of the box
+    try:
+        assert main(["signing", "provision", "--config", cfg, "--window", "1"]) == 0
+        out = capsys.readouterr().out
+        assert "the autopilot signs with the key" in out
+        assert ap.links["onboard"].verifier is not None and ap.links["onboard"].verifier.key == key
+        assert [e.data["on"] for e in ap.events_of("signing")][-1] is True
+        # now `check` sees the link signed with our key
+        assert re.search(r"PASS\s+MAVLink signing on the wire\s+signed \(", _signing_lines(cfg))
+    finally:
+        ap.stop()
+
+
+def test_provision_cannot_replace_another_key_unsigned(tmp_path, capsys):
+    from companion.cli import main
+
+    port = S.free_loopback_port()
+    key_file = _key_file(tmp_path, KEY)
+    cfg = _check_config(tmp_path, f"udpin://127.0.0.1:{port}", "on", key_file)
+    ap = Autopilot(KinematicVehicle(), port, boot_ready_s=0.0, signing_key=OTHER_KEY).start()
+    try:
+        assert main(["signing", "provision", "--config", cfg, "--window", "1"]) == 1
+        assert "it has another key" in capsys.readouterr().err
+        assert ap.links["onboard"].verifier.key == OTHER_KEY and ap.events_of("signing") == []
+    finally:
+        ap.stop()
+
+
+@pytest.mark.parametrize(
+    "url, signing, ok",
+    [
+        ("udpin://0.0.0.0:14540", "off", False),
+        ("udpin://0.0.0.0:14540", "on", True),
+        ("udpin://127.0.0.1:14540", "off", True),
+        ("serial:///dev/ttyAMA0:921600", "off", True),
+    ],
+)
+def test_check_fails_an_unsigned_link_on_every_interface(url, signing, ok):
+    from types import SimpleNamespace
+
+    from companion.check import check_bind
+
+    item = check_bind(SimpleNamespace(url=url, signing=signing))
+    assert item.ok is ok and item.name == "MAVLink bind address", item
+
+
+def test_the_shipped_airframe_config_binds_no_wildcard_and_is_unsigned():
+    from companion.check import check_bind
+    from companion.config import example_path, load_config
+
+    fc = load_config(example_path("airframe")).flight_controller
+    assert check_bind(fc).ok and fc.url.startswith("serial://")
+    assert fc.signing == "off"  # PX4 1.14 has no signing

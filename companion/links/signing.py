@@ -606,3 +606,58 @@ def _heartbeat_frame() -> bytes:
 
     mav = common.MAVLink(None, srcSystem=1, srcComponent=191)
     return bytes(common.MAVLink_heartbeat_message(18, 8, 0, 0, 0, 3).pack(mav))
+
+
+def setup_signing_frame(key: bytes, target_system: int = 1, target_component: int = 1) -> bytes:
+    """SETUP_SIGNING(key, initial timestamp = now) from the companion (system 1, component 191), unsigned."""
+    from pymavlink.dialects.v20 import common
+
+    mav = common.MAVLink(None, srcSystem=1, srcComponent=191)
+    msg = common.MAVLink_setup_signing_message(target_system, target_component, list(key), timestamp_now())
+    return bytes(msg.pack(mav))
+
+
+def provision(url: str, key: bytes, window_s: float = 3.0, wait_s: float = 5.0) -> Observation:
+    """Give the autopilot ``key`` with SETUP_SIGNING over ``url``, then classify its frames for ``window_s``.
+
+    Sent unsigned (an autopilot without a key takes the first one it gets, PX4-Autopilot PR 25284) and
+    signed with ``key`` (an autopilot that already has it). An autopilot with another key refuses
+    both (a key change must be signed with the current key): the observation then shows frames
+    signed with another key. On ``udpin`` the autopilot's address is learnt from its first frame
+    (within ``wait_s``). Provision over a link nobody else can reach (USB, the UART): the key
+    travels in clear.
+    """
+    obs = Observation()
+    try:
+        up = Upstream(url)
+    except Exception as e:  # noqa: BLE001 - OSError, ValueError (tcp), pyserial's SerialException
+        obs.error = f"cannot open {url}: {e}"
+        return obs
+    try:
+        t_end = time.monotonic() + wait_s
+        while up.peer is None and up.serial is None and time.monotonic() < t_end:
+            if select.select([up.fileno()], [], [], 0.05)[0]:
+                for _, addr in up.read():
+                    up.learn(addr)
+        if up.peer is None and up.serial is None:
+            obs.error = f"no frame from the autopilot on {url} within {wait_s:g} s"
+            return obs
+        frame = setup_signing_frame(key)
+        signer = Signer(key)
+        for _ in range(3):
+            up.write(frame)
+            up.write(signer.sign(frame))
+            time.sleep(0.1)
+        while select.select([up.fileno()], [], [], 0.0)[0]:  # what was sent before the key took
+            up.read()
+        verifier, framer = Verifier(key), Framer()
+        t_end = time.monotonic() + window_s
+        while time.monotonic() < t_end:
+            if not select.select([up.fileno()], [], [], 0.05)[0]:
+                continue
+            for data, addr in up.read():
+                for f in (framer if addr is None else Framer()).feed(data):
+                    _classify(obs, f, verifier)
+    finally:
+        up.close()
+    return obs

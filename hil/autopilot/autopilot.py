@@ -83,7 +83,8 @@ class Event:
     ``failsafe_cleared``, ``takeoff_detected``, ``takeoff_complete``,
     ``landing_detected``, ``statustext`` (``text``, ``severity``, ``links``),
     ``command`` (``command``, ``result``, ``link``, ``src``), ``param``,
-    ``rc``, ``mission_computer`` (``lost``), ``tx_cut`` (``link``, ``cut``).
+    ``rc``, ``mission_computer`` (``lost``), ``tx_cut`` (``link``, ``cut``),
+    ``signing`` (``on``, ``link``, ``src``: SETUP_SIGNING applied).
     """
 
     t: float
@@ -553,8 +554,26 @@ class Autopilot:
         elif name == "TIMESYNC":
             if int(m.tc1) == 0:
                 ep.send(mavlink.MAVLink_timesync_message(self.telemetry.boot_us(now) * 1000, m.ts1))
+        elif name == "SETUP_SIGNING":
+            self._on_setup_signing(ep, m, src)
         elif name == "MISSION_REQUEST_LIST":
             ep.send(mavlink.MAVLink_mission_count_message(src[0], src[1], 0, int(getattr(m, "mission_type", 0))))
+
+    def _on_setup_signing(self, ep: MavlinkEndpoint, m, src) -> None:
+        """SETUP_SIGNING as PX4 with PR 25284 (docs "MAVLink Message Signing"), on every link at once.
+
+        Without a key any link may provision one (trust on first use); with a key only a message that
+        verified reaches here (the endpoint drops the rest), so a key change or the all-zero "off" is
+        signed with the current key. Never forwarded (it is addressed to us).
+        """
+        key = bytes(bytearray(m.secret_key))
+        stamp = int(m.initial_timestamp)
+        off = not any(key) and stamp == 0
+        if off and ep.verifier is None:
+            return  # nothing to switch off (and an unsigned zero key is refused anyway)
+        for link in self.links.values():
+            link.set_signing_key(None if off else key, stamp)
+        self._record("signing", on=not off, link=ep.name, src=src)
 
     def _forward(self, ep: MavlinkEndpoint, m, ts: int, tc: int) -> tuple[str, ...]:
         """PX4's ``forward_message``: to every other forwarding link that has seen the target.

@@ -146,15 +146,9 @@ class MavlinkEndpoint:
         self.mav.robust_parsing = True
         self.verifier: Verifier | None = None
         self.rejected: dict[str, int] = {}  # reason -> frames dropped by the signature check
-        if signing_key is not None:
-            self.verifier = Verifier(signing_key)
-            self._rx = mavlink.MAVLink(None)  # parses without checking (the verifier does, signature first)
-            self._rx.robust_parsing = True
-            self.mav.signing.secret_key = bytes(signing_key)
-            self.mav.signing.link_id = int(signing_link_id) & 0xFF
-            self.mav.signing.sign_outgoing = True
-        else:
-            self._rx = self.mav
+        self._rx = self.mav
+        self.mav.signing.link_id = int(signing_link_id) & 0xFF
+        self.set_signing_key(signing_key)
         self.partner: tuple[str, int] | None = None
         self.forwarding = bool(forwarding)
         self.gcs_seen = False
@@ -168,6 +162,21 @@ class MavlinkEndpoint:
         self.send_errors = 0
         self.tx_cut = False  # fault hook: everything this link would send is dropped
         self.tx_dropped = 0
+
+    def set_signing_key(self, key: bytes | None, timestamp: int = 0) -> None:
+        """Sign and verify with ``key`` from now on (None: neither, as PX4 without a key)."""
+        if key is None:
+            self.verifier = None
+            self._rx = self.mav
+            self.mav.signing.secret_key = None
+            self.mav.signing.sign_outgoing = False
+            return
+        self.verifier = Verifier(key)
+        self._rx = mavlink.MAVLink(None)  # parses without checking (the verifier does, signature first)
+        self._rx.robust_parsing = True
+        self.mav.signing.secret_key = bytes(key)
+        self.mav.signing.timestamp = max(self.mav.signing.timestamp, int(timestamp))
+        self.mav.signing.sign_outgoing = True
 
     # ------------------------------------------------------------------------------ addresses
     @property
