@@ -567,18 +567,22 @@ def observe(url: str, key: bytes | None, window_s: float = 2.0) -> Observation:
         if up.scheme == "udpout":
             hb = _heartbeat_frame()
             up.write(Signer(key).sign(hb) if key is not None else hb)
-        framer = Framer()
-        t_end = time.monotonic() + window_s
-        while time.monotonic() < t_end:
-            ready, _, _ = select.select([up.fileno()], [], [], 0.05)
-            if not ready:
-                continue
-            for data, addr in up.read():
-                for frame in (framer if addr is None else Framer()).feed(data):
-                    _classify(obs, frame, verifier)
+        _listen(up, obs, verifier, window_s)
     finally:
         up.close()
     return obs
+
+
+def _listen(up: Upstream, obs: Observation, verifier: Verifier | None, window_s: float) -> None:
+    """Classify every frame ``up`` receives for ``window_s`` into ``obs``."""
+    framer = Framer()
+    t_end = time.monotonic() + window_s
+    while time.monotonic() < t_end:
+        if not select.select([up.fileno()], [], [], 0.05)[0]:
+            continue
+        for data, addr in up.read():
+            for frame in (framer if addr is None else Framer()).feed(data):
+                _classify(obs, frame, verifier)
 
 
 def _classify(obs: Observation, frame: bytes, verifier: Verifier | None) -> None:
@@ -650,14 +654,7 @@ def provision(url: str, key: bytes, window_s: float = 3.0, wait_s: float = 5.0) 
             time.sleep(0.1)
         while select.select([up.fileno()], [], [], 0.0)[0]:  # what was sent before the key took
             up.read()
-        verifier, framer = Verifier(key), Framer()
-        t_end = time.monotonic() + window_s
-        while time.monotonic() < t_end:
-            if not select.select([up.fileno()], [], [], 0.05)[0]:
-                continue
-            for data, addr in up.read():
-                for f in (framer if addr is None else Framer()).feed(data):
-                    _classify(obs, f, verifier)
+        _listen(up, obs, Verifier(key), window_s)
     finally:
         up.close()
     return obs
