@@ -84,6 +84,9 @@ class WorldConfig:
         Autopilot parameter overrides.
     period_s : float
         Plant step in real time [s].
+    signing_key : bytes, optional
+        The autopilot's MAVLink 2 signing key (the companion config's key file when its
+        ``flight_controller.signing`` is ``"on"``): it then signs and verifies like PX4 with a key.
     """
 
     seed: int = 0
@@ -100,15 +103,25 @@ class WorldConfig:
     params: dict = field(default_factory=dict)
     period_s: float = 0.01
     autopilot: bool = True
+    signing_key: bytes | None = None
 
     @classmethod
     def from_companion_config(cls, cfg, **changes) -> WorldConfig:
-        """The airframe a companion config describes (servo ids, baud, mounting)."""
+        """The airframe a companion config describes (servo ids, baud, mounting, signing key).
+
+        Raises ``companion.links.signing.KeyFileError`` when signing is on and the key file is not usable.
+        """
+        key = None
+        if cfg.flight_controller.signing == "on":
+            from companion.links.signing import read_key_file
+
+            key = read_key_file(cfg.flight_controller.signing_key_file)
         kw = dict(
             servo_ids=tuple(cfg.arm.ids),
             baud=cfg.arm.baud,
             offsets_rad=tuple(cfg.arm.offsets_rad),
             directions=tuple(cfg.arm.directions),
+            signing_key=key,
         )
         kw.update(changes)
         return cls(**kw)
@@ -140,7 +153,14 @@ class World:
         self.mavlink_port = mavlink_port if mavlink_port is not None else free_udp_port()
         gcs_port = free_udp_port() if c.gcs else None
         self.autopilot = (
-            Autopilot(self.vehicle, self.mavlink_port, gcs_port=gcs_port, params=c.params, boot_ready_s=c.boot_ready_s)
+            Autopilot(
+                self.vehicle,
+                self.mavlink_port,
+                gcs_port=gcs_port,
+                params=c.params,
+                boot_ready_s=c.boot_ready_s,
+                signing_key=c.signing_key,
+            )
             if c.autopilot
             else None
         )
@@ -376,11 +396,15 @@ def main(argv: list[str] | None = None) -> int:
     )
     if args.config is not None:
         from companion.config import ConfigError, load_config
+        from companion.links.signing import KeyFileError
 
         try:
             wc = WorldConfig.from_companion_config(load_config(args.config), **kw)
         except ConfigError as e:
             print(e, file=sys.stderr)
+            return 2
+        except KeyFileError as e:
+            print(f"world: flight_controller.signing_key_file: {e}", file=sys.stderr)
             return 2
     else:
         wc = WorldConfig(**kw)

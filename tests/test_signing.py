@@ -447,3 +447,87 @@ def test_the_shipped_airframe_config_binds_no_wildcard_and_is_unsigned():
     fc = load_config(example_path("airframe")).flight_controller
     assert check_bind(fc).ok and fc.url.startswith("serial://")
     assert fc.signing == "off"  # PX4 1.14 has no signing
+
+
+def test_check_passes_over_a_signed_link(tmp_path):
+    """The whole preflight with signing on both ends: the flight items go through the proxy."""
+    from companion.check import run_check
+    from hil.dxl_bus import BusEmulator
+
+    port = S.free_loopback_port()
+    key_file = _key_file(tmp_path, KEY)
+    ap = Autopilot(KinematicVehicle(), port, boot_ready_s=0.0, signing_key=KEY).start()
+    try:
+        with BusEmulator(ids=(1, 2, 3), timing=False) as bus:
+            for servo in bus.servos.values():
+                servo.poke("operating_mode", 1)
+            cfg = _check_config(tmp_path, f"udpin://127.0.0.1:{port}", "on", key_file)
+            text = re.sub(r'^port = ".*"$', f'port = "{bus.path}"', open(cfg).read(), count=1, flags=re.M)
+            open(cfg, "w").write(text)
+            out = io.StringIO()
+            with redirect_stdout(out):
+                code = run_check(cfg, timeout_s=5.0)
+    finally:
+        ap.stop()
+    text = out.getvalue()
+    print(text)
+    assert code == 0, text
+    for item in (
+        "MAVLink bind address",
+        "MAVLink signing key file",
+        "MAVLink signing on the wire",
+        "flight controller found",
+        "COM_OF_LOSS_T",
+        "local position valid",
+    ):
+        assert re.search(rf"PASS\s+{re.escape(item)}", text), item
+    assert ap.links["onboard"].rejected == {}
+
+
+def test_proxy_over_a_serial_port_passes_only_verified_frames_and_signs_the_rest():
+    """The serial path of the proxy on a pseudo-terminal; a plain socket stands in for MAVSDK."""
+    import pty
+    import tty as ttymod
+
+    master, slave = pty.openpty()
+    tty = os.ttyname(slave)
+    ttymod.setraw(master)
+    ttymod.setraw(slave)  # binary, no echo
+    proxy = S.SigningProxy(f"serial://{tty}:921600", KEY, link_id=7).start()
+    mavsdk = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    mavsdk.bind(proxy.mavsdk_addr)
+    mavsdk.settimeout(1.0)
+    try:
+        ap_mav = _mav(KEY, sysid=1, compid=1)
+        good = bytes(mavlink.MAVLink_local_position_ned_message(1, 1.0, 2.0, 3.0, 0, 0, 0).pack(ap_mav))
+        unsigned = bytes(mavlink.MAVLink_local_position_ned_message(2, 50.0, 0, 0, 0, 0, 0).pack(_mav(None)))
+        wrong = bytes(mavlink.MAVLink_local_position_ned_message(3, 60.0, 0, 0, 0, 0, 0).pack(_mav(OTHER_KEY)))
+        stream = b"\x55" + unsigned + good[:9]
+        os.write(master, stream)
+        time.sleep(0.05)
+        os.write(master, good[9:] + wrong)
+        got, _ = mavsdk.recvfrom(65535)
+        assert got == good
+        mavsdk.settimeout(0.3)
+        with pytest.raises(TimeoutError):
+            mavsdk.recvfrom(65535)  # neither the unsigned nor the wrongly signed one
+        snap = proxy.snapshot()
+        assert snap["accepted"] == 1 and snap["dropped"] == {"unsigned": 1, "bad signature": 1}, snap
+        # MAVSDK -> autopilot: signed with our key and link id
+        hb = bytes(mavlink.MAVLink_heartbeat_message(18, 8, 0, 0, 0, 3).pack(_mav(None, compid=191)))
+        mavsdk.sendto(hb, ("127.0.0.1", proxy.local.getsockname()[1]))
+        time.sleep(0.2)
+        out = os.read(master, 4096)
+        (frame,) = S.Framer().feed(out)
+        assert frame[-13] == 7 and S.Verifier(KEY).check(frame) is None
+        # anyone else on loopback is not MAVSDK
+        stranger = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        stranger.sendto(hb, ("127.0.0.1", proxy.local.getsockname()[1]))
+        stranger.close()
+        time.sleep(0.2)
+        assert proxy.snapshot()["foreign_local"] == 1 and proxy.snapshot()["signed_out"] == 1
+    finally:
+        proxy.stop()
+        mavsdk.close()
+        os.close(master)
+        os.close(slave)
