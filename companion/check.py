@@ -506,9 +506,7 @@ def run_check(config_path: str, flight_factory=None, arm_factory=None, timeout_s
         from companion.links.flight_mavsdk import MavsdkFlightLink
 
         def flight_factory(fc):
-            return MavsdkFlightLink(
-                fc.url, command_timeout_s=fc.command_timeout_s, signing_key=key, signing_link_id=fc.signing_link_id
-            )
+            return MavsdkFlightLink(fc.url, command_timeout_s=fc.command_timeout_s, signing_key=key)
 
     if arm_factory is None:
         from companion.links.arm_dynamixel import DynamixelArmLink

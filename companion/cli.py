@@ -176,7 +176,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     t.add_argument("--timeout", type=_positive, default=None, help="give up after this many seconds")
     from companion.identify_cli import add_identify_parser
-    from companion.links.signing_cli import add_signing_parser
+    from companion.signing_cli import add_signing_parser
     from companion.replay.cli import add_replay_parser
     from companion.status_cli import add_status_parser
 
@@ -381,7 +381,7 @@ def main(argv: list[str] | None = None) -> int:
 
         return cmd_identify(args)
     if args.command == "signing":
-        from companion.links.signing_cli import cmd_signing
+        from companion.signing_cli import cmd_signing
 
         return cmd_signing(args)
     ap.error(f"unknown command {args.command}")  # pragma: no cover

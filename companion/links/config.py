@@ -74,7 +74,6 @@ class FlightControllerConfig:
         doc="The 32-byte signing key (32 raw bytes or 64 hex digits), owner-only (mode 0600); read at start "
         'when signing = "on"',
     )
-    signing_link_id: int = setting(1, ge=0, le=255, doc="Our link id in the signatures we add (0..255)")
 
 
 _URL = "flight_controller.url"

@@ -856,6 +856,4 @@ def flight_link_from_config(fc, **kw) -> MavsdkFlightLink:
         from companion.links.signing import read_key_file
 
         key = read_key_file(fc.signing_key_file)
-    return MavsdkFlightLink(
-        fc.url, command_timeout_s=fc.command_timeout_s, signing_key=key, signing_link_id=fc.signing_link_id, **kw
-    )
+    return MavsdkFlightLink(fc.url, command_timeout_s=fc.command_timeout_s, signing_key=key, **kw)
