@@ -297,13 +297,13 @@ def test_check_without_hardware_names_the_cause_and_lists_what_it_skipped(tmp_pa
     flat = re.sub(r"\s+", "", out)  # a long path may be folded inside
     assert f"FAILflightcontrollerfoundcannotopentheserialport{tmp_path}/no-uart:nosuch" in flat, out
     assert f"FAILarmportarmport{tmp_path}/no-armdoesnotexist" in flat, out
-    for name in ARM_ITEMS[1:] + FLIGHT_ITEMS[1:]:
+    for name in ARM_ITEMS[1:] + FLIGHT_ITEMS[1:] + ("MAVLink signing on the wire",):
         assert re.search(rf"^SKIP\s+{re.escape(name)}\s+not checked: ", out, re.M), name
     fixes = re.findall(r"^\s+fix: (.*)$", out, re.M)
     assert len(fixes) == 2 and len(set(fixes)) == 2
     for line in out.splitlines():  # each hint once: no fix text repeated in a detail
         assert not any(f[:30] in line for f in fixes if not line.strip().startswith("fix:")), line
-    assert "2 item(s) to fix before flight, 9 not checked (SKIP)" in out
+    assert "2 item(s) to fix before flight, 10 not checked (SKIP)" in out
 
 
 def test_check_names_a_permission_problem_on_the_serial_port(monkeypatch):
