@@ -531,3 +531,13 @@ def test_proxy_over_a_serial_port_passes_only_verified_frames_and_signs_the_rest
         mavsdk.close()
         os.close(master)
         os.close(slave)
+
+
+def test_signing_on_a_tcp_url_is_refused_by_the_config(tmp_path):
+    from companion.config import ConfigError, load_config
+
+    cfg = _check_config(tmp_path, "tcpout://127.0.0.1:5760", "on", str(tmp_path / "k"))
+    with pytest.raises(ConfigError) as err:
+        load_config(cfg)
+    assert err.value.key == "flight_controller.signing" and "tcpout://127.0.0.1:5760" in str(err.value)
+    load_config(_check_config(tmp_path, "tcpout://127.0.0.1:5760", "off", str(tmp_path / "k")))

@@ -86,7 +86,12 @@ _SERIAL = re.compile(r"^/[^:\s]+(:(?P<baud>\d+))?$")
 def read_flight_controller(top: Table) -> FlightControllerConfig:
     """``[flight_controller]`` of the file ``top``; ``Invalid`` naming the key."""
     t = top.table("flight_controller", keys_of(FlightControllerConfig))
-    return read_section(FlightControllerConfig, t, {"url": _url})
+    fc = read_section(FlightControllerConfig, t, {"url": _url})
+    if fc.signing == "on" and fc.url.startswith("tcp"):
+        raise Invalid(
+            "flight_controller.signing", f'"on" needs a serial or UDP url (the signing proxy), not {show(fc.url)}'
+        )
+    return fc
 
 
 def _url(t: Table, _: dict) -> str:
