@@ -147,7 +147,8 @@ def build_parser() -> argparse.ArgumentParser:
         help="preflight: connect to the flight controller and the arm and report each item with the fix",
         description="Read-only preflight (nothing moves, nothing is written to the servos or the autopilot): config, "
         "log directory and free space, clock, arm port, every servo, velocity mode, hardware errors, joint limits, "
-        "FTDI latency_timer, flight controller, COM_OF_LOSS_T / COM_OBL_RC_ACT / COM_RC_OVERRIDE, local position. "
+        "FTDI latency_timer, MAVLink bind address, signing key file and whether the autopilot's frames are signed, "
+        "flight controller, COM_OF_LOSS_T / COM_OBL_RC_ACT / COM_RC_OVERRIDE, local position. "
         "Exit 0 only if flight is safe to attempt; 1 if an item failed; 2 for a bad config.",
     )
     k.add_argument("--config", required=True, type=Path, help="TOML config file")
@@ -176,8 +177,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     t.add_argument("--timeout", type=_positive, default=None, help="give up after this many seconds")
     from companion.identify_cli import add_identify_parser
-    from companion.signing_cli import add_signing_parser
     from companion.replay.cli import add_replay_parser
+    from companion.signing_cli import add_signing_parser
     from companion.status_cli import add_status_parser
 
     add_replay_parser(sub)
