@@ -346,9 +346,14 @@ def check_signing(cfg, window_s: float = SIGNING_WINDOW_S) -> tuple[list[Item], 
         return [*items, Item(name, False, obs.error, "check flight_controller.url (port in use? MAVSDK running?)")], key
     if obs.frames == 0:
         return [*items, Item(name, False, f"no MAVLink frames within {window_s:g} s", skipped=True)], key
+    why_bad = ", ".join(f"{r} {n}" for r, n in obs.bad_reasons.items())
     seen = (
         f"{obs.frames} frames: {obs.signed} signed"
-        + (f" ({obs.good} with our key, {obs.bad} not)" if key is not None else "")
+        + (
+            f" ({obs.good} with our key, {obs.bad} not" + (f": {why_bad})" if why_bad else ")")
+            if key is not None
+            else ""
+        )
         + f", {obs.unsigned} unsigned"
         + (f", {obs.mavlink1} MAVLink 1" if obs.mavlink1 else "")
     )
@@ -385,6 +390,9 @@ def check_signing(cfg, window_s: float = SIGNING_WINDOW_S) -> tuple[list[Item], 
                 f"not every frame verifies ({seen})",
                 "give both ends the same key; find the sender of unsigned frames"
                 if obs.unsigned
+                else "the autopilot's signing timestamps are more than a minute behind this board's clock: check both "
+                "clocks (GPS time on the autopilot, NTP here)"
+                if set(obs.bad_reasons) == {"stale"}
                 else "give both ends the same key",
             )
         )

@@ -541,3 +541,19 @@ def test_signing_on_a_tcp_url_is_refused_by_the_config(tmp_path):
         load_config(cfg)
     assert err.value.key == "flight_controller.signing" and "tcpout://127.0.0.1:5760" in str(err.value)
     load_config(_check_config(tmp_path, "tcpout://127.0.0.1:5760", "off", str(tmp_path / "k")))
+
+
+def test_check_names_an_autopilot_clock_more_than_a_minute_behind(tmp_path, monkeypatch):
+    import hil.autopilot.endpoint as endpoint
+
+    real = S.timestamp_now
+    monkeypatch.setattr(endpoint, "timestamp_now", lambda: real() - 2 * S.REPLAY_WINDOW_TICKS)
+    port = S.free_loopback_port()
+    ap = Autopilot(KinematicVehicle(), port, boot_ready_s=0.0, signing_key=KEY).start()
+    try:
+        out = _signing_lines(_check_config(tmp_path, f"udpin://127.0.0.1:{port}", "on", _key_file(tmp_path, KEY)))
+    finally:
+        ap.stop()
+    flat = re.sub(r"\n\s+", " ", out)
+    assert re.search(r"FAIL\s+MAVLink signing on the wire\s+not every frame verifies", flat), out
+    assert re.search(r"0 with our key, \d+ not: stale \d+\)", flat) and "more than a minute behind" in flat, out

@@ -543,7 +543,8 @@ class Observation:
     good: int = 0  # signed and verified with our key
     unsigned: int = 0  # MAVLink 2 frames without a signature
     mavlink1: int = 0
-    bad: int = 0  # signed, but not with our key (or replayed)
+    bad: int = 0  # signed, but not with our key (or replayed, or stale)
+    bad_reasons: dict[str, int] = field(default_factory=dict)  # of ``bad``: reason -> count
     error: str = ""
 
 
@@ -595,10 +596,12 @@ def _classify(obs: Observation, frame: bytes, verifier: Verifier | None) -> None
         obs.frames += 1
         obs.signed += 1
         if verifier is not None:
-            if verifier.check(frame) is None:
+            reason = verifier.check(frame)
+            if reason is None:
                 obs.good += 1
             else:
                 obs.bad += 1
+                obs.bad_reasons[reason] = obs.bad_reasons.get(reason, 0) + 1
     elif crc_ok(frame):
         obs.frames += 1
         obs.unsigned += 1
