@@ -23,7 +23,7 @@ from companion.states import ExitCode
 EXIT_CONFIG = ExitCode.CONFIG
 
 SIM_EXTRA = "pip install 'aerial-companion[sim]'"
-"""How to install the ``sim`` extra (pyproject.toml): pymavlink, matplotlib, numba."""
+"""How to install the ``sim`` extra (pyproject.toml): matplotlib, numba."""
 LIVE_EXTRA = "pip install 'aerial-companion[live]'"
 """How to install the ``live`` extra (pyproject.toml): foxglove-sdk (module ``foxglove``)."""
 
@@ -147,7 +147,8 @@ def build_parser() -> argparse.ArgumentParser:
         help="preflight: connect to the flight controller and the arm and report each item with the fix",
         description="Read-only preflight (nothing moves, nothing is written to the servos or the autopilot): config, "
         "log directory and free space, clock, arm port, every servo, velocity mode, hardware errors, joint limits, "
-        "FTDI latency_timer, flight controller, COM_OF_LOSS_T / COM_OBL_RC_ACT / COM_RC_OVERRIDE, local position. "
+        "FTDI latency_timer, MAVLink bind address, signing key file and whether the autopilot's frames are signed, "
+        "flight controller, COM_OF_LOSS_T / COM_OBL_RC_ACT / COM_RC_OVERRIDE, local position. "
         "Exit 0 only if flight is safe to attempt; 1 if an item failed; 2 for a bad config.",
     )
     k.add_argument("--config", required=True, type=Path, help="TOML config file")
@@ -177,11 +178,13 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--timeout", type=_positive, default=None, help="give up after this many seconds")
     from companion.identify_cli import add_identify_parser
     from companion.replay.cli import add_replay_parser
+    from companion.signing_cli import add_signing_parser
     from companion.status_cli import add_status_parser
 
     add_replay_parser(sub)
     add_identify_parser(sub)
     add_status_parser(sub)
+    add_signing_parser(sub)
     for p in sub.choices.values():  # one way of saying defaults in every --help (HelpFormatter)
         p.formatter_class = HelpFormatter
     r.add_argument(
@@ -227,12 +230,15 @@ def cmd_run(args: argparse.Namespace) -> int:
         flight, arm, links = world.flight, world.arm, "sim"
     else:
         from companion.links.arm_dynamixel import DynamixelArmLink
-        from companion.links.flight_mavsdk import MavsdkFlightLink
+        from companion.links.flight_mavsdk import flight_link_from_config
+        from companion.links.signing import KeyFileError
 
         fc = cfg.flight_controller
-        flight = MavsdkFlightLink(
-            fc.url, command_timeout_s=fc.command_timeout_s, inline_send=fc.setpoint_send == "inline"
-        )
+        try:
+            flight = flight_link_from_config(fc, inline_send=fc.setpoint_send == "inline")
+        except KeyFileError as e:
+            print(f"companion run: flight_controller.signing_key_file: {e}", file=sys.stderr)
+            return EXIT_CONFIG
         arm, links = DynamixelArmLink(cfg.arm), "real"
     from companion.runtime.app import App
 
@@ -375,6 +381,10 @@ def main(argv: list[str] | None = None) -> int:
         from companion.identify_cli import cmd_identify
 
         return cmd_identify(args)
+    if args.command == "signing":
+        from companion.signing_cli import cmd_signing
+
+        return cmd_signing(args)
     ap.error(f"unknown command {args.command}")  # pragma: no cover
     return EXIT_CONFIG
 

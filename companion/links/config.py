@@ -26,6 +26,9 @@ BAUD_RATES = (57600, 115200, 1000000, 2000000, 3000000, 4000000)
 SETPOINT_SEND = ("thread", "inline")
 """``flight_controller.setpoint_send`` values."""
 
+SIGNING = ("off", "on")
+"""``flight_controller.signing`` values (MAVLink 2 message signing, companion/links/signing.py)."""
+
 TWO_PI = 2.0 * math.pi
 
 
@@ -58,6 +61,19 @@ class FlightControllerConfig:
     setpoint_send: str = setting(
         "thread", choices=SETPOINT_SEND, doc="Who sends the setpoints: a sender thread or the control thread"
     )
+    signing: str = setting(
+        "off",
+        choices=SIGNING,
+        doc='MAVLink 2 message signing on the autopilot link: "on" signs what the companion sends and drops '
+        "every frame from the autopilot that does not verify. Off by default: PX4 1.14 (the shared flights) has "
+        "no signing; turn it on for firmware with PX4-Autopilot PR 25284 once the key is provisioned "
+        "(docs/airframe.md)",
+    )
+    signing_key_file: str = setting(
+        "/etc/aerial-companion/mavlink-signing.key",
+        doc="The 32-byte signing key (32 raw bytes or 64 hex digits), owner-only (mode 0600); read at start "
+        'when signing = "on"',
+    )
 
 
 _URL = "flight_controller.url"
@@ -70,7 +86,12 @@ _SERIAL = re.compile(r"^/[^:\s]+(:(?P<baud>\d+))?$")
 def read_flight_controller(top: Table) -> FlightControllerConfig:
     """``[flight_controller]`` of the file ``top``; ``Invalid`` naming the key."""
     t = top.table("flight_controller", keys_of(FlightControllerConfig))
-    return read_section(FlightControllerConfig, t, {"url": _url})
+    fc = read_section(FlightControllerConfig, t, {"url": _url})
+    if fc.signing == "on" and fc.url.startswith("tcp"):
+        raise Invalid(
+            "flight_controller.signing", f'"on" needs a serial or UDP url (the signing proxy), not {show(fc.url)}'
+        )
+    return fc
 
 
 def _url(t: Table, _: dict) -> str:

@@ -83,7 +83,8 @@ class Event:
     ``failsafe_cleared``, ``takeoff_detected``, ``takeoff_complete``,
     ``landing_detected``, ``statustext`` (``text``, ``severity``, ``links``),
     ``command`` (``command``, ``result``, ``link``, ``src``), ``param``,
-    ``rc``, ``mission_computer`` (``lost``), ``tx_cut`` (``link``, ``cut``).
+    ``rc``, ``mission_computer`` (``lost``), ``tx_cut`` (``link``, ``cut``),
+    ``signing`` (``on``, ``link``, ``src``: SETUP_SIGNING applied).
     """
 
     t: float
@@ -194,6 +195,9 @@ class Autopilot:
         Forward messages between the links as PX4 SITL does (``-f``).
     setpoint_record : int
         How many setpoint arrivals :attr:`setpoint_arrivals` keeps.
+    signing_key : bytes, optional
+        MAVLink 2 signing key (32 bytes) of both links, as PX4 with a provisioned key: everything
+        sent is signed, anything that does not verify is dropped (:attr:`MavlinkEndpoint.rejected`).
 
     Attributes
     ----------
@@ -222,6 +226,7 @@ class Autopilot:
         home: Home | None = None,
         forwarding: bool = True,
         setpoint_record: int = 20000,
+        signing_key: bytes | None = None,
     ) -> None:
         self.vehicle = vehicle
         self.clock = clock
@@ -253,11 +258,25 @@ class Autopilot:
 
         self.links: dict[str, MavlinkEndpoint] = {}
         self.links["onboard"] = MavlinkEndpoint(
-            "onboard", onboard_port_out, listen_port, {**ONBOARD_RATES, **(onboard_rates or {})}, host, forwarding
+            "onboard",
+            onboard_port_out,
+            listen_port,
+            {**ONBOARD_RATES, **(onboard_rates or {})},
+            host,
+            forwarding,
+            signing_key=signing_key,
+            signing_link_id=0,
         )
         if gcs_port is not None:
             self.links["gcs"] = MavlinkEndpoint(
-                "gcs", gcs_port, gcs_listen_port, {**NORMAL_RATES, **(gcs_rates or {})}, host, forwarding
+                "gcs",
+                gcs_port,
+                gcs_listen_port,
+                {**NORMAL_RATES, **(gcs_rates or {})},
+                host,
+                forwarding,
+                signing_key=signing_key,
+                signing_link_id=1,
             )
         for ep in self.links.values():
             for name in STREAMABLE:  # off by default on this link; SET_MESSAGE_INTERVAL can enable it
@@ -535,8 +554,26 @@ class Autopilot:
         elif name == "TIMESYNC":
             if int(m.tc1) == 0:
                 ep.send(mavlink.MAVLink_timesync_message(self.telemetry.boot_us(now) * 1000, m.ts1))
+        elif name == "SETUP_SIGNING":
+            self._on_setup_signing(ep, m, src)
         elif name == "MISSION_REQUEST_LIST":
             ep.send(mavlink.MAVLink_mission_count_message(src[0], src[1], 0, int(getattr(m, "mission_type", 0))))
+
+    def _on_setup_signing(self, ep: MavlinkEndpoint, m, src) -> None:
+        """SETUP_SIGNING as PX4 with PR 25284 (docs "MAVLink Message Signing"), on every link at once.
+
+        Without a key any link may provision one (trust on first use); with a key only a message that
+        verified reaches here (the endpoint drops the rest), so a key change or the all-zero "off" is
+        signed with the current key. Never forwarded (it is addressed to us).
+        """
+        key = bytes(bytearray(m.secret_key))
+        stamp = int(m.initial_timestamp)
+        off = not any(key) and stamp == 0
+        if off and ep.verifier is None:
+            return  # nothing to switch off (and an unsigned zero key is refused anyway)
+        for link in self.links.values():
+            link.set_signing_key(None if off else key, stamp)
+        self._record("signing", on=not off, link=ep.name, src=src)
 
     def _forward(self, ep: MavlinkEndpoint, m, ts: int, tc: int) -> tuple[str, ...]:
         """PX4's ``forward_message``: to every other forwarding link that has seen the target.
