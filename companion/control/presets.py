@@ -1,6 +1,6 @@
 """Gain presets and construction of controllers by name.
 
-Two presets:
+Three presets:
 
 - ``paper``: the numbers of the paper's section 4 (W = K = I3; K_D = I7,
   Q_D = 2 I7; SMC lambda_p = lambda_i = lambda_d = 1, k2 = 1, delta = 0.6;
@@ -8,6 +8,10 @@ Two presets:
   input scalings or derivative filters for the LSMC: k2 = k_cL = 1 and the
   SMC's surface, as DESIGN.md's calibration run used.
 - ``default``: chosen by closed-loop measurement (``docs/tuning.md``).
+- ``wave1``: the ``default`` gains as they stood at commit 65882e7, the gains that limit-cycle in
+  the vertical channel (issue 13). Checked against that commit: identical to today's ``default``,
+  so both name the same record (`WAVE1`). Retuning ``default`` means giving it a new record;
+  ``wave1`` keeps these numbers.
 """
 
 from __future__ import annotations
@@ -62,6 +66,31 @@ def _VEH_JOINT(vehicle: float, joints: float) -> tuple[float, ...]:
     return (vehicle,) * 4 + (joints,) * 3
 
 
+# Chosen by closed-loop measurement, see docs/tuning.md. The derivative
+# weight lambda_d is 0 in both sliding-mode controllers: with a first-order
+# velocity loop, a measured second derivative of the error fed back through
+# M closes an algebraic loop that diverges at 100 Hz (paper preset).
+WAVE1: dict[str, Any] = {
+    "kinematic": KinematicGains(W=(1.0, 1.0, 1.0), K=(1.0, 1.0, 1.0)),
+    # The feedback terms of eq. 13-14 and 26 act through M, and M of a
+    # joint channel is ~0.005-0.01 s (servo loops of 100-300 1/s): the
+    # joints need ~50x the vehicle's gain to see any feedback at all.
+    "inverse_dynamics": InverseDynamicsGains(K_D=_VEH_JOINT(3.0, 50.0), Q_D=_VEH_JOINT(3.0, 50.0)),
+    "smc": SMCGains(lambda_p=1.0, lambda_i=_VEH_JOINT(1.0, 20.0), lambda_d=0.0, k2=_VEH_JOINT(1.0, 20.0), delta=0.6),
+    "lsmc": LSMCGains(
+        lambda_p=1.0,
+        lambda_i=1.0,
+        lambda_d=0.0,
+        k2=_VEH_JOINT(0.4, 0.2),
+        k_cL=_VEH_JOINT(0.02, 0.01),
+        k_c=0.1,
+        k_d=(10.0, 10.0, 10.0, 10.0, 1.5, 1.5, 1.5),
+        tau_mu=0.02,
+    ),
+}
+"""The ``default`` gains of commit 65882e7 (issue 13's limit-cycling LSMC), preset ``wave1``; also
+today's ``default`` (checked identical to that commit's)."""
+
 PRESETS: dict[str, dict[str, Any]] = {
     "paper": {
         "kinematic": KinematicGains(W=(1.0, 1.0, 1.0), K=(1.0, 1.0, 1.0)),
@@ -77,30 +106,8 @@ PRESETS: dict[str, dict[str, Any]] = {
             k_d=(10.0, 10.0, 40.0, 20.0, 20.0, 20.0, 20.0),
         ),
     },
-    # Chosen by closed-loop measurement, see docs/tuning.md. The derivative
-    # weight lambda_d is 0 in both sliding-mode controllers: with a first-order
-    # velocity loop, a measured second derivative of the error fed back through
-    # M closes an algebraic loop that diverges at 100 Hz (paper preset).
-    "default": {
-        "kinematic": KinematicGains(W=(1.0, 1.0, 1.0), K=(1.0, 1.0, 1.0)),
-        # The feedback terms of eq. 13-14 and 26 act through M, and M of a
-        # joint channel is ~0.005-0.01 s (servo loops of 100-300 1/s): the
-        # joints need ~50x the vehicle's gain to see any feedback at all.
-        "inverse_dynamics": InverseDynamicsGains(K_D=_VEH_JOINT(3.0, 50.0), Q_D=_VEH_JOINT(3.0, 50.0)),
-        "smc": SMCGains(
-            lambda_p=1.0, lambda_i=_VEH_JOINT(1.0, 20.0), lambda_d=0.0, k2=_VEH_JOINT(1.0, 20.0), delta=0.6
-        ),
-        "lsmc": LSMCGains(
-            lambda_p=1.0,
-            lambda_i=1.0,
-            lambda_d=0.0,
-            k2=_VEH_JOINT(0.4, 0.2),
-            k_cL=_VEH_JOINT(0.02, 0.01),
-            k_c=0.1,
-            k_d=(10.0, 10.0, 10.0, 10.0, 1.5, 1.5, 1.5),
-            tau_mu=0.02,
-        ),
-    },
+    "default": WAVE1,
+    "wave1": WAVE1,
 }
 
 GAIN_TYPES: dict[str, type[Gains]] = {
