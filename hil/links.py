@@ -504,6 +504,11 @@ class SimFlightLink:
         return ok
 
 
+def _nth(value, k: int):
+    """``value`` itself, or its ``k``-th entry (cyclic) if it is a tuple."""
+    return value[k % len(value)] if isinstance(value, tuple) else value
+
+
 class SimArmLink:
     """``ArmLink`` onto the plant's servos (see the module docstring).
 
@@ -518,6 +523,8 @@ class SimArmLink:
         Reads left that fail (`fail_reads`; -1 = until cleared).
     health : dict
         Overrides of the next health samples (`health_alarm`).
+    health_reads : int
+        Health samples reported since `health_alarm`.
     joint_offset : ndarray, shape (3,)
         Added to the reported joint angles (`inject_joint_offset`).
     read_failed_at, health_reported_at, offset_reported_at : float or None
@@ -533,6 +540,7 @@ class SimArmLink:
         self.opened = False
         self.failing_reads = 0
         self.health: dict = {}
+        self.health_reads = 0
         self.joint_offset = np.zeros(3)
         self.read_failed_at: float | None = None
         self.failed_reads: list[float] = []
@@ -572,7 +580,11 @@ class SimArmLink:
             )
         if self.offset_reported_at is None and np.any(self.joint_offset):
             self.offset_reported_at = now
-        return ArmSample(q + self.joint_offset, dq.copy(), now)
+        hw = self.health.get("hardware_error", 0)
+        if hw and self.health_reported_at is None:
+            self.health_reported_at = now
+        # a servo with Hardware Error Status bits sets the alert bit in every status packet: reads report them
+        return ArmSample(q + self.joint_offset, dq.copy(), now, hardware_error=(0, hw, 0) if hw else (0, 0, 0))
 
     def write_velocity(self, dq: np.ndarray) -> bool:
         now = time.monotonic()
@@ -589,9 +601,11 @@ class SimArmLink:
         volt = [12.1, 12.1, 12.0]
         hw = [0, 0, 0]
         if self.health:
-            temp[1] = self.health.get("temperature_c", temp[1])
-            volt[1] = self.health.get("voltage_v", volt[1])
+            k = self.health_reads
+            temp[1] = _nth(self.health.get("temperature_c", temp[1]), k)
+            volt[1] = _nth(self.health.get("voltage_v", volt[1]), k)
             hw[1] = self.health.get("hardware_error", hw[1])
+            self.health_reads += 1
             if self.health_reported_at is None:
                 self.health_reported_at = now
         return ServoHealthSample(now, tuple(self.cfg.ids), tuple(temp), tuple(volt), (5.0, 12.0, 8.0), tuple(hw))
@@ -610,11 +624,20 @@ class SimArmLink:
         self.failing_reads = count
 
     def health_alarm(
-        self, temperature_c: float | None = 85.0, voltage_v: float | None = None, hardware_error: int | None = None
+        self,
+        temperature_c: float | tuple[float, ...] | None = 85.0,
+        voltage_v: float | tuple[float, ...] | None = None,
+        hardware_error: int | None = None,
     ) -> None:
-        """The next health samples report servo 2 with these values."""
+        """The next health samples report servo 2 with these values.
+
+        A tuple of temperatures or voltages is cycled through, one value per health read (a value
+        wandering around a limit). Hardware Error Status bits are also reported by every read
+        (``ArmSample.hardware_error``), as a servo's alert bit is.
+        """
         h = {"temperature_c": temperature_c, "voltage_v": voltage_v, "hardware_error": hardware_error}
         self.health = {k: v for k, v in h.items() if v is not None}
+        self.health_reads = 0
 
     def inject_joint_offset(self, offset) -> None:
         """Add ``offset`` [rad] (shape (3,)) to the reported joint angles (a slipped horn)."""

@@ -224,3 +224,27 @@ def test_reporter_sends_events_merges_and_values_at_low_rate():
 
 def test_no_reporter_for_a_link_without_send_status():
     assert reporter_for(object()) is None
+
+
+def test_one_servo_condition_naming_servo_1_or_2_is_one_merged_alarm():
+    """A persistent bus fault whose reason names servo 1 at one occurrence and servo 2 at the next is one
+    condition: sent once at once, then merged with a count naming both (not two streams of texts)."""
+    link = RecordingLink()
+    rep = GcsReporter(link.send_status, window_s=1.0)
+    for k, first in enumerate((1, 2, 1, 2, 2)):
+        reason = f"servo read failed 2 times in a row (limit 2): servo {first}: no status packet"
+        rep.on_event(0.1 * k, failsafe(reason, "servo_read", into=False))
+    for t in np.arange(0.5, 3.0, 0.01):
+        rep.on_cycle(float(t), math.nan, 0.0)
+    assert link.texts == [
+        (gs.CRITICAL, "failsafe: servo 1 read failed"),
+        (gs.CRITICAL, "failsafe x4: servo 1/2 read failed"),
+    ]
+    # a health alarm of two servos' conditions, first servo 2 then servo 1 (texts of servo_alarms)
+    m = StatusMerger()
+    assert m.offer(0.0, gs.CRITICAL, "failsafe: servo 2 health alarm") == [
+        (gs.CRITICAL, "failsafe: servo 2 health alarm")
+    ]
+    assert m.offer(0.3, gs.CRITICAL, "failsafe: servo 1 health alarm") == []
+    assert m.poll(1.0) == [(gs.CRITICAL, "failsafe x1: servo 1/2 health alarm")]
+    assert gs.merge_key("failsafe x3: servo 1/2 read failed") == "failsafe x3: servo read failed"

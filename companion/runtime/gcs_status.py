@@ -8,7 +8,9 @@ rate: ``ee_err`` (end-effector error [m]) and ``lateness`` (the worst cycle late
 
 A condition that repeats must not flood the link: `StatusMerger` sends the first occurrence of a text
 at once and merges the repeats that follow within `WINDOW_S` into one message with a count
-(``"failsafe x9: servo 2 read failed"``), sent when the window is over. Per text that is at most one
+(``"failsafe x9: servo 2 read failed"``), sent when the window is over. One condition is one text
+whichever servo its reason names first (`merge_key`): ``servo 1 read failed`` and ``servo 2 read
+failed`` merge into ``"failsafe x9: servo 1/2 read failed"``. Per text that is at most one
 message per window after the first, so a condition flapping at 10 Hz yields at most 2 messages in any
 second. `StatusMerger` and `event_text` are pure (the caller passes the time); `GcsReporter` glues
 them to the flight link's non-blocking ``send_status`` / ``send_named_value`` and is called from the
@@ -63,6 +65,7 @@ _REASON_LABELS: tuple[tuple[str, str], ...] = (
     ("airborne again", "airborne again"),
 )
 _SERVO = re.compile(r"\bservo (\d+)")
+_SERVO_IN_TEXT = re.compile(r"\bservo (\d+(?:/\d+)*)")
 _JOINT = re.compile(r"\bjoint (\d+)")
 
 
@@ -140,11 +143,35 @@ def with_count(text: str, count: int) -> str:
     return fit(merged)
 
 
+def merge_key(text: str) -> str:
+    """The condition a text stands for: the text without its servo number.
+
+    A servo failure's text names the first servo in the error (``"failsafe: servo 2 read failed"``),
+    which can change from one occurrence of the same condition to the next (servo 1, then 2): both
+    are one condition, merged as one (`StatusMerger`).
+    """
+    return _SERVO_IN_TEXT.sub("servo", text)
+
+
+def _servos(text: str) -> list[str]:
+    m = _SERVO_IN_TEXT.search(text)
+    return m.group(1).split("/") if m else []
+
+
+def _with_servos(text: str, servos: list[str]) -> str:
+    """``text`` naming every servo of ``servos`` (``"servo 1/2 read failed"``)."""
+    if len(servos) < 2:
+        return text
+    return _SERVO_IN_TEXT.sub("servo " + "/".join(sorted(servos, key=int)), text, count=1)
+
+
 @dataclass
 class _Pending:
-    t_sent: float  # when this text last went out [s]
+    t_sent: float  # when this condition last went out [s]
     severity: int
+    text: str  # the text it went out with
     repeats: int = 0  # occurrences since then, not yet sent
+    servos: list[str] = field(default_factory=list)  # servo numbers its texts named
 
 
 @dataclass
@@ -164,31 +191,36 @@ class StatusMerger:
     _texts: dict[str, _Pending] = field(default_factory=dict)
 
     def offer(self, now: float, severity: int, text: str) -> list[tuple[int, str]]:
-        """One occurrence of ``text``: sent at once unless the same text went out within the window.
+        """One occurrence of ``text``: sent at once unless the same condition (`merge_key`) went out
+        within the window.
 
-        A held-back repeat keeps the most severe severity seen.
+        A held-back repeat keeps the most severe severity seen; the merged message names every servo
+        the condition's texts named (``"failsafe x3: servo 1/2 read failed"``).
         """
         out = self.poll(now)
-        p = self._texts.get(text)
+        key = merge_key(text)
+        p = self._texts.get(key)
         if p is None or now - p.t_sent >= self.window_s:
-            self._texts[text] = _Pending(now, severity)
+            self._texts[key] = _Pending(now, severity, text, servos=_servos(text))
             out.append((severity, text))
         else:
             p.repeats += 1
             p.severity = min(p.severity, severity)
+            p.servos += [n for n in _servos(text) if n not in p.servos]
         return out
 
     def poll(self, now: float) -> list[tuple[int, str]]:
-        """The merged messages whose window is over (``"<state> xN: ..."``); forgets quiet texts."""
+        """The merged messages whose window is over (``"<state> xN: ..."``); forgets quiet conditions."""
         out: list[tuple[int, str]] = []
-        for text, p in list(self._texts.items()):
+        for key, p in list(self._texts.items()):
             if now - p.t_sent < self.window_s:
                 continue
             if p.repeats:
+                text = _with_servos(p.text, p.servos)
                 out.append((p.severity, with_count(text, p.repeats)))
-                self._texts[text] = _Pending(now, p.severity)
+                self._texts[key] = _Pending(now, p.severity, text, servos=p.servos)
             else:
-                del self._texts[text]
+                del self._texts[key]
         return out
 
     @property

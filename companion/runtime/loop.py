@@ -553,6 +553,8 @@ class ControlLoop:
             How long the loop was stalled before this cycle [s] (0: it was not).
         """
         arm = self.reads.update(a, self.cfg.arm.ids)
+        if self.reads.alarms.events:
+            self._post_alarm_events(t)
         if self.home.latch(v):
             self._post_now(t, "info", f"take-off point latched at {np.round(v.position, 2).tolist()} m (local ENU)")
         q, mu, xi = measured_state(self.params, v, arm, self.home.position, age_position, age_attitude)
@@ -669,10 +671,9 @@ class ControlLoop:
         if h is None:
             return
         t = self.t_now()
-        alarm = safety.health_alarm(self.limits, h.ids, h.temperature_c, h.voltage_v, h.hardware_error)
-        if alarm != self.reads.health_alarm and not alarm:
-            self._post_now(t, "info", f"servo health alarm cleared (was: {self.reads.health_alarm})")
-        self.reads.health_alarm = alarm
+        alarms = self.reads.alarms
+        self.reads.health_alarm = alarms.on_health(self.limits, h.ids, h.temperature_c, h.voltage_v, h.hardware_error)
+        self._post_alarm_events(t)
         if self.log is not None:
             self.log.write_servo_health(
                 ServoHealth(
@@ -684,6 +685,11 @@ class ControlLoop:
                     np.asarray(h.hardware_error, dtype=int),
                 )
             )
+
+    def _post_alarm_events(self, t: float) -> None:
+        """The servo-health alarms raised or cleared since the last call (``servo_alarms``), as events."""
+        for kind, reason, detail in self.reads.alarms.drain():
+            self._post_now(t, kind, reason, detail)
 
     def _ground_arm(self, state: str, v: VehicleSample, t: float, stowed: bool) -> None:
         """Torque off once disarmed on the ground after a flight; back on when armed again (`ArmPower`)."""

@@ -32,6 +32,7 @@ from companion.links.base import ArmSample, VehicleSample
 from companion.model import ModelParams, body_to_world, forward_kinematics, world_to_body
 from companion.record import CycleRecord, EventRecord
 from companion.runtime import safety
+from companion.runtime.servo_alarms import ServoAlarms
 from companion.states import LandedState, OpState
 from companion.trajectory import Mission, Reference
 
@@ -62,8 +63,10 @@ class ArmReads:
     last_good : ArmSample or None
         The newest successful read (the joints of the state while a read fails).
     health_alarm : str
-        The newest servo-health alarm, "" if none: from a read's Hardware Error Status bits or
-        from the low-rate health read in idle time.
+        The active servo-health alarms, "" if none: from a read's Hardware Error Status bits or
+        from the low-rate health read in idle time (`alarms`).
+    alarms : ServoAlarms
+        The conditions behind ``health_alarm``, and their raised/cleared events.
     """
 
     consecutive_failures: int = 0
@@ -71,6 +74,7 @@ class ArmReads:
     longest_failures: int = 0
     last_good: ArmSample | None = None
     health_alarm: str = ""
+    alarms: ServoAlarms = field(default_factory=ServoAlarms)
 
     def update(self, a: ArmSample, ids) -> ArmSample:
         """Count one read ``a`` of servos ``ids``; return the sample the state is assembled from."""
@@ -81,8 +85,8 @@ class ArmReads:
             self.consecutive_failures += 1
             self.failures += 1
             self.longest_failures = max(self.longest_failures, self.consecutive_failures)
-        if a.ok and any(a.hardware_error):
-            self.health_alarm = safety.hardware_error_alarm(ids, a.hardware_error)
+        if a.ok and (self.alarms.read_bits or any(a.hardware_error)):
+            self.health_alarm = self.alarms.on_read(ids, a.hardware_error)
         return self.last_good if self.last_good is not None else a
 
 
