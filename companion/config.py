@@ -294,6 +294,17 @@ class ArmingConfig:
     land_at_end: bool = setting(
         False, custom=True, doc='Land when the mission has ended. Default false for "pilot", true for "sitl"'
     )
+    offboard_retries: int = setting(
+        3,
+        ge=0,
+        le=20,
+        unit="requests",
+        doc='"sitl": offboard requests repeated after PX4 refused the first (or entered it without tracking); '
+        "then the policy lands, saying why",
+    )
+    offboard_retry_s: float = setting(
+        2.0, gt=0, le=30, unit="s", doc='"sitl": wait between two offboard requests (hold streams meanwhile)'
+    )
 
 
 @section

@@ -346,6 +346,10 @@ class SimFlightLink:
         ``VehicleSample`` fields published as NaN (`inject_nan`).
     position_offset : ndarray, shape (3,)
         Added to the published position (`inject_position_offset`).
+    refusing_offboard : int
+        Offboard requests left that the autopilot refuses (`refuse_offboard`; -1: all).
+    offboard_refusals : list of float
+        Monotonic times of the refused offboard requests.
     stopped_at, nan_reported_at, offset_reported_at : float or None
         Monotonic time of the last sample before `stop_telemetry`, of the first
         sample with NaN, of the first sample with the offset.
@@ -364,6 +368,8 @@ class SimFlightLink:
         self.telemetry_rate_hz = 50.0
         self.nan_fields: tuple[str, ...] = ()
         self.position_offset = np.zeros(3)
+        self.refusing_offboard = 0
+        self.offboard_refusals: list[float] = []
         self.stopped_at: float | None = None
         self.nan_reported_at: float | None = None
         self.offset_reported_at: float | None = None
@@ -479,7 +485,12 @@ class SimFlightLink:
         """Add ``offset`` [m] to the published position (a GPS glitch; e.g. to leave the geofence)."""
         self.position_offset = np.asarray(offset, dtype=float)
 
+    def refuse_offboard(self, count: int = -1) -> None:
+        """The autopilot refuses the next ``count`` offboard requests (`start_offboard`; -1: all)."""
+        self.refusing_offboard = count
+
     def clear_faults(self) -> None:
+        self.refusing_offboard = 0
         self.nan_fields = ()
         self.position_offset = np.zeros(3)
         self.telemetry_on = True
@@ -488,6 +499,11 @@ class SimFlightLink:
 
     def _enter_mode(self, mode: str, t: float) -> bool:
         ap = self._w.ap
+        if mode == "offboard" and self.refusing_offboard:
+            self.offboard_refusals.append(t)
+            if self.refusing_offboard > 0:
+                self.refusing_offboard -= 1
+            return False
         if mode == "offboard" and t - self._setpoint[0] > OFFBOARD_STREAM_MAX_AGE_S:
             return False
         ap.mode = mode

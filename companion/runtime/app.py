@@ -20,8 +20,10 @@ style: short awaits, each with a timeout):
    (it only streams); ``"sitl"`` - once per process and only if the vehicle
    started disarmed on the ground - arm, take off to ``arming.takeoff_alt_m``,
    wait until in the air (streaming hold meanwhile: state ``ready``), enter
-   offboard; at the end of the mission (``holding`` after "done") and with
-   ``arming.land_at_end``, land;
+   offboard (refused: retried ``arming.offboard_retries`` times,
+   ``arming.offboard_retry_s`` apart, then it lands, saying why); at the end
+   of the mission (``holding`` after "done") and with ``arming.land_at_end``,
+   land;
 7. supervise: the status line about once a second, the loop's events on the
    console, until SIGINT/SIGTERM (or `App.request_stop`) or a dead control thread;
 8. shut down. On the ground: hold, stow (at most ``SHUTDOWN_STOW_S``), torque
@@ -374,13 +376,7 @@ class App:
         ):
             self._event("error", f"sitl policy: not in the air {TAKEOFF_TIMEOUT_S:g} s after take-off")
             return
-        if self._ctl.status.state != OpState.READY:
-            self._event("error", f"sitl policy: not entering offboard in state {self._ctl.status.state}")
-            return
-        if not await self._command("enter offboard (hold streaming)", self.flight.start_offboard()):
-            return
-        if not await self._wait_for(lambda s: s.state != OpState.READY, TRACKING_TIMEOUT_S):
-            self._event("error", f"sitl policy: no tracking {TRACKING_TIMEOUT_S:g} s after entering offboard")
+        if not await self._enter_offboard():
             return
         if not cfg.arming.land_at_end:
             return
@@ -390,6 +386,48 @@ class App:
         )
         why = "mission done" if self._ctl.status.state == OpState.HOLDING else f"failsafe: {self._ctl.status.reason}"
         await self._command(f"land ({why})", self.flight.land())
+
+    async def _enter_offboard(self) -> bool:
+        """Enter offboard from ``ready`` in the air, retried; when PX4 keeps refusing, land, saying why.
+
+        Up to ``1 + arming.offboard_retries`` requests, ``arming.offboard_retry_s`` apart (hold streams
+        meanwhile, so PX4 sees a live setpoint stream). A request counts as failed when PX4 refuses it
+        (or gives no ACK) or when the loop has not left ``ready`` `TRACKING_TIMEOUT_S` after an
+        accepted one. After the last failure: an ``error`` event and a log line with the reason, and
+        a land command (the vehicle would otherwise hover in Hold for ever).
+
+        Returns
+        -------
+        bool
+            True once the loop left ``ready`` (tracking, or a failsafe); False if it did not enter
+            offboard (then it landed, or the state was not ``ready``, or a stop was requested).
+        """
+        a = self.cfg.arming
+        attempts = 1 + a.offboard_retries
+        why = ""
+        for k in range(attempts):
+            if k:
+                await self._until_stop(asyncio.sleep(a.offboard_retry_s))
+            if self._stop.is_set():
+                return False
+            state = self._ctl.status.state
+            if state != OpState.READY:
+                self._event("error", f"sitl policy: not entering offboard in state {state}")
+                return False
+            if not await self._command("enter offboard (hold streaming)", self.flight.start_offboard()):
+                why = "PX4 refused offboard"
+                continue
+            if await self._wait_for(lambda s: s.state != OpState.READY, TRACKING_TIMEOUT_S):
+                return True
+            why = f"no tracking {TRACKING_TIMEOUT_S:g} s after entering offboard"
+        reason = (
+            f"sitl policy: offboard not entered after {attempts} request(s), {a.offboard_retry_s:g} s apart "
+            f"(last: {why}): landing"
+        )
+        self._event("error", reason, {"cause": "offboard_refused", "attempts": attempts})
+        log.error("%s", reason)
+        await self._command("land (offboard refused)", self.flight.land())
+        return False
 
     async def _shutdown(self, code: int) -> int:
         reason = self.stop_reason or "stop"

@@ -185,6 +185,8 @@ class Commander:
         self.obc_lost = False
         self.reference_frd = (0.0, 0.0, 0.0, 0.0)
         self.reference_ned = (0.0, 0.0, 0.0, 0.0)
+        self.refuse_offboard = 0
+        """Fault switch: this many offboard requests by command are refused (-1: all), whatever else holds."""
 
     # ------------------------------------------------------------------------------ params
     def p(self, name: str) -> float:
@@ -265,7 +267,10 @@ class Commander:
             self._notify("Unsupported auto mode" if name == "AUTO" else "Unsupported mode", px4.SEVERITY_CRITICAL)
             return px4.RESULT_TEMPORARILY_REJECTED
         force = m.name == "AUTO_LAND"
-        if self.armed and not force and not self.can_run(m, now):
+        refused = m.name == "OFFBOARD" and source != "rc" and self.refuse_offboard != 0
+        if refused and self.refuse_offboard > 0:
+            self.refuse_offboard -= 1
+        if refused or (self.armed and not force and not self.can_run(m, now)):
             if now - self._last_reject_print > REJECT_PRINT_INTERVAL_S:
                 self._notify(f"Switching to {m.name} is currently not available", px4.SEVERITY_CRITICAL)
                 self._last_reject_print = now
