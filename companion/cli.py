@@ -101,7 +101,7 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=HelpFormatter,
     )
     c.add_argument("--controllers", default="kinematic,inverse_dynamics,smc,lsmc", help="comma-separated subset")
-    c.add_argument("--preset", choices=["default", "paper", "both"], default="default", help="gain preset")
+    c.add_argument("--preset", choices=["default", "paper", "wave1", "both"], default="default", help="gain preset")
     c.add_argument("--lsmc-bare", action="store_true", help="also run LSMC as bare eq. 38 (mu_ref = u_LSMC)")
     c.add_argument("--seed", type=int, default=0, help="first seed (gusts, sensor noise)")
     c.add_argument("--seeds", type=int, default=1, help="number of seeds; mean and spread are reported")

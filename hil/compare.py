@@ -19,7 +19,9 @@ from typing import Any
 
 import numpy as np
 
-from companion.control import COMPENSATORS
+from companion.control import COMPENSATORS, VelocityLimits
+from companion.logging_setup import wrap
+from companion.metrics import ChatterMetrics, chattering_metrics
 from hil.lockstep import Experiment, RunResult, run_experiment
 from hil.plant import Mismatch
 
@@ -223,11 +225,28 @@ def _stats(values: list[float]) -> dict:
     }
 
 
+def run_chattering(r: RunResult) -> ChatterMetrics:
+    """Chattering of one lockstep run (every cycle tracks), against the lockstep's limits (``VelocityLimits()``)."""
+    a = r.arrays
+    return chattering_metrics(a["t"], a["mu_ref"], VelocityLimits().as_array(), a.get("mu_c"))
+
+
 def summarise(runs: dict[str, list[RunResult]], base: Experiment, seeds: list[int]) -> dict:
-    """Aggregate metrics per variant: per-seed values and mean/std/min/max."""
+    """Aggregate metrics per variant: per-seed values and mean/std/min/max.
+
+    ``chattering`` per variant: ``runs`` (how many of its runs chatter), the worst ``at_limit`` and
+    ``sign_changes_per_s`` per channel over its runs, and the ``reasons`` of the first chattering run.
+    """
     out: dict[str, Any] = {"conditions": _conditions(base), "seeds": seeds, "variants": {}}
     for key, results in runs.items():
         entry: dict[str, Any] = {"runs": [], "speed_x": _stats([r.speed for r in results])}
+        chat = [run_chattering(r) for r in results]
+        entry["chattering"] = {
+            "runs": sum(c.chattering for c in chat),
+            "at_limit": {k: max(c.at_limit[k] for c in chat) for k in chat[0].at_limit},
+            "sign_changes_per_s": {k: max(c.sign_changes_per_s[k] for c in chat) for k in chat[0].sign_changes_per_s},
+            "reasons": next((c.reasons for c in chat if c.chattering), []),
+        }
         for src in ("measured", "true"):
             ms = [r.metrics[src] for r in results]
             entry[src] = {
@@ -250,6 +269,7 @@ def summarise(runs: dict[str, list[RunResult]], base: Experiment, seeds: list[in
                     "wall_s": r.wall_s,
                     "measured": r.metrics["measured"].to_dict(),
                     "true": r.metrics["true"].to_dict(),
+                    "chattering": chat[len(entry["runs"])].to_dict(),
                 }
             )
         out["variants"][key] = entry
@@ -285,8 +305,8 @@ def table_markdown(summary: dict, src: str = "true") -> str:
     head = (
         "| controller | ISE total [m²s] | ISE after transient [m²s] | ISE after, x / y / z | RMS after [m] "
         "| max after [m] "
-        "| max overall [m] | peak effort u_l,u_m,u_n [m/s] | TV of mu_ref | speed [x real time] |\n"
-        "|---|---|---|---|---|---|---|---|---|---|\n"
+        "| max overall [m] | peak effort u_l,u_m,u_n [m/s] | TV of mu_ref | chatters | speed [x real time] |\n"
+        "|---|---|---|---|---|---|---|---|---|---|---|\n"
     )
     rows = []
     c = summary["conditions"]
@@ -298,7 +318,8 @@ def table_markdown(summary: dict, src: str = "true") -> str:
             + " / ".join(f"{x:.3f}" for x in m["ise_post_xyz"])
             + f" | {f(m['rms_post'])} | {f(m['max_post'])} | {f(m['max_all'])} | "
             + ", ".join(f"{x:.2f}" for x in m["effort_peak"][:3])
-            + f" | {f(m['chattering_tv'], fmt='{:.0f}')} | {v['speed_x']['mean']:.0f} |"
+            + f" | {f(m['chattering_tv'], fmt='{:.0f}')} | {chatter_cell(v.get('chattering'), n)}"
+            + f" | {v['speed_x']['mean']:.0f} |"
         )
     note = (
         f"\n'-': no samples after the transient (duration {c['duration_s']:g} s <= transient {c['transient_s']:g} s).\n"
@@ -307,9 +328,25 @@ def table_markdown(summary: dict, src: str = "true") -> str:
     )
     legend = (
         "\nTV of mu_ref: chattering, the sum over cycles and channels of |change of mu_ref| (m/s and rad/s "
-        "added). Speed: simulated seconds per wall-clock second.\n"
+        f"added). Chatters: {CHATTER_MEANING}. Speed: simulated seconds per wall-clock second.\n"
     )
     return head + "\n".join(rows) + "\n" + legend + note
+
+
+CHATTER_MEANING = (
+    "limit cycle: a channel of mu_ref at >= 95 % of its bound > 5 % of the tracking time (u_l, u_m: the norm "
+    "of the pair), or > 0.5 sign changes/s beyond half its bound; the channels named"
+)
+
+
+def chatter_cell(ch: dict | None, n_runs: int) -> str:
+    """``"no"``, ``"yes u_n"`` or, over several seeds, ``"2/3 u_n"``: whether the variant's runs chatter, and where."""
+    if not ch:
+        return "-"
+    if not ch["runs"]:
+        return "no"
+    where = list(dict.fromkeys(r.split(" ", 1)[0] for r in ch["reasons"]))  # channels, in order, once
+    return ("yes" if n_runs == 1 else f"{ch['runs']}/{n_runs}") + " " + ",".join(where)
 
 
 TABLE_COLUMNS = (
@@ -343,7 +380,7 @@ def print_table(summary: dict, stream=None) -> None:
     stream.write(
         f"{'controller':{key_w}s}"
         + "".join(f" {h:>{w}s}" for (h, _, _), w in zip(TABLE_COLUMNS, widths, strict=True))
-        + "\n"
+        + "  chatters\n"
     )
     stream.write(
         f"{'':{key_w}s}" + "".join(f" {u:>{w}s}" for (_, u, _), w in zip(TABLE_COLUMNS, widths, strict=True)) + "\n"
@@ -361,11 +398,14 @@ def print_table(summary: dict, stream=None) -> None:
         )
         missing |= any(not math.isfinite(x) for x, _ in vals)
         stream.write(
-            f"{key:{key_w}s}" + "".join(" " + _cell(x, w, f) for (x, f), w in zip(vals, widths, strict=True)) + "\n"
+            f"{key:{key_w}s}"
+            + "".join(" " + _cell(x, w, f) for (x, f), w in zip(vals, widths, strict=True))
+            + f"  {chatter_cell(v.get('chattering'), n)}\n"
         )
     stream.write("\n")
     for name, unit, meaning in TABLE_COLUMNS:
         stream.write(f"  {name:10s} {unit:8s} {meaning}\n")
+    stream.write(wrap(f"  {'chatters':10s} {'':8s} {CHATTER_MEANING}", indent=22) + "\n")
     if missing:
         why = (
             f"no samples after the transient (duration {c['duration_s']:g} s <= transient {c['transient_s']:g} s)"

@@ -224,8 +224,12 @@ def _summary(duration_s: float, post: float):
         },
         "seeds": [0],
         "variants": {
-            "kinematic[default]": {"true": m, "speed_x": st(40.0)},
-            "lsmc[default]": {"true": m, "speed_x": st(9.0)},
+            "kinematic[default]": {"true": m, "speed_x": st(40.0), "chattering": {"runs": 0, "reasons": []}},
+            "lsmc[default]": {
+                "true": m,
+                "speed_x": st(9.0),
+                "chattering": {"runs": 1, "reasons": ["u_n at its limit 54.0% of tracking time (> 5%)"]},
+            },
         },
     }
 
@@ -241,6 +245,10 @@ def test_compare_table_has_units_a_legend_and_explains_missing_values():
     for name, unit, _ in TABLE_COLUMNS:
         assert re.search(rf"^  {re.escape(name)}\s+{re.escape(unit)}\s+\w", text, re.M), name
     assert all(len(ln) <= WIDTH for ln in text.splitlines())
+    assert re.search(r"^kinematic\[default\] .*  no$", text, re.M) and re.search(
+        r"^lsmc\[default\] .*  yes u_n$", text, re.M
+    )
+    assert re.search(r"^  chatters\s+limit cycle: ", text, re.M)
     out = io.StringIO()
     print_table(_summary(60.0, 0.01), out)
     assert "no samples" not in out.getvalue() and "0.0100" in out.getvalue()

@@ -39,9 +39,9 @@ from companion.record.writer import (
     TOPIC_SERVO_HEALTH,
 )
 
-SUMMARY_FIELDS = ("t", "state", "xi_tilde", "mu_ref", "lateness_s", "compute_s", "io_s", "xi_true", "xi_d")
-"""Cycle fields the summary needs (``xi_true``, ``xi_d``: a simulated run's true error)."""
-PLOT_FIELDS = SUMMARY_FIELDS + ("xi", "xi_d_dot", "q", "mu", "mu_c", "telemetry_age_s")
+SUMMARY_FIELDS = ("t", "state", "xi_tilde", "mu_ref", "lateness_s", "compute_s", "io_s", "xi_true", "xi_d", "mu_c")
+"""Cycle fields the summary needs (``xi_true``, ``xi_d``: a simulated run's true error; ``mu_c``: chattering)."""
+PLOT_FIELDS = SUMMARY_FIELDS + ("xi", "xi_d_dot", "q", "mu", "telemetry_age_s")
 """All flat cycle fields (what plots, reports and reruns use); ``diag`` is never loaded."""
 
 _TAIL = {"xi_true", "xi_tilt", "lateness_s", "compute_s", "io_s", "telemetry_age_s"}

@@ -104,6 +104,26 @@ def metrics_table(rows: list[tuple[str, dict | None]]) -> str:
     return _table(METRICS_HEAD, out)
 
 
+def chattering_table(ch: dict) -> str:
+    """The verdict (`companion.replay.summary.chatter_line`) and, per channel, the chattering figures."""
+    from companion.replay.summary import chatter_line
+
+    chans = list(ch["sign_changes_per_s"])
+    at = {**ch["at_limit"], "u_l": ch["at_limit"].get("horizontal"), "u_m": None}  # the pair counts by its norm
+    rows = [
+        [
+            k,
+            _fmt(at.get(k), "{:.1%}"),
+            f"{ch['sign_changes_per_s'][k]:.2f}",
+            f"{ch['tv_per_s'][k]:.2f}",
+            _fmt(ch["hf_power_ratio"][k], "{:.3g}"),
+        ]
+        for k in chans
+    ]
+    head = ["channel", "at limit (u_l: the pair's norm)", "sign changes [1/s]", "TV [per s]", "power > 2 Hz / mu_c"]
+    return f"<p>{html.escape(chatter_line(ch))}</p>" + _table(head, rows)
+
+
 def timing_table(timing: dict[str, dict]) -> str:
     """Loop timing percentiles: the summary's seconds as milliseconds, rows named without the ``_s``."""
     rows = [
@@ -200,6 +220,8 @@ def _log_section(s: dict, figures: list[tuple[str, bytes]]) -> str:
         rows = [("measured", s["metrics"])] + ([("true (sim)", s["metrics_true"])] if s["metrics_true"] else [])
         parts += ["<h3>Tracking error</h3>", metrics_table(rows), f'<p class="note">{html.escape(TV_NOTE)}</p>']
         parts.append(_effort_table(s["metrics"]))
+        if s.get("chattering"):
+            parts += ["<h3>Limit cycle</h3>", chattering_table(s["chattering"])]
     parts += [timing_table(s["timing"]), "<h3>Figures</h3>"]
     parts += [_figure(png, name, _caption(name)) for name, png in figures]
     return "\n".join(parts)

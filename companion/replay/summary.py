@@ -14,8 +14,9 @@ from typing import Any
 
 import numpy as np
 
+from companion.control import VelocityLimits
 from companion.logging_setup import wrap
-from companion.metrics import compute_metrics_segments, tracking_segments
+from companion.metrics import chattering_metrics, compute_metrics_segments, tracking_segments
 from companion.record import STATES
 from companion.replay.loader import SUMMARY_FIELDS, ReplayLog, load_log
 from companion.states import OpState
@@ -92,10 +93,14 @@ def summarise(rl: ReplayLog, transient_s: float = 30.0) -> dict[str, Any]:
 
 
 def tracking_figures(rl: ReplayLog, transient_s: float) -> dict[str, Any]:
-    """``tracking`` (start, segments, time), ``metrics`` and ``metrics_true`` of a log."""
+    """``tracking`` (start, segments, time), ``metrics``, ``metrics_true`` and ``chattering`` of a log.
+
+    ``chattering``: `companion.metrics.ChatterMetrics` as a dict, over the tracking cycles, against the
+    log's own ``[limits]`` (`log_bounds`).
+    """
     c = rl.columns
     tracking = c["state"] == OpState.TRACKING if "state" in c else np.zeros(rl.n, bool)
-    out: dict[str, Any] = {"tracking": None, "metrics": None, "metrics_true": None}
+    out: dict[str, Any] = {"tracking": None, "metrics": None, "metrics_true": None, "chattering": None}
     if "xi_tilde" not in c or "mu_ref" not in c:
         return out
     mask = tracking & np.all(np.isfinite(c["xi_tilde"]), axis=1)
@@ -107,12 +112,39 @@ def tracking_figures(rl: ReplayLog, transient_s: float) -> dict[str, Any]:
     m = compute_metrics_segments(t, c["xi_tilde"], c["mu_ref"], mask, transient_s)
     out["tracking"] = {"start_s": t0, "segments": len(segs), "cycles": m.cycles, "time_s": m.duration_s}
     out["metrics"] = m.to_dict()
+    out["chattering"] = chattering_metrics(c["t"], c["mu_ref"], log_bounds(rl), c.get("mu_c"), mask).to_dict()
     if "xi_true" in c and "xi_d" in c:
         true_err = c["xi_d"] - c["xi_true"]
         mask_true = mask & np.all(np.isfinite(true_err), axis=1)
         if mask_true.any():
             out["metrics_true"] = compute_metrics_segments(t, true_err, c["mu_ref"], mask_true, transient_s).to_dict()
     return out
+
+
+def log_bounds(rl: ReplayLog) -> np.ndarray:
+    """The saturation bounds mu_ref flew with, shape (7,) [m/s, rad/s]: the config's ``[limits]``,
+    else (a lockstep log, which logs its experiment) ``VelocityLimits()``'s, the lockstep's own."""
+    lim = (rl.log.config or {}).get("limits")
+    if not isinstance(lim, dict):
+        return VelocityLimits().as_array()
+    d = VelocityLimits()
+    return VelocityLimits(
+        float(lim.get("horizontal_mps", d.horizontal)),
+        float(lim.get("vertical_mps", d.vertical)),
+        float(lim.get("yaw_rate_rad_s", d.yaw_rate)),
+        tuple(float(x) for x in lim.get("joints_rad_s", d.joints)),  # type: ignore[arg-type]
+    ).as_array()
+
+
+def chatter_line(ch: dict | None) -> str:
+    """``"yes: u_n at its limit 54.0 % ..."`` / ``"no (horizontal 3% at limit, ...)"`` / ``"-"``."""
+    if not ch:
+        return "-"
+    if ch["chattering"]:
+        return "yes: " + "; ".join(ch["reasons"])
+    ka = max(ch["at_limit"], key=lambda k: ch["at_limit"][k])
+    ks = max(ch["sign_changes_per_s"], key=lambda k: ch["sign_changes_per_s"][k])
+    return f"no (worst: {ka} {ch['at_limit'][ka]:.1%} at limit, {ks} {ch['sign_changes_per_s'][ks]:.2f} sign changes/s)"
 
 
 def run_label(rl: ReplayLog) -> str:
@@ -210,6 +242,21 @@ def format_summary(s: dict[str, Any]) -> str:
             f"  chattering  total variation of mu_ref {m['chattering_tv']:.2f} "
             f"(after the transient {m['chattering_tv_post']:.2f}; sum of |change| per cycle, m/s and rad/s)"
         )
+        ch = s.get("chattering")
+        if ch:
+            lines.append(f"  limit cycle {chatter_line(ch)}")
+            lines.append(
+                "              at limit (|u| >= 95 % of bound) "
+                + " ".join(f"{k} {v:.1%}" for k, v in ch["at_limit"].items())
+            )
+            lines.append(
+                "              sign changes beyond half the bound [1/s] "
+                + " ".join(f"{k} {v:.2f}" for k, v in ch["sign_changes_per_s"].items())
+            )
+            lines.append(
+                "              power above 2 Hz, mu_ref / mu_c "
+                + " ".join(f"{k} {_f(v, '{:.3g}')}" for k, v in ch["hf_power_ratio"].items())
+            )
     tm = s["timing"]
     lines.append(
         f"  timing      p50/p99/max: lateness {_ms(tm.get('lateness_s'))}, compute {_ms(tm.get('compute_s'))}, "
@@ -253,6 +300,7 @@ COMPARISON_COLUMNS = (
     ("RMS after [m]", lambda s: s["metrics"] and s["metrics"]["rms_post"], "{:.4f}"),
     ("max after [m]", lambda s: s["metrics"] and s["metrics"]["max_post"], "{:.4f}"),
     ("TV mu_ref", lambda s: s["metrics"] and s["metrics"]["chattering_tv"], "{:.1f}"),
+    ("chatters", lambda s: s.get("chattering") and ("yes" if s["chattering"]["chattering"] else "no"), "{}"),
     ("lateness p99 [ms]", lambda s: _scaled((s["timing"].get("lateness_s") or {}).get("p99"), 1e3), "{:.3f}"),
 )
 """(header, value of a summary, format) of the side-by-side table."""
@@ -269,6 +317,8 @@ COMPARISON_LEGEND = {
     "RMS after [m]": "root mean square end-effector error after the transient",
     "max after [m]": "largest end-effector error after the transient",
     "TV mu_ref": "total variation of the commanded mu_ref (chattering): sum of |change| per cycle [m/s, rad/s]",
+    "chatters": "limit cycle: a channel at its limit > 5 % of tracking time, or > 0.5 sign changes/s beyond "
+    "half its bound",
     "lateness p99 [ms]": "99th percentile of how late a control cycle started",
     "-": "no value: the log has no tracking cycles (or no timing record)",
 }
