@@ -219,13 +219,6 @@ class ChatterMetrics:
     def to_dict(self) -> dict:
         return asdict(self)
 
-    @property
-    def worst(self) -> str:
-        """One short line: the worst at-limit channel and the worst sign-change channel."""
-        ka = max(self.at_limit, key=lambda k: self.at_limit[k])
-        ks = max(self.sign_changes_per_s, key=lambda k: self.sign_changes_per_s[k])
-        return f"{ka} {self.at_limit[ka]:.0%} at limit, {ks} {self.sign_changes_per_s[ks]:.2f} sign changes/s"
-
 
 def sign_changes(u: np.ndarray, level: float) -> int:
     """Changes of sign of the part of ``u`` beyond ``level`` (samples within +-level are skipped).

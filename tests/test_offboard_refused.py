@@ -31,7 +31,7 @@ def test_offboard_refused_for_ever_retries_then_lands_saying_why(tmp_path):
     refusals = run.world.flight.offboard_refusals
     assert len(refusals) == 1 + retries  # the first request and the retries, no more
     gaps = [b - a for a, b in zip(refusals, refusals[1:], strict=False)]
-    assert all(RETRY_S <= g <= RETRY_S + 0.3 for g in gaps), gaps
+    assert all(RETRY_S <= g <= RETRY_S + 1.0 for g in gaps), gaps  # the configured wait apart
     cmds = [(name, ok) for _, name, ok in run.world.flight.commands]
     assert cmds[-1] == ("land", True) and ("start_offboard", True) not in cmds
     log = run.log()

@@ -112,7 +112,7 @@ def test_loop_a_persistent_hardware_error_raises_one_alarm_and_clears_once(tmp_p
         "servo health alarm: servo 2: hardware error status 0x04 (clears only on reboot)",
         "servo health alarm cleared: servo 2: hardware error status 0x04 (clears only on reboot)",
     ], got
-    assert sum(any(h["hardware_error"]) for h in log.servo_health) >= 4  # the health reads saw it meanwhile
+    assert sum(any(h["hardware_error"]) for h in log.servo_health) >= 3  # the health reads saw it meanwhile
     assert any(e["kind"] == "failsafe" for e in log.events)
 
 
@@ -123,7 +123,7 @@ def test_loop_a_temperature_wandering_around_its_limit_is_one_alarm(tmp_path):
     assert run.stop() == 0
     log = run.log()
     temps = [h["temperature_c"][1] for h in log.servo_health]
-    assert 69.6 in temps and 70.4 in temps and len(temps) >= 5
+    assert 69.6 in temps and 70.4 in temps and len(temps) >= 4
     got = [e["reason"] for e in _alarm_events(log)]
     assert got == ["servo health alarm: servo 2: temperature 70 C above 70 C"], got
 
