@@ -21,7 +21,7 @@ from test_autopilot import GcsPeer
 from test_sitl_faults import Onboard, run_to_mono, tracking, world  # noqa: F401 - fixtures
 
 from companion.record import EventRecord
-from companion.runtime.gcs_status import WINDOW_S, event_text
+from companion.runtime.gcs_status import WINDOW_S, event_text, merge_key
 
 COMPANION = (1, 191)  # MAV_COMP_ID_ONBOARD_COMPUTER: the companion's own component
 LATENCY_MAX_S = 0.5  # the requirement: transition -> STATUSTEXT at the ground station
@@ -197,9 +197,10 @@ def test_a_condition_flapping_at_10_hz_yields_at_most_two_messages_a_second(worl
         if st is None:
             continue
         t = run_to_mono(log, e["t"])
-        every[st[1]] = every.get(st[1], 0) + 1
+        key = merge_key(st[1])  # one condition, whichever servo its text names (servo 1 or 2)
+        every[key] = every.get(key, 0) + 1
         if t < t_stop - WINDOW_S - 0.1:
-            due[st[1]] = due.get(st[1], 0) + 1
+            due[key] = due.get(key, 0) + 1
         if t0 <= t <= t1 + 0.1:
             flap[st[1]] = flap.get(st[1], 0) + 1
     got = [(t, x) for t, _, x in gcs.texts()]
@@ -210,18 +211,21 @@ def test_a_condition_flapping_at_10_hz_yields_at_most_two_messages_a_second(worl
     text = "failsafe: servo 2 read failed"
     assert flap.get(text, 0) >= 15, flap  # it did flap
     counted: dict[str, int] = {}
+
+    def count_of(x: str) -> tuple[str, int]:
+        """``"failsafe x3: servo 1/2 read failed"`` -> (its condition, 3); a text without a count: 1."""
+        head, _, rest = x.partition(": ")
+        state, _, n = head.partition(" x")
+        return merge_key(f"{state}: {rest}"), int(n) if n else 1
+
     for key in every:
-        mine = [
-            (t, x)
-            for t, x in got
-            if x == key or x.startswith(key.split(": ", 1)[0] + " x") and x.endswith(": " + key.split(": ", 1)[1])
-        ]
+        mine = [(t, x) for t, x in got if count_of(x)[0] == key]
         times = np.array([t for t, _ in mine])
         per_s = max((int(np.sum((times >= a) & (times < a + 1.0))) for a in times), default=0)
         assert per_s <= 2, (key, [x for _, x in mine])
-        counted[key] = sum(1 if x == key else int(x.split(" x", 1)[1].split(":", 1)[0]) for _, x in mine)
+        counted[key] = sum(count_of(x)[1] for _, x in mine)
         # every occurrence counted once, none lost but those possibly held back at the stop
         assert due.get(key, 0) <= counted[key] <= every[key], (key, due.get(key, 0), counted[key], every[key])
-    servo = [x for _, x in got if x.endswith("servo 2 read failed")]
+    servo = [x for _, x in got if merge_key(x).endswith("servo read failed")]
     assert servo[0] == text  # the first one at once, without a count
     assert any(x != text for x in servo)  # then merged with a count
