@@ -149,6 +149,14 @@ def test_detector_in_a_lockstep_run_of_preset_wave1(compensator, chatters):
         assert max(m.sign_changes_per_s.values()) <= 0.2 and max(m.at_limit.values()) == 0.0
 
 
+@pytest.mark.parametrize("compensator", ["smc", "lsmc"])
+def test_detector_fires_on_the_paper_presets_sliding_modes(compensator):
+    """The paper's SMC and LSMC gains switch bang-bang in every vehicle channel (20 s, lockstep, 1x)."""
+    m = run_chattering(run_experiment(Experiment(compensator=compensator, preset="paper", duration_s=20.0)))
+    assert m.chattering
+    assert min(m.at_limit[k] for k in ("horizontal", "u_n", "omega")) > 0.5, m.at_limit
+
+
 PX4_DIR = Path(__file__).parent / "data" / "px4-closed-loop"
 
 
