@@ -6,8 +6,11 @@ simulated PX4's own refusal switch (hil.autopilot, fake clock).
 
 from __future__ import annotations
 
+import time
+
 from test_autopilot import FakeRig, cmd_long, set_mode_msg, velocity_setpoint
 from test_runtime_loop import Run, make_cfg
+from test_sitl_faults import Onboard, world  # noqa: F401 - fixture
 
 from hil.autopilot import px4
 from hil.links import SimWorld
@@ -78,3 +81,24 @@ def test_simulated_px4_refusal_switch():
         assert r.ap.commander.user_mode.name == "OFFBOARD" and r.ap.commander.refuse_offboard == 0
     finally:
         r.close()
+
+
+def test_over_the_wire_px4_refusing_offboard_makes_companion_run_land(world, tmp_path):  # noqa: F811
+    """`companion run` (sitl.toml: 3 retries, 2 s apart) against the PX4-like autopilot over MAVLink, which
+    refuses every offboard request: 4 requests, then a land command; the vehicle lands and disarms."""
+    world.autopilot.commander.refuse_offboard = -1
+    ob = Onboard(world, tmp_path)
+    try:
+        ob.wait_for("offboard not entered after 4 request(s), 2 s apart", 60.0)
+        ob.wait_for("command land (offboard refused): accepted", 10.0)
+        deadline = time.monotonic() + 40.0
+        while time.monotonic() < deadline and world.autopilot.state.armed:
+            time.sleep(0.1)
+        st = world.autopilot.state
+        assert st.landed and not st.armed, st
+    finally:
+        ob.stop()
+    log = ob.log()
+    refused = [e for e in log.events if e["reason"].startswith("command enter offboard (hold streaming): ")]
+    assert len(refused) == 4 and all(e["kind"] == "error" for e in refused), [e["reason"] for e in refused]
+    assert not any(c["state"] == "tracking" for c in log.cycles)
