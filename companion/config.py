@@ -43,8 +43,6 @@ import numpy as np
 
 from companion.control import COMPENSATORS, PRESETS, Controller, KinematicGains, VelocityLimits, make_controller
 from companion.control.presets import (
-    GAIN_BOUNDS,
-    GAIN_DEFAULT_BOUNDS,
     LSMC_MODES,
     CompensatorGains,
     check_gain_names,
@@ -60,6 +58,7 @@ from companion.links.config import (
     read_arm,
     read_flight_controller,
 )
+from companion.links.servo_units import RAD_S_PER_VELOCITY_UNIT
 from companion.model import ModelParams, VelocityRefModel
 from companion.parameter_table import load_table
 from companion.schema import Invalid, Table, g, is_union_with_tuple, keys_of, read_section, section, setting, show
@@ -96,6 +95,24 @@ EXAMPLES = ("airframe", "sitl")
 
 ARMING_POLICIES = ("pilot", "sitl")
 """``arming.policy`` values (see ``ArmingConfig``)."""
+
+SERVO_MAX_RATE_RAD_S = round(200 * RAD_S_PER_VELOCITY_UNIT, 3)
+"""The X-series' factory Velocity Limit (addr. 44, 200 units) [rad/s]: Goal Velocity beyond it is refused."""
+
+VELOCITY_ERROR_SCALE = (0.01, 0.01, 0.01, 0.01) + (RAD_S_PER_VELOCITY_UNIT,) * 3
+"""The smallest error of mu the loop acts on, per channel [m/s, rad/s]: 1 cm/s (0.01 rad/s) of the vehicle's
+estimated velocity (PX4's EKF2 in a steady hover), one velocity unit of a servo (0.229 rev/min). A gain whose
+correction for this error already reaches the channel's limit saturates the command at every cycle."""
+
+FENCE_HORIZONTAL_M = 500.0
+"""Largest |x|, |y| of the geofence [m]: the visual line of sight the pilot needs to take over."""
+
+FENCE_CEILING_M = 120.0
+"""Highest geofence ceiling above the take-off point [m]: the 120 m (400 ft) limit of open-category flight."""
+
+TELEMETRY_MAX_PERIODS = 20
+"""``timeouts.telemetry_max_age_s`` at most this many telemetry periods (0.4 s at 50 Hz: at most 0.8 m flown blind
+at the default 2 m/s): a few lost messages are tolerated, a link that has stopped is not flown on."""
 
 # Bits on the arm bus per control cycle: GroupSyncWrite of Goal Velocity (29 bytes) + GroupSyncRead
 # request (17) + three status packets of position and velocity (3 x 19), 10 bits a byte, rounded up.
@@ -184,12 +201,37 @@ class ControlConfig:
 class LimitsConfig:
     """``[limits]``: saturation of the velocity reference mu (yaw-rotated body frame)."""
 
-    horizontal_mps: float = setting(2.0, gt=0, le=20, unit="m/s", doc="Norm of the horizontal velocity (u_l, u_m)")
-    vertical_mps: float = setting(1.0, gt=0, le=10, unit="m/s", doc="Vertical speed |u_n|")
-    yaw_rate_rad_s: float = setting(1.0, gt=0, le=TWO_PI, unit="rad/s", doc="Yaw rate |omega|")
-    joints_rad_s: tuple[float, float, float] = setting(
-        (2.0, 2.0, 2.0), gt=0, le=10, unit="rad/s", doc="Joint rates |dq1|, |dq2|, |dq3|"
+    horizontal_mps: float = setting(
+        2.0,
+        gt=0,
+        le=12,
+        unit="m/s",
+        doc="Norm of the horizontal velocity (u_l, u_m); at most PX4's MPC_XY_VEL_MAX default, 12 m/s "
+        "(PX4 clips faster offboard setpoints itself)",
     )
+    vertical_mps: float = setting(
+        1.0, gt=0, le=3, unit="m/s", doc="Vertical speed |u_n|; at most PX4's MPC_Z_VEL_MAX_UP default, 3 m/s"
+    )
+    yaw_rate_rad_s: float = setting(
+        1.0,
+        gt=0,
+        le=round(math.radians(200), 4),
+        unit="rad/s",
+        doc="Yaw rate |omega|; at most PX4's MC_YAWRATE_MAX default, 200 deg/s",
+    )
+    joints_rad_s: tuple[float, float, float] = setting(
+        (2.0, 2.0, 2.0),
+        gt=0,
+        le=SERVO_MAX_RATE_RAD_S,
+        unit="rad/s",
+        doc="Joint rates |dq1|, |dq2|, |dq3|; at most the servos' factory Velocity Limit (addr. 44: 200 x "
+        "0.229 rev/min = 4.8 rad/s, about the XM430's no-load speed at 12 V)",
+    )
+
+    def velocity_limits_vector(self) -> tuple[float, ...]:
+        """The limit of each channel of mu [m/s, rad/s]: (u_l, u_m, u_n, omega, dq1, dq2, dq3)."""
+        h = self.horizontal_mps
+        return (h, h, self.vertical_mps, self.yaw_rate_rad_s, *self.joints_rad_s)
 
     def velocity_limits(self) -> VelocityLimits:
         """The same limits as ``companion.control.VelocityLimits``."""
@@ -232,8 +274,20 @@ class TrajectoryConfig:
 class GeofenceConfig:
     """``[geofence]``: an axis-aligned box relative to the take-off point, ENU (x east, y north, z up)."""
 
-    min_m: tuple[float, float, float] = setting((-10.0, -10.0, 0.5), unit="m", doc="Lower corner, < max_m")
-    max_m: tuple[float, float, float] = setting((10.0, 10.0, 8.0), unit="m", doc="Upper corner, > min_m")
+    min_m: tuple[float, float, float] = setting(
+        (-10.0, -10.0, 0.5),
+        ge=-FENCE_HORIZONTAL_M,
+        le=FENCE_HORIZONTAL_M,
+        unit="m",
+        doc="Lower corner, < max_m; its z (the floor) at or above the take-off point, >= 0",
+    )
+    max_m: tuple[float, float, float] = setting(
+        (10.0, 10.0, 8.0),
+        ge=-FENCE_HORIZONTAL_M,
+        le=FENCE_HORIZONTAL_M,
+        unit="m",
+        doc="Upper corner, > min_m; x, y within +-500 m (line of sight), z (the ceiling) at most 120 m",
+    )
 
     def contains(self, p) -> bool:
         """Whether the point ``p`` (shape (3,), ENU [m]) is inside the box (edges included; NaN is not)."""
@@ -249,13 +303,25 @@ class TimeoutsConfig:
     telemetry_max_age_s: float = setting(
         0.2,
         gt=0,
-        le=5,
+        le=2,
         unit="s",
-        doc="Vehicle telemetry older than this -> failsafe; at least two periods of "
-        "flight_controller.telemetry_rate_hz",
+        doc="Vehicle telemetry older than this -> failsafe; at least two and at most 20 periods of "
+        "flight_controller.telemetry_rate_hz (at 50 Hz 0.4 s: 0.8 m flown blind at 2 m/s)",
     )
-    servo_read_failures: int = setting(2, ge=1, le=100, doc="Consecutive failed arm reads -> failsafe")
-    loop_stall_s: float = setting(0.05, gt=0, le=1, unit="s", doc="A cycle starting later than this -> hold")
+    servo_read_failures: int = setting(
+        2,
+        ge=1,
+        le=100,
+        doc="Consecutive failed arm reads -> failsafe; these cycles (x 1 / control.rate_hz) must end before "
+        "arm.bus_watchdog_ms stops the servos by itself",
+    )
+    loop_stall_s: float = setting(
+        0.05,
+        gt=0,
+        le=1,
+        unit="s",
+        doc="A cycle starting later than this -> hold; shorter than arm.bus_watchdog_ms, which stops the servos first",
+    )
     link_lost_s: float = setting(
         1.0, gt=0, le=10, unit="s", doc="No telemetry at all for this long -> link lost; >= telemetry_max_age_s"
     )
@@ -392,8 +458,10 @@ def load_config(path: str | os.PathLike) -> Config:
             raw = f.read()
     except FileNotFoundError:
         raise ConfigError(source, "", "no such file") from None
+    except IsADirectoryError:
+        raise ConfigError(source, "", "cannot read: is a directory, not a file") from None
     except OSError as err:
-        raise ConfigError(source, "", f"cannot read: {err.strerror}") from None
+        raise ConfigError(source, "", f"cannot read: {err.strerror or err}") from None
     try:
         data = tomllib.loads(raw.decode("utf-8"))
     except UnicodeDecodeError as err:
@@ -401,6 +469,8 @@ def load_config(path: str | os.PathLike) -> Config:
         raise ConfigError(source, "", problem) from None
     except tomllib.TOMLDecodeError as err:
         raise ConfigError(source, "", f"not valid TOML: {err}") from None
+    except RecursionError:
+        raise ConfigError(source, "", "not valid TOML: arrays or tables nested too deeply") from None
     return parse_config(data, source)
 
 
@@ -416,6 +486,10 @@ def parse_config(data: dict[str, Any], source: str = "<dict>") -> Config:
         return _parse(data, source)
     except Invalid as err:
         raise ConfigError(source, err.key, err.problem) from None
+    except RecursionError:
+        raise ConfigError(source, "", "arrays or tables nested too deeply") from None
+    except Exception as err:  # noqa: BLE001  # a value no rule foresaw: still one line, exit 2, never a traceback
+        raise ConfigError(source, "", f"cannot be read ({type(err).__name__}: {err})") from None
 
 
 def controller_from_config(
@@ -457,11 +531,17 @@ def _parse(data: dict[str, Any], source: str) -> Config:
     arm = read_arm(top)
     control = _control(top)
     limits = _read(top, "limits", LimitsConfig)
+    _check_gains_do_not_saturate(control, limits)
     geofence = _read(top, "geofence", GeofenceConfig)
     _check_geofence(geofence)
-    trajectory = _trajectory(top, geofence)
+    _check_fence_floor(geofence)
+    _check_fence_ceiling(geofence)
+    trajectory = _trajectory(top, geofence, limits)
     timeouts = _read(top, "timeouts", TimeoutsConfig)
     _check_timeouts(timeouts, fc)
+    _check_telemetry_age_periods(timeouts, fc)
+    _check_servo_reads_within_watchdog(timeouts, arm, control)
+    _check_stall_within_watchdog(timeouts, arm)
     log = _read(top, "log", LogConfig)
     _check_log(log)
     arming = _read(top, "arming", ArmingConfig, land_at_end=_land_at_end)
@@ -526,12 +606,39 @@ def _kinematic(t: Table, v: dict[str, Any]) -> KinematicGains:
     return dataclasses.replace(gains_for("kinematic", v["preset"]), **_gain_values(kt, KinematicGains))
 
 
+GAIN_LIMITS: dict[str, dict[str, float]] = {
+    # eq. 16: the weights of the surface; what they do is set by their ratios and products (checked together
+    # with the other gains by _check_gains_do_not_saturate), each alone only within a sane range.
+    "lambda_p": {"gt": 0, "le": 100},
+    "lambda_i": {"ge": 0, "le": 100},
+    "lambda_d": {"ge": 0, "le": 100},
+    # SMC: amplitude of the switching acceleration [m/s^2, rad/s^2]; LSMC: input scaling of s [s/m, s/rad]
+    "k2": {"ge": 0, "le": 1000},
+    "k_cL": {"ge": 0, "le": 1000},  # LSMC input scaling of s_dot
+    "k_c": {"ge": 0, "le": 100},  # LSMC output amplitudes [m/s, rad/s]
+    "k_d": {"ge": 0, "le": 100},
+    "K_D": {"ge": 0, "le": 1000},  # inverse dynamics: rate of the velocity-error decay [1/s]
+    "Q_D": {"gt": 0, "le": 1000},  # its acceleration bound [m/s^2, rad/s^2]
+    "delta": {"gt": 0, "le": 100},  # SMC boundary layer of s
+    "alpha": {"ge": 0, "le": 1},  # GAD exigency
+    "p": {"ge": 1, "le": 100},  # Dombi sensitivity
+    "tau_d": {"ge": 0, "le": 1},  # derivative filter [s]: slower than 1 s it is no derivative at ~1 Hz motion
+    "tau_mu": {"ge": 0, "le": 1},  # LSMC's measured-mu low-pass [s]
+    "i_max": {"gt": 0, "le": 100},  # anti-windup clamp of the integral of mu_tilde [m, rad]
+    "W": {"gt": 0, "le": 1000},  # eq. 11 position-error rate [1/s]
+    "K": {"ge": 0, "le": 1000},  # eq. 12 joint-error rate [1/s]
+}
+"""Bounds of each gain set in ``[control.gains]`` / ``[control.kinematic]`` (each channel of a vector), by
+field name. They only bound each gain to a sane range; the physics (no gain may saturate the command at every
+cycle) is ``_check_gains_do_not_saturate``, which weighs the gains together against the limits and the rate."""
+
+
 def _gain_values(t: Table, cls: type) -> dict[str, Any]:
-    """The values of a gains table, each read as its field in ``cls`` is typed, bounded by ``GAIN_BOUNDS``."""
+    """The values of a gains table, each read as its field in ``cls`` is typed, bounded by ``GAIN_LIMITS``."""
     hints = typing.get_type_hints(cls)
     out: dict[str, Any] = {}
     for k, raw in t.data.items():
-        hint, bounds = hints[k], GAIN_BOUNDS.get(k, GAIN_DEFAULT_BOUNDS)
+        hint, bounds = hints[k], GAIN_LIMITS[k] if k in GAIN_LIMITS else {"ge": 0}
         if hint is str:
             out[k] = t.choice(k, "", LSMC_MODES)
         elif hint is float or (is_union_with_tuple(hint) and not isinstance(raw, list)):
@@ -540,6 +647,103 @@ def _gain_values(t: Table, cls: type) -> dict[str, Any]:
             n = 7 if is_union_with_tuple(hint) else len(typing.get_args(hint))
             out[k] = t.vector(k, None, n, **bounds)
     return out
+
+
+_CHANNELS = ("u_l", "u_m", "u_n", "omega", "dq1", "dq2", "dq3")
+
+
+def _check_gains_do_not_saturate(control: ControlConfig, limits: LimitsConfig) -> None:
+    """No gain may drive a channel of mu to its limit at every cycle (bang-bang instead of control).
+
+    Per channel, with ``dt = 1 / control.rate_hz``, the limit ``L`` (``limits``) and the error scale ``E``
+    (``VELOCITY_ERROR_SCALE``: the smallest error of mu the loop acts on):
+
+    - LSMC (eq. 38; the LAMDA outputs have slope ~1 about 0 in their scaled inputs ``k2 s``,
+      ``k_cL s_dot``): the correction per unit error ``G = k_d (k2 lambda_p + k_cL lambda_i) +
+      k_c k_cL lambda_i`` must keep ``G E <= L``; past it the smallest measured error already commands
+      the limit.
+    - Inverse dynamics (eq. 13-14) and SMC (eq. 26) make the error decay as ``d mu_tilde / dt = -K mu_tilde``
+      with ``K = K_D`` resp. ``lambda_i / lambda_p + k2 lambda_p / delta`` [1/s]; sampled every ``dt`` that
+      needs ``K dt <= 2`` (beyond it each cycle overshoots by more than the error: it grows until the command
+      sits at its limit, sign flipping every cycle). Their acceleration amplitudes (``Q_D``, SMC ``k2``) may
+      not cross the whole command range in one cycle: ``Q_D dt <= L``.
+    - Kinematic (eq. 11-12): ``W dt <= 2`` and ``K dt <= 2`` for the same reason.
+
+    The key named is the first gain of the product that the file set, else the channel's limit.
+    """
+    dt = 1.0 / control.rate_hz
+    lim = np.array(limits.velocity_limits_vector())
+    err = np.array(VELOCITY_ERROR_SCALE)
+    kin = control.kinematic
+    for name, k in (("W", kin.W), ("K", kin.K)):
+        _refuse_gain(
+            control,
+            limits,
+            ("kinematic", name),
+            np.asarray(k, float) * dt,
+            2.0,
+            f"{name} x dt (1 / control.rate_hz)",
+            3,
+        )
+    gains = control.gains
+    if gains is None:
+        return
+
+    def v(name: str) -> np.ndarray:
+        return np.broadcast_to(np.asarray(getattr(gains, name), dtype=float), (7,))
+
+    if control.compensator == "lsmc":
+        lp, li = v("lambda_p"), v("lambda_i")
+        gain = v("k_d") * (v("k2") * lp + v("k_cL") * li) + v("k_c") * v("k_cL") * li
+        what = (
+            "the correction for the smallest measured error (k_d (k2 lambda_p + k_cL lambda_i) + k_c k_cL lambda_i) E"
+        )
+        _refuse_gain(
+            control, limits, ("gains", "k_d", "k2", "k_cL", "k_c", "lambda_p", "lambda_i"), gain * err, lim, what
+        )
+    elif control.compensator == "inverse_dynamics":
+        _refuse_gain(control, limits, ("gains", "K_D"), v("K_D") * dt, 2.0, "K_D x dt (1 / control.rate_hz)")
+        _refuse_gain(control, limits, ("gains", "Q_D"), v("Q_D") * dt, lim, "Q_D x dt, the change of mu in one cycle")
+    elif control.compensator == "smc":
+        rate = v("lambda_i") / v("lambda_p") + v("k2") * v("lambda_p") / gains.delta
+        what = "(lambda_i / lambda_p + k2 lambda_p / delta) x dt (1 / control.rate_hz)"
+        _refuse_gain(control, limits, ("gains", "k2", "lambda_i", "lambda_p", "delta"), rate * dt, 2.0, what)
+        _refuse_gain(control, limits, ("gains", "k2"), v("k2") * dt, lim, "k2 x dt, the change of mu in one cycle")
+
+
+_LIMIT_KEYS = ("horizontal_mps",) * 2 + ("vertical_mps", "yaw_rate_rad_s") + ("joints_rad_s",) * 3
+
+
+def _refuse_gain(
+    control: ControlConfig,
+    limits: LimitsConfig,
+    names: tuple[str, ...],
+    value: np.ndarray,
+    bound: float | np.ndarray,
+    what: str,
+    n: int = 7,
+) -> None:
+    """``Invalid`` naming the first of ``names[1:]`` (in table ``names[0]``) the file set, for the first channel
+    where ``value > bound``; if the file set none of them, the channel's limit (a preset that cannot work there)."""
+    bound = np.broadcast_to(np.asarray(bound, dtype=float), value.shape)
+    bad = np.flatnonzero(~(value <= bound * (1.0 + 1e-12)))
+    if not bad.size:
+        return
+    i = int(bad[0])
+    table, set_keys = names[0], control.gains_keys if names[0] == "gains" else control.kinematic_keys
+    channel = _CHANNELS[i] if n == 7 else "xyz"[i]
+    problem = (
+        f"{what} = {value[i]:.3g} on channel {channel} must be <= {bound[i]:.3g}: "
+        "it would saturate the command at every cycle"
+    )
+    for name in names[1:]:
+        if name in set_keys:
+            raw = getattr(control.gains if table == "gains" else control.kinematic, name)
+            key = f"control.{table}.{name}" + (f"[{i}]" if isinstance(raw, tuple) else "")
+            raise Invalid(key, problem)
+    if n == 7:
+        raise Invalid(f"limits.{_LIMIT_KEYS[i]}", f"too small for the gains of control.preset: {problem}")
+    raise Invalid("control.preset", problem)
 
 
 # ------------------------------------------------- the other sections' rules
@@ -558,16 +762,19 @@ _FENCE_SAMPLES = 2001
 _ENDLESS_CHECK_S = 600.0  # an endless trajectory is checked over its first 10 minutes
 
 
-def _trajectory(top: Table, fence: GeofenceConfig) -> TrajectoryConfig:
+def _trajectory(top: Table, fence: GeofenceConfig, limits: LimitsConfig) -> TrajectoryConfig:
     raw = top.data.get("trajectory", _DEFAULT_MISSION)
     try:
         mission = make_mission(copy.deepcopy(raw), "trajectory")
     except ValueError as err:
         raise _from_value_error(err, "trajectory") from None
+    _check_approach_speed(mission, limits)
     traj = mission.trajectory
     end = traj.duration if math.isfinite(traj.duration) else _ENDLESS_CHECK_S
     for t in np.linspace(0.0, end, _FENCE_SAMPLES):
-        xi = traj.sample(float(t)).xi_d
+        ref = traj.sample(float(t))
+        xi = ref.xi_d
+        _check_trajectory_speed(float(t), ref.xi_d_dot, limits)
         if not fence.contains(xi):
             raise Invalid(
                 "trajectory",
@@ -576,6 +783,36 @@ def _trajectory(top: Table, fence: GeofenceConfig) -> TrajectoryConfig:
                 f"geofence.max_m {show(list(fence.max_m))})",
             )
     return TrajectoryConfig(copy.deepcopy(raw))
+
+
+def _check_approach_speed(mission: Mission, limits: LimitsConfig) -> None:
+    """The approach's peak speed within what the vehicle may fly in any direction (min of the speed limits)."""
+    top = min(limits.horizontal_mps, limits.vertical_mps)
+    if mission.approach_speed > top:
+        problem = (
+            f"must be <= min(limits.horizontal_mps, limits.vertical_mps) = {g(top)} m/s (the straight approach "
+            f"may point in any direction), got {g(mission.approach_speed)}"
+        )
+        raise Invalid("trajectory.approach_speed", problem)
+
+
+_SPEED_TOLERANCE = 1e-9  # relative: a trajectory whose peak speed is the limit itself is accepted
+
+
+def _check_trajectory_speed(t: float, v: np.ndarray, limits: LimitsConfig) -> None:
+    """The end-effector reference speed within the vehicle's limits: faster, it cannot be tracked (the
+    arm is the redundancy, not a carrier of the trajectory), and the tracking error only grows."""
+    horizontal, vertical = math.hypot(float(v[0]), float(v[1])), abs(float(v[2]))
+    for speed, limit, key in (
+        (horizontal, limits.horizontal_mps, "horizontal"),
+        (vertical, limits.vertical_mps, "vertical"),
+    ):
+        if speed > limit * (1.0 + _SPEED_TOLERANCE):
+            problem = (
+                f"its {key} speed reaches {speed:.3g} m/s at t = {t:.1f} s, above limits.{key}_mps = {g(limit)}: "
+                "a slower time_scale, or higher limits"
+            )
+            raise Invalid("trajectory.trajectory", problem)
 
 
 def _check_timeouts(to: TimeoutsConfig, fc: FlightControllerConfig) -> None:
@@ -590,6 +827,53 @@ def _check_timeouts(to: TimeoutsConfig, fc: FlightControllerConfig) -> None:
         raise Invalid(
             "timeouts.link_lost_s", f"must be >= timeouts.telemetry_max_age_s = {g(age)}, got {g(to.link_lost_s)}"
         )
+
+
+def _check_telemetry_age_periods(to: TimeoutsConfig, fc: FlightControllerConfig) -> None:
+    """``telemetry_max_age_s`` at most ``TELEMETRY_MAX_PERIODS`` telemetry periods: telemetry that old is lost."""
+    most = TELEMETRY_MAX_PERIODS / fc.telemetry_rate_hz
+    if to.telemetry_max_age_s > most:
+        problem = (
+            f"must be at most {TELEMETRY_MAX_PERIODS} telemetry periods ({TELEMETRY_MAX_PERIODS} / "
+            f"flight_controller.telemetry_rate_hz = {g(most)} s), got {g(to.telemetry_max_age_s)}"
+        )
+        raise Invalid("timeouts.telemetry_max_age_s", problem)
+
+
+def _check_servo_reads_within_watchdog(to: TimeoutsConfig, arm: ArmConfig, control: ControlConfig) -> None:
+    """The failed-read failsafe fires before the servos' Bus Watchdog stops them by itself:
+    ``servo_read_failures / rate_hz < bus_watchdog_ms``."""
+    span_ms = 1e3 * to.servo_read_failures / control.rate_hz
+    if not span_ms < arm.bus_watchdog_ms:
+        problem = (
+            f"{to.servo_read_failures} failed reads x {g(1e3 / control.rate_hz)} ms (1 / control.rate_hz) = "
+            f"{g(span_ms)} ms must be shorter than arm.bus_watchdog_ms = {arm.bus_watchdog_ms}: the servos would "
+            "stop before the failsafe says why"
+        )
+        raise Invalid("timeouts.servo_read_failures", problem)
+
+
+def _check_stall_within_watchdog(to: TimeoutsConfig, arm: ArmConfig) -> None:
+    """A stalled loop is caught (hold) before the servos' Bus Watchdog stops them: ``loop_stall_s < watchdog``."""
+    if not 1e3 * to.loop_stall_s < arm.bus_watchdog_ms:
+        problem = f"must be shorter than arm.bus_watchdog_ms = {arm.bus_watchdog_ms} ms, got {g(to.loop_stall_s)} s"
+        raise Invalid("timeouts.loop_stall_s", problem)
+
+
+def _check_fence_floor(fence: GeofenceConfig) -> None:
+    """The fence's floor at or above the take-off point (z = 0): a floor below it never stops a descent."""
+    if fence.min_m[2] < 0:
+        problem = f"the floor must be at or above the take-off point (>= 0), got {g(fence.min_m[2])}"
+        raise Invalid("geofence.min_m[2]", problem)
+
+
+def _check_fence_ceiling(fence: GeofenceConfig) -> None:
+    """The fence's ceiling at most ``FENCE_CEILING_M`` above the take-off point."""
+    if fence.max_m[2] > FENCE_CEILING_M:
+        problem = (
+            f"the ceiling must be at most {g(FENCE_CEILING_M)} m above the take-off point, got {g(fence.max_m[2])}"
+        )
+        raise Invalid("geofence.max_m[2]", problem)
 
 
 def _check_log(log: LogConfig) -> None:
@@ -620,7 +904,7 @@ def _check_model(model: ModelConfig) -> None:
     if model.base_parameter_table:
         try:
             load_table(model.base_parameter_table)
-        except ValueError as e:
+        except (ValueError, OSError) as e:
             problem = f"{e} (write one with `companion identify LOG -o FILE`)"
             raise Invalid("model.base_parameter_table", problem) from None
 

@@ -52,16 +52,29 @@ def load_table(path: str | Path) -> np.ndarray:
     """Read a base-parameter table file; ``ValueError`` naming the file and the problem."""
     path = Path(path)
     try:
-        data = tomllib.loads(path.read_text())
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise ValueError(f"{path}: no such file") from None
+    except IsADirectoryError:
+        raise ValueError(f"{path}: is a directory, not a table file") from None
+    except OSError as e:
+        raise ValueError(f"{path}: cannot read: {e.strerror or e}") from None
+    except UnicodeDecodeError as e:
+        raise ValueError(f"{path}: not valid TOML: not UTF-8 text ({e.reason} at byte {e.start})") from None
     except tomllib.TOMLDecodeError as e:
         raise ValueError(f"{path}: not valid TOML: {e}") from None
+    except RecursionError:
+        raise ValueError(f"{path}: not valid TOML: nested too deeply") from None
     if data.get("format") != TABLE_FORMAT:
         raise ValueError(f"{path}: format: expected {TABLE_FORMAT!r}, got {data.get('format')!r}")
-    if list(data.get("parameters", [])) != list(BASE_PARAMETERS):
+    parameters = data.get("parameters", [])
+    if not isinstance(parameters, list) or parameters != list(BASE_PARAMETERS):
         raise ValueError(f"{path}: parameters: must be {list(BASE_PARAMETERS)}")
-    table = np.asarray(data.get("table"), dtype=float)
+    rows = data.get("table")
+    ok = isinstance(rows, list) and len(rows) == 7
+    ok = ok and all(isinstance(r, list) and len(r) == N_BASE for r in rows)
+    ok = ok and all(isinstance(x, (int, float)) and not isinstance(x, bool) for r in rows for x in r)
+    table = np.asarray(rows, dtype=float) if ok else np.zeros(0)
     if table.shape != (7, N_BASE) or not np.all(np.isfinite(table)):
         raise ValueError(f"{path}: table: must be 7 rows of {N_BASE} finite numbers")
     return table

@@ -157,7 +157,7 @@ BAD = [
     ("bool-not-number", "[limits]\nvertical_mps = true", "limits.vertical_mps", "must be a number, got boolean true"),
     ("nan", "[control]\nrate_hz = nan", "control.rate_hz", "must be a finite number, got nan"),
     ("rate-out-of-range", "[control]\nrate_hz = 1000", "control.rate_hz", "must be between 10 and 500, got 1000"),
-    ("negative-limit", "[limits]\nhorizontal_mps = -1", "limits.horizontal_mps", "must be > 0 and <= 20, got -1"),
+    ("negative-limit", "[limits]\nhorizontal_mps = -1", "limits.horizontal_mps", "must be > 0 and <= 12, got -1"),
     (
         "bad-baud",
         "[arm]\nbaud = 9600",

@@ -81,7 +81,9 @@ def _candidates(value, s: Setting, hint) -> list:
     if hint is int:
         return [value + d for d in (20, -20, 1, -1)]
     if isinstance(value, tuple):
-        return [tuple(x) for x in zip(*(_candidates(v, s, float) for v in value), strict=True)]
+        every = [tuple(x) for x in zip(*(_candidates(v, s, float) for v in value), strict=True)]
+        # the last item alone: the others may be held by a rule (joint 1's +-pi limits need its offset pi)
+        return every + [(*value[:-1], c) for c in _candidates(value[-1], s, float)]
     lo = s.ge if s.ge is not None else s.gt
     out = [(value + lo) / 2] if lo is not None else []
     out += [(value + s.le) / 2] if s.le is not None else []

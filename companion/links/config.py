@@ -28,6 +28,16 @@ SETPOINT_SEND = ("thread", "inline")
 
 TWO_PI = 2.0 * math.pi
 
+SERVO_TURN_RAD = (0.0, TWO_PI)
+"""Servo angles of one turn [rad]: Present Position ticks 0..4095 (4096 wraps to 0), the X-series' position
+range and its Min/Max Position Limit registers' (addr. 52/48) widest setting."""
+
+SERVO_TEMPERATURE_LIMIT_C = 80.0
+"""X-series Temperature Limit (addr. 31), factory value [deg C]: the servo shuts its torque off above it."""
+
+SERVO_VOLTAGE_LIMITS_V = (9.5, 16.0)
+"""XM430's Min/Max Voltage Limit (addr. 34/32), factory values [V]: the servo shuts its torque off outside."""
+
 
 @section
 @dataclass(frozen=True)
@@ -56,7 +66,10 @@ class FlightControllerConfig:
         3.0, gt=0, le=30, unit="s", doc="Time to wait for a COMMAND_ACK (arm, take-off, mode changes)"
     )
     setpoint_send: str = setting(
-        "thread", choices=SETPOINT_SEND, doc="Who sends the setpoints: a sender thread or the control thread"
+        "thread",
+        choices=SETPOINT_SEND,
+        doc='Who sends the setpoints: a sender thread or the control thread; "inline" only on a UDP url '
+        "(a serial or TCP write can block the control loop)",
     )
 
 
@@ -70,7 +83,22 @@ _SERIAL = re.compile(r"^/[^:\s]+(:(?P<baud>\d+))?$")
 def read_flight_controller(top: Table) -> FlightControllerConfig:
     """``[flight_controller]`` of the file ``top``; ``Invalid`` naming the key."""
     t = top.table("flight_controller", keys_of(FlightControllerConfig))
-    return read_section(FlightControllerConfig, t, {"url": _url})
+    fc = read_section(FlightControllerConfig, t, {"url": _url})
+    check_inline_only_on_udp(fc)
+    return fc
+
+
+UDP_SCHEMES = ("udpin", "udpout", "udp")
+"""The schemes of ``URL_SCHEMES`` whose writes never block (``setpoint_send = "inline"`` is allowed)."""
+
+
+def check_inline_only_on_udp(fc: FlightControllerConfig) -> None:
+    """``setpoint_send = "inline"`` only on a UDP link: a serial or TCP write blocks when its buffer is full,
+    and "inline" would then hold the control thread (the sender thread exists for that)."""
+    scheme = fc.url.partition("://")[0]
+    if fc.setpoint_send == "inline" and scheme not in UDP_SCHEMES:
+        problem = f'"inline" is for UDP links only ({", ".join(UDP_SCHEMES)}), the url is {scheme}: use "thread"'
+        raise Invalid("flight_controller.setpoint_send", problem)
 
 
 def _url(t: Table, _: dict) -> str:
@@ -117,16 +145,28 @@ class ArmConfig:
     )
     ids: tuple[int, int, int] = setting((1, 2, 3), custom=True, doc="Servo IDs of joints 1, 2, 3: distinct, 0..252")
     offsets_rad: tuple[float, float, float] = setting(
-        (math.pi, math.pi, math.pi), ge=-TWO_PI, le=TWO_PI, unit="rad", doc="Servo angle at joint zero"
+        (math.pi, math.pi, math.pi),
+        ge=0,
+        le=TWO_PI,
+        unit="rad",
+        doc="Servo angle at joint zero: a position of the servo's one turn, 0..2 pi (ticks 0..4095)",
     )
     directions: tuple[int, int, int] = setting(
         (1, 1, 1), custom=True, doc="+1 or -1 each: sign of the servo angle for a positive joint angle"
     )
     joint_min_rad: tuple[float, float, float] = setting(
-        (-math.pi, -math.pi / 2, -2.6), ge=-TWO_PI, le=TWO_PI, unit="rad", doc="Software joint limits, min < max"
+        (-math.pi, -math.pi / 2, -2.6),
+        ge=-TWO_PI,
+        le=TWO_PI,
+        unit="rad",
+        doc="Software joint limits, min < max; offset + direction x limit within the servo's one turn 0..2 pi",
     )
     joint_max_rad: tuple[float, float, float] = setting(
-        (math.pi, math.pi / 2, 2.6), ge=-TWO_PI, le=TWO_PI, unit="rad", doc="Software joint limits, min < max"
+        (math.pi, math.pi / 2, 2.6),
+        ge=-TWO_PI,
+        le=TWO_PI,
+        unit="rad",
+        doc="Software joint limits, min < max; offset + direction x limit within the servo's one turn 0..2 pi",
     )
     stow_rad: tuple[float, float, float] = setting(
         (0.0, 1.4, -2.3), unit="rad", doc="Joint angles for take-off and landing, within the joint limits"
@@ -154,11 +194,27 @@ class ArmConfig:
         2.0, ge=0.1, le=10, unit="Hz", doc="Rate of the servo health reads (temperature, voltage, load, errors)"
     )
     max_temperature_c: float = setting(
-        70.0, ge=20, le=100, unit="deg C", doc="Servo temperature above which the health alarm fires"
+        70.0,
+        ge=20,
+        le=SERVO_TEMPERATURE_LIMIT_C,
+        unit="deg C",
+        doc="Servo temperature above which the health alarm fires; at most the servo's own Temperature Limit "
+        "(addr. 31, 80 deg C), where it shuts itself down",
     )
-    min_voltage_v: float = setting(10.5, ge=5, le=30, unit="V", doc="Input-voltage window of the health alarm, min")
+    min_voltage_v: float = setting(
+        10.5,
+        ge=SERVO_VOLTAGE_LIMITS_V[0],
+        le=SERVO_VOLTAGE_LIMITS_V[1],
+        unit="V",
+        doc="Input-voltage window of the health alarm, min; within the servo's own Min/Max Voltage Limit "
+        "(addr. 32/34, 9.5..16 V), outside which it shuts itself down",
+    )
     max_voltage_v: float = setting(
-        16.0, ge=5, le=30, unit="V", doc="Input-voltage window of the health alarm, max (> min_voltage_v)"
+        16.0,
+        ge=SERVO_VOLTAGE_LIMITS_V[0],
+        le=SERVO_VOLTAGE_LIMITS_V[1],
+        unit="V",
+        doc="Input-voltage window of the health alarm, max (> min_voltage_v); within 9.5..16 V as min_voltage_v",
     )
 
 
@@ -205,6 +261,25 @@ def check_arm(arm: ArmConfig) -> None:
     if arm.bus_watchdog_ms % 20:
         problem = f"must be a multiple of 20 (the register's unit) in 20..2540, got {arm.bus_watchdog_ms}"
         raise Invalid("arm.bus_watchdog_ms", problem)
+    check_joints_within_servo_turn(arm)
     if not arm.min_voltage_v < arm.max_voltage_v:
         problem = f"must be > arm.min_voltage_v = {g(arm.min_voltage_v)}, got {g(arm.max_voltage_v)}"
         raise Invalid("arm.max_voltage_v", problem)
+
+
+def check_joints_within_servo_turn(arm: ArmConfig) -> None:
+    """Each joint limit maps to a servo angle ``offset + direction * q`` inside the servo's one turn (0..2 pi).
+
+    Beyond it the servo's position wraps (tick 4095 -> 0): the joint reading jumps by a turn and the software
+    limit could never be seen, and the servo's own position limits cannot lie there either.
+    """
+    lo, hi = SERVO_TURN_RAD
+    for k in ("joint_min_rad", "joint_max_rad"):
+        for i in range(3):
+            servo = arm.offsets_rad[i] + arm.directions[i] * getattr(arm, k)[i]
+            if not lo <= servo <= hi:
+                problem = (
+                    f"servo angle arm.offsets_rad[{i}] + arm.directions[{i}] x this = {g(servo)} rad is outside "
+                    f"the servo's one turn {g(lo)}..{g(hi)} rad (ticks 0..4095), got {g(getattr(arm, k)[i])}"
+                )
+                raise Invalid(f"arm.{k}[{i}]", problem)
