@@ -705,7 +705,7 @@ def _check_gains_do_not_saturate(control: ControlConfig, limits: LimitsConfig) -
         _refuse_gain(control, limits, ("gains", "K_D"), v("K_D") * dt, 2.0, "K_D x dt (1 / control.rate_hz)")
         _refuse_gain(control, limits, ("gains", "Q_D"), v("Q_D") * dt, lim, "Q_D x dt, the change of mu in one cycle")
     elif control.compensator == "smc":
-        rate = v("lambda_i") / v("lambda_p") + v("k2") * v("lambda_p") / gains.delta
+        rate = v("lambda_i") / v("lambda_p") + v("k2") * v("lambda_p") / v("delta")
         what = "(lambda_i / lambda_p + k2 lambda_p / delta) x dt (1 / control.rate_hz)"
         _refuse_gain(control, limits, ("gains", "k2", "lambda_i", "lambda_p", "delta"), rate * dt, 2.0, what)
         _refuse_gain(control, limits, ("gains", "k2"), v("k2") * dt, lim, "k2 x dt, the change of mu in one cycle")

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import tomllib
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -70,7 +71,7 @@ def load_table(path: str | Path) -> np.ndarray:
     parameters = data.get("parameters", [])
     if not isinstance(parameters, list) or parameters != list(BASE_PARAMETERS):
         raise ValueError(f"{path}: parameters: must be {list(BASE_PARAMETERS)}")
-    rows = data.get("table")
+    rows: Any = data.get("table")
     ok = isinstance(rows, list) and len(rows) == 7
     ok = ok and all(isinstance(r, list) and len(r) == N_BASE for r in rows)
     ok = ok and all(isinstance(x, (int, float)) and not isinstance(x, bool) for r in rows for x in r)

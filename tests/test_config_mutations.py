@@ -417,7 +417,7 @@ def _margin(bound: float) -> float:
 
 def _crossings(bounds: dict[str, float], is_int: bool) -> list[tuple[str, float]]:
     """Values just outside each bound: ``("ge", ...)``, ``("gt", ...)``, ``("le", ...)``."""
-    out = []
+    out: list[tuple[str, float]] = []
     for kind, b in bounds.items():
         if is_int:
             out.append((kind, int(b) - 1 if kind == "ge" else (int(b) if kind == "gt" else int(b) + 1)))
