@@ -322,12 +322,17 @@ else
     # numba's kernels running as plain Python on the base install) runs well below real time, so its
     # telemetry is older than the airframe's 0.2 s limit: the derived config allows 2 s (and a 5 s
     # link-lost), and the plant thread holding the GIL for tens of ms delays cycles past the 50 ms
-    # stall limit on a loaded machine: 0.5 s here. What this run is about: the base install runs the
-    # loop, with no overrun, and logs it (overruns measured on a loaded machine: docs/airframe.md).
+    # stall limit on a loaded machine: 0.5 s here. The config's rules between keys follow: the servos'
+    # bus watchdog (2 s) outlasts the stall limit and the servo-read failsafe (15 cycles at 10 Hz), and
+    # 2 s of telemetry age is at most 20 telemetry periods at 10 Hz (the simulated links stream at 50 Hz
+    # whatever is asked, so the run is the same). What this run is about: the base
+    # install runs the loop, with no overrun, and logs it (overruns measured on a loaded machine:
+    # docs/airframe.md).
     sim_cfg() { # sim_cfg OUT LOGDIR
         "$HOST_PY" "$HERE/aarch64_derive_config.py" "$SRC/companion/configs/sitl.toml" "$1" \
             "control.rate_hz=$SIM_RATE_HZ" "log.dir=\"$2\"" "timeouts.telemetry_max_age_s=2.0" \
-            "timeouts.link_lost_s=5.0" "timeouts.loop_stall_s=0.5" "trajectory.trajectory.duration=20.0"
+            "timeouts.link_lost_s=5.0" "timeouts.loop_stall_s=0.5" "trajectory.trajectory.duration=20.0" \
+            "arm.bus_watchdog_ms=2000" "flight_controller.telemetry_rate_hz=10"
     }
     # leaves PID: the processes below PID (PID itself if it has none) that have no children: the
     # companion itself, whether it runs natively or as qemu under proot (whose guest exits on SIGTERM)
