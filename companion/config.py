@@ -769,6 +769,7 @@ def _trajectory(top: Table, fence: GeofenceConfig, limits: LimitsConfig) -> Traj
     except ValueError as err:
         raise _from_value_error(err, "trajectory") from None
     _check_approach_speed(mission, limits)
+    _check_station_time(mission)
     traj = mission.trajectory
     end = traj.duration if math.isfinite(traj.duration) else _ENDLESS_CHECK_S
     for t in np.linspace(0.0, end, _FENCE_SAMPLES):
@@ -794,6 +795,19 @@ def _check_approach_speed(mission: Mission, limits: LimitsConfig) -> None:
             f"may point in any direction), got {g(mission.approach_speed)}"
         )
         raise Invalid("trajectory.approach_speed", problem)
+
+
+STATION_TIME_MAX_S = 3600.0
+"""Longest ``trajectory.station_time`` [s]: a hexacopter carrying an arm flies well under an hour on a battery."""
+
+
+def _check_station_time(mission: Mission) -> None:
+    """Station keeping no longer than a battery lasts (``STATION_TIME_MAX_S``)."""
+    if mission.station_time > STATION_TIME_MAX_S:
+        problem = (
+            f"must be at most {g(STATION_TIME_MAX_S)} s (longer than a battery lasts), got {g(mission.station_time)}"
+        )
+        raise Invalid("trajectory.station_time", problem)
 
 
 _SPEED_TOLERANCE = 1e-9  # relative: a trajectory whose peak speed is the limit itself is accepted

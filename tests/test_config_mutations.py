@@ -103,6 +103,7 @@ def assert_one_line_naming(err: ConfigError, path, key: str) -> None:
     assert err.key == key, msg
     if key:
         assert msg.startswith(f"{path}: {key}: "), msg
+    assert "cannot be read (" not in msg, msg  # not parse_config's last resort: a rule said what is wrong
 
 
 def test_the_shipped_configs_load():
@@ -222,6 +223,7 @@ HAND: list[tuple[str, str, str]] = [
     ("approach-string", edits(("trajectory", "approach", '"yes"')), "trajectory.approach"),
     ("station-time-neg", edits(("trajectory", "station_time", "-5")), "trajectory.station_time"),
     ("trajectory-kind", edits(("trajectory.trajectory", "kind", '"circle"')), "trajectory.trajectory.kind"),
+    ("trajectory-kind-list", edits(("trajectory.trajectory", "kind", '["lemniscate"]')), "trajectory.trajectory.kind"),
     ("time-scale-1e6", edits(("trajectory.trajectory", "time_scale", "1e6")), "trajectory.trajectory"),
     ("time-scale-zero", edits(("trajectory.trajectory", "time_scale", "0")), "trajectory.trajectory.time_scale"),
     ("origin-above-fence", edits(("trajectory.trajectory", "origin", "[0, 0, 50]")), "trajectory"),
@@ -494,6 +496,28 @@ def test_every_key_of_the_airframe_config_and_every_gain_is_mutated():
     assert len(bounded) >= 60
 
 
+ODD_VALUES = ("[]", "{}", "[[]]", '""', "-1", "1e308", "true", "[1, 2, 3]", "{a = 1}", "nan", "-inf", "1979-05-27")
+
+
+@pytest.mark.slow  # ~400 loads, each samples the trajectory 2001 times (~45 s on the shared machine)
+def test_every_key_with_odd_values_is_refused_by_a_rule_or_loads(tmp_path):
+    """Every key of the airframe config and every gain, set to each of ``ODD_VALUES``: the file loads (the
+    value is fine there, e.g. 1e308 for an unbounded duration) or a rule refuses it naming a key; never a
+    traceback, never parse_config's last-resort message."""
+    path = tmp_path / "airframe.toml"
+    keys = [(t, k) for t, k, _ in _leaves(AIRFRAME_DATA)] + [("control.gains", k) for k in _gain_names()]
+    refused = 0
+    for table, key in keys:
+        for value in ODD_VALUES:
+            path.write_text(edit(AIRFRAME, table, key, value))
+            try:
+                load_config(path)
+            except ConfigError as err:
+                assert err.key and "cannot be read (" not in str(err), (table, key, value, str(err))
+                refused += 1
+    assert refused >= 0.9 * len(keys) * len(ODD_VALUES)
+
+
 # --------------------------------------------------------------------------- every rule between keys
 
 RULES: list[tuple[str, str, str]] = [
@@ -573,6 +597,7 @@ RULES: list[tuple[str, str, str]] = [
     ("geofence:ceiling", edits(("geofence", "max_m", "[10, 10, 121]")), "geofence.max_m[2]"),
     ("trajectory:inside-fence", edits(("geofence", "max_m", "[2, 10, 8]")), "trajectory"),
     ("trajectory:approach-speed-limits", edits(("limits", "vertical_mps", "0.4")), "trajectory.approach_speed"),
+    ("trajectory:station-time-battery", edits(("trajectory", "station_time", "1e308")), "trajectory.station_time"),
     ("trajectory:speed-limits", edits(("trajectory.trajectory", "time_scale", "20")), "trajectory.trajectory"),
     (
         "timeouts:age-two-periods",
@@ -630,6 +655,7 @@ def test_every_named_rule_function_is_broken():
         "_check_gains_do_not_saturate": "control:lsmc-saturates",
         "_check_approach_speed": "trajectory:approach-speed-limits",
         "_check_trajectory_speed": "trajectory:speed-limits",
+        "_check_station_time": "trajectory:station-time-battery",
         "check_inline_only_on_udp": "fc:inline-only-on-udp",
         "check_joints_within_servo_turn": "arm:joint-min-in-servo-turn",
     }

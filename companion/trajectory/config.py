@@ -52,7 +52,7 @@ def make_trajectory(cfg: Mapping[str, Any], path: str = "trajectory") -> Traject
     """
     _require_table(cfg, path)
     kind = cfg.get("kind")
-    if kind not in KINDS:
+    if not isinstance(kind, str) or kind not in KINDS:
         what = "missing" if kind is None else f"unknown {kind!r}"
         raise ValueError(f"{path}.kind: {what}, allowed: {', '.join(sorted(KINDS))}")
     cls = KINDS[kind]
