@@ -168,13 +168,18 @@ class ControlConfig:
         custom=True,
         doc="[control.gains]: overrides of the compensator's preset gains (field names of its gains dataclass, "
         'e.g. k_d): a number, or 7 numbers over the channels of mu; mode "correction" or "bare". '
+        "Each within GAIN_LIMITS; together they may not saturate a channel at every cycle: the LSMC's "
+        "correction for the smallest measured error (1 cm/s, one servo velocity unit) stays below the channel's "
+        "limit, the inverse-dynamics and SMC error-decay rates x the period stay <= 2 and their acceleration "
+        "amplitudes x the period below the limit (_check_gains_do_not_saturate). "
         "None for the kinematic compensator, which has no gains",
     )
     kinematic: KinematicGains = setting(
         None,
         custom=True,
-        doc="[control.kinematic]: overrides of W [1/s] (> 0) and K [rad/s] (>= 0) of eq. 11-12, 3 numbers each. "
-        "Its q_d is not used: q_d is arm.q_d_rad",
+        doc="[control.kinematic]: overrides of W [1/s] (> 0) and K [rad/s] (>= 0) of eq. 11-12, 3 numbers each; "
+        "W and K x the period (1 / rate_hz) at most 2, beyond which the sampled loop overshoots by more than "
+        "the error at every cycle. Its q_d is not used: q_d is arm.q_d_rad",
     )
     gains_keys: tuple[str, ...] = ()
     kinematic_keys: tuple[str, ...] = ()
@@ -674,17 +679,11 @@ def _check_gains_do_not_saturate(control: ControlConfig, limits: LimitsConfig) -
     dt = 1.0 / control.rate_hz
     lim = np.array(limits.velocity_limits_vector())
     err = np.array(VELOCITY_ERROR_SCALE)
+    rate_key = ("control.rate_hz",) * 7
     kin = control.kinematic
-    for name, k in (("W", kin.W), ("K", kin.K)):
-        _refuse_gain(
-            control,
-            limits,
-            ("kinematic", name),
-            np.asarray(k, float) * dt,
-            2.0,
-            f"{name} x dt (1 / control.rate_hz)",
-            3,
-        )
+    for name, k, channels in (("W", kin.W, ("x", "y", "z")), ("K", kin.K, ("q1", "q2", "q3"))):
+        what = f"{name} x dt (1 / control.rate_hz)"
+        _refuse_gain(control, ("kinematic", name), np.asarray(k, float) * dt, 2.0, what, channels, rate_key)
     gains = control.gains
     if gains is None:
         return
@@ -698,52 +697,63 @@ def _check_gains_do_not_saturate(control: ControlConfig, limits: LimitsConfig) -
         what = (
             "the correction for the smallest measured error (k_d (k2 lambda_p + k_cL lambda_i) + k_c k_cL lambda_i) E"
         )
-        _refuse_gain(
-            control, limits, ("gains", "k_d", "k2", "k_cL", "k_c", "lambda_p", "lambda_i"), gain * err, lim, what
-        )
+        names: tuple[str, ...] = ("gains", "k_d", "k2", "k_cL", "k_c", "lambda_p", "lambda_i")
+        _refuse_gain(control, names, gain * err, lim, what, _CHANNELS, _LIMIT_KEYS)
     elif control.compensator == "inverse_dynamics":
-        _refuse_gain(control, limits, ("gains", "K_D"), v("K_D") * dt, 2.0, "K_D x dt (1 / control.rate_hz)")
-        _refuse_gain(control, limits, ("gains", "Q_D"), v("Q_D") * dt, lim, "Q_D x dt, the change of mu in one cycle")
+        what = "K_D x dt (1 / control.rate_hz)"
+        _refuse_gain(control, ("gains", "K_D"), v("K_D") * dt, 2.0, what, _CHANNELS, rate_key)
+        what = "Q_D x dt, the change of mu in one cycle"
+        _refuse_gain(control, ("gains", "Q_D"), v("Q_D") * dt, lim, what, _CHANNELS, rate_key)
     elif control.compensator == "smc":
         rate = v("lambda_i") / v("lambda_p") + v("k2") * v("lambda_p") / v("delta")
         what = "(lambda_i / lambda_p + k2 lambda_p / delta) x dt (1 / control.rate_hz)"
-        _refuse_gain(control, limits, ("gains", "k2", "lambda_i", "lambda_p", "delta"), rate * dt, 2.0, what)
-        _refuse_gain(control, limits, ("gains", "k2"), v("k2") * dt, lim, "k2 x dt, the change of mu in one cycle")
+        names = ("gains", "k2", "lambda_i", "lambda_p", "delta")
+        _refuse_gain(control, names, rate * dt, 2.0, what, _CHANNELS, rate_key)
+        what = "k2 x dt, the change of mu in one cycle"
+        _refuse_gain(control, ("gains", "k2"), v("k2") * dt, lim, what, _CHANNELS, rate_key)
 
 
-_LIMIT_KEYS = ("horizontal_mps",) * 2 + ("vertical_mps", "yaw_rate_rad_s") + ("joints_rad_s",) * 3
+_LIMIT_KEYS = (
+    "limits.horizontal_mps",
+    "limits.horizontal_mps",
+    "limits.vertical_mps",
+    "limits.yaw_rate_rad_s",
+    "limits.joints_rad_s[0]",
+    "limits.joints_rad_s[1]",
+    "limits.joints_rad_s[2]",
+)
 
 
 def _refuse_gain(
     control: ControlConfig,
-    limits: LimitsConfig,
     names: tuple[str, ...],
     value: np.ndarray,
     bound: float | np.ndarray,
     what: str,
-    n: int = 7,
+    channels: tuple[str, ...],
+    fallback: tuple[str, ...],
 ) -> None:
-    """``Invalid`` naming the first of ``names[1:]`` (in table ``names[0]``) the file set, for the first channel
-    where ``value > bound``; if the file set none of them, the channel's limit (a preset that cannot work there)."""
+    """``Invalid`` for the first channel where ``value > bound``, naming the first gain of ``names[1:]`` (in the
+    table ``names[0]``, "gains" or "kinematic") that the file set; if it set none of them, the channel's key
+    in ``fallback`` (the limit or the rate that the preset's gains cannot work with)."""
     bound = np.broadcast_to(np.asarray(bound, dtype=float), value.shape)
     bad = np.flatnonzero(~(value <= bound * (1.0 + 1e-12)))
     if not bad.size:
         return
     i = int(bad[0])
-    table, set_keys = names[0], control.gains_keys if names[0] == "gains" else control.kinematic_keys
-    channel = _CHANNELS[i] if n == 7 else "xyz"[i]
+    table = names[0]
+    record, set_keys = (
+        (control.gains, control.gains_keys) if table == "gains" else (control.kinematic, control.kinematic_keys)
+    )
     problem = (
-        f"{what} = {value[i]:.3g} on channel {channel} must be <= {bound[i]:.3g}: "
+        f"{what} = {value[i]:.3g} on channel {channels[i]} must be <= {bound[i]:.3g}: "
         "it would saturate the command at every cycle"
     )
     for name in names[1:]:
         if name in set_keys:
-            raw = getattr(control.gains if table == "gains" else control.kinematic, name)
-            key = f"control.{table}.{name}" + (f"[{i}]" if isinstance(raw, tuple) else "")
-            raise Invalid(key, problem)
-    if n == 7:
-        raise Invalid(f"limits.{_LIMIT_KEYS[i]}", f"too small for the gains of control.preset: {problem}")
-    raise Invalid("control.preset", problem)
+            index = f"[{i}]" if isinstance(getattr(record, name), tuple) else ""
+            raise Invalid(f"control.{table}.{name}{index}", problem)
+    raise Invalid(fallback[i], f"too much for the gains of control.preset: {problem}")
 
 
 # ------------------------------------------------- the other sections' rules

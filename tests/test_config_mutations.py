@@ -522,6 +522,16 @@ def test_every_key_with_odd_values_is_refused_by_a_rule_or_loads(tmp_path):
 
 RULES: list[tuple[str, str, str]] = [
     (
+        "control:id-preset-at-a-low-rate",
+        edits(("control", "compensator", '"inverse_dynamics"'), ("control", "rate_hz", "10")),
+        "control.rate_hz",
+    ),
+    (
+        "control:lsmc-preset-joint-limit",
+        edits(("control", "preset", '"paper"'), ("limits", "joints_rad_s", "[2, 0.5, 2]")),
+        "limits.joints_rad_s[1]",
+    ),
+    (
         "arm:joint-min-below-max",
         edits(("arm", "joint_min_rad", "[-1, 0.5, -1]"), ("arm", "joint_max_rad", "[1, 0.5, 1]")),
         "arm.joint_max_rad[1]",
