@@ -552,11 +552,14 @@ def _parse(data: dict[str, Any], source: str) -> Config:
     arming = _read(top, "arming", ArmingConfig, land_at_end=_land_at_end)
     _check_arming(arming, geofence)
     model = _read(top, "model", ModelConfig)
+    paths = {"arm.port": arm.port, "log.dir": log.dir, "model.base_parameter_table": model.base_parameter_table}
+    _check_paths_have_no_nul(paths)
     _check_model(model)
     _check_arm_port(arm, arming)
     _check_bus_rate(arm, control)
     status = _read(top, "status", StatusConfig)
     _check_status(status)
+    _check_paths_have_no_nul({"status.socket": status.socket})
     return Config(fc, arm, control, limits, trajectory, geofence, timeouts, log, arming, model, status, source)
 
 
@@ -903,6 +906,14 @@ def _check_fence_ceiling(fence: GeofenceConfig) -> None:
 def _check_log(log: LogConfig) -> None:
     if not log.dir.strip():
         raise Invalid("log.dir", 'must not be empty, e.g. "/var/log/aerial-companion"')
+
+
+def _check_paths_have_no_nul(paths: dict[str, str]) -> None:
+    """A path with a NUL character (TOML's ``\\u0000``) cannot name a file: the OS refuses it when it is opened."""
+    for key, path in paths.items():
+        if "\0" in path:
+            shown = show(path.replace("\0", "\\u0000"))
+            raise Invalid(key, f"must not contain a NUL character (\\u0000), got {shown}")
 
 
 def _check_status(status: StatusConfig) -> None:

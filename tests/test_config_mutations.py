@@ -120,6 +120,17 @@ HAND: list[tuple[str, str, str]] = [
     ("url-scheme", edits(("flight_controller", "url", '"http://fc:14540"')), "flight_controller.url"),
     ("url-no-host", edits(("flight_controller", "url", '"udpin://:14540"')), "flight_controller.url"),
     ("url-port-range", edits(("flight_controller", "url", '"udpin://0.0.0.0:70000"')), "flight_controller.url"),
+    (
+        "url-trailing-newline",
+        edits(("flight_controller", "url", '"udpin://0.0.0.0:14540\\n"')),
+        "flight_controller.url",
+    ),
+    ("arm-port-nul", edits(("arm", "port", '"/dev/dyn\\u0000amixel"')), "arm.port"),
+    (
+        "table-path-nul",
+        edits(("model", "base_parameter_table", '"/tmp/t\\u0000able.toml"')),
+        "model.base_parameter_table",
+    ),
     ("url-serial-relative", edits(("flight_controller", "url", '"serial://ttyAMA0"')), "flight_controller.url"),
     ("url-missing", edits(("flight_controller", "url", None)), "flight_controller.url"),
     ("connect-retry-zero", edits(("flight_controller", "connect_retry_s", "0")), "flight_controller.connect_retry_s"),
@@ -634,6 +645,7 @@ RULES: list[tuple[str, str, str]] = [
     ("status:socket-length", edits(("status", "socket", toml("/" + "s" * 107))), "status.socket"),
     ("status:live-host", edits(("status", "live_host", '" "')), "status.live_host"),
     ("log:dir", edits(("log", "dir", '""')), "log.dir"),
+    ("paths:no-nul", edits(("log", "dir", '"/var/log/a\\u0000b"')), "log.dir"),
     ("model:table-loads", edits(("model", "base_parameter_table", '"/dev/null"')), "model.base_parameter_table"),
 ]
 
@@ -657,6 +669,7 @@ def test_every_named_rule_function_is_broken():
         "_check_servo_reads_within_watchdog": "timeouts:servo-reads-before-watchdog",
         "_check_stall_within_watchdog": "timeouts:stall-before-watchdog",
         "_check_log": "log:dir",
+        "_check_paths_have_no_nul": "paths:no-nul",
         "_check_arming": "arming:takeoff-in-fence",
         "_check_model": "model:table-loads",
         "_check_arm_port": "arm:port-only-empty-for-sitl",

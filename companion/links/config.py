@@ -109,11 +109,11 @@ def _url(t: Table, _: dict) -> str:
     if not sep or scheme not in URL_SCHEMES:
         raise Invalid(_URL, f"scheme must be one of {', '.join(URL_SCHEMES)}, got {show(url)}; e.g. {_URL_EXAMPLE}")
     if scheme == "serial":
-        m = _SERIAL.match(rest)
+        m = _SERIAL.fullmatch(rest)
         if not m or (m["baud"] is not None and int(m["baud"]) <= 0):
             raise Invalid(_URL, f'must be "serial://<device>[:<baud>]", e.g. "{_SERIAL_EXAMPLE}", got {show(url)}')
     else:
-        m = _HOST_PORT.match(rest)
+        m = _HOST_PORT.fullmatch(rest)
         if not m or not 1 <= int(m["port"]) <= 65535:
             problem = f'must be "{scheme}://<host>:<port>" (explicit host, port 1..65535), got {show(url)}'
             raise Invalid(_URL, problem)
