@@ -463,21 +463,31 @@ def _generated() -> list[tuple[str, str, str]]:
         for kind, x in _crossings(s.bounds, hint is int):
             v = [x, *value[1:]] if vector else x
             cases.append((f"{name}:{kind}", edit(AIRFRAME, table, key, toml(v)), name + ("[0]" if vector else "")))
-    for table, names in (("control.gains", _gain_names()), ("control.kinematic", ("W", "K"))):
-        for key in names:
-            name = f"{table}.{key}"
-            if key == "mode":
-                cases.append((f"{name}:choice", edit(AIRFRAME, table, key, '"fast"'), name))
-                cases.append((f"{name}:type", edit(AIRFRAME, table, key, "1"), name))
-                continue
-            cases.append((f"{name}:type", edit(AIRFRAME, table, key, '"1"'), name))
-            width = 3 if table == "control.kinematic" else 7
-            for kind, x in _crossings(GAIN_LIMITS[key], False):
-                cases.append(
-                    (f"{name}:{kind}", edit(AIRFRAME, table, key, toml(x)), name)
-                    if width == 7
-                    else (f"{name}:{kind}", edit(AIRFRAME, table, key, toml([x, 1.0, 1.0])), name + "[0]")
-                )
+    for key in _gain_names():
+        cases += _gain_cases(AIRFRAME, "control.gains", key, 7)
+    for key in ("W", "K"):
+        cases += _gain_cases(AIRFRAME, "control.kinematic", key, 3)
+    for compensator in ("inverse_dynamics", "smc"):  # the other compensators' gains, each under its compensator
+        text = edit(AIRFRAME, "control", "compensator", toml(compensator))
+        for key in _gain_names(compensator):
+            cases += [(f"{compensator}:{c[0]}", *c[1:]) for c in _gain_cases(text, "control.gains", key, 7)]
+    return cases
+
+
+def _gain_cases(text: str, table: str, key: str, width: int) -> list[tuple[str, str, str]]:
+    """A gain of the wrong type, and each bound of ``GAIN_LIMITS`` crossed (one number, or item 0 of a vector)."""
+    name = f"{table}.{key}"
+    if key == "mode":
+        return [
+            (f"{name}:choice", edit(text, table, key, '"fast"'), name),
+            (f"{name}:type", edit(text, table, key, "1"), name),
+        ]
+    cases = [(f"{name}:type", edit(text, table, key, '"1"'), name)]
+    for kind, x in _crossings(GAIN_LIMITS[key], False):
+        if width == 7:
+            cases.append((f"{name}:{kind}", edit(text, table, key, toml(x)), name))
+        else:
+            cases.append((f"{name}:{kind}", edit(text, table, key, toml([x, 1.0, 1.0])), name + "[0]"))
     return cases
 
 
@@ -485,8 +495,8 @@ def _not_a_choice(choices: tuple) -> typing.Any:
     return "nope" if isinstance(choices[0], str) else max(choices) + 1
 
 
-def _gain_names() -> tuple[str, ...]:
-    return tuple(f.name for f in dataclasses.fields(gain_type(AIRFRAME_DATA["control"]["compensator"])))
+def _gain_names(compensator: str = AIRFRAME_DATA["control"]["compensator"]) -> tuple[str, ...]:
+    return tuple(f.name for f in dataclasses.fields(gain_type(compensator)))
 
 
 GENERATED = _generated()
@@ -502,6 +512,7 @@ def test_every_key_of_the_airframe_config_and_every_gain_is_mutated():
     mutated = {c[0].rpartition(":")[0] for c in GENERATED}
     keys = {f"{t}.{k}" for t, k, _ in _leaves(AIRFRAME_DATA)}
     gains = {f"control.gains.{k}" for k in _gain_names()} | {"control.kinematic.W", "control.kinematic.K"}
+    gains |= {f"{c}:control.gains.{k}" for c in ("inverse_dynamics", "smc") for k in _gain_names(c)}
     assert keys | gains == mutated
     bounded = [c for c in GENERATED if not c[0].endswith((":type", ":choice"))]
     assert len(bounded) >= 60
