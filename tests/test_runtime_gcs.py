@@ -17,7 +17,8 @@ from companion.runtime import gcs_status as gs
 
 def test_failsafe_and_hold_texts_leave_in_the_cycle_that_decided_and_values_at_2_hz(tmp_path):
     # a stall is not what this test is about: a loaded machine's pauses must not turn holding into failsafe
-    run = start_tracking(tmp_path, track_s=1.5, timeouts={"loop_stall_s": 0.3})
+    # (the servos' bus watchdog must outlast the stall limit: a config rule)
+    run = start_tracking(tmp_path, track_s=1.5, timeouts={"loop_stall_s": 0.3}, arm={"bus_watchdog_ms": 400})
     flight = run.world.flight
     assert flight.pilot_set_mode("position")
     run.wait(lambda s: s.state == "holding", 3, "holding")
