@@ -323,6 +323,8 @@ def _check_config(tmp_path, url: str, signing: str, key_file: str) -> str:
     text = example_path("sitl").read_text()
     text = re.sub(r'^url = ".*"$', f'url = "{url}"', text, count=1, flags=re.M)
     text = re.sub(r'^dir = ".*"$', f'dir = "{tmp_path / "logs"}"', text, count=1, flags=re.M)
+    if not url.startswith("udp"):  # "inline" (the SITL config's) is for UDP links only
+        text = re.sub(r'^setpoint_send = ".*"$', 'setpoint_send = "thread"', text, count=1, flags=re.M)
     text = text.replace(
         "[flight_controller]\n", f'[flight_controller]\nsigning = "{signing}"\nsigning_key_file = "{key_file}"\n', 1
     )
