@@ -19,9 +19,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from companion.arrays import FloatArray
+from companion.control import kernels
 from companion.control.controller import Compensator
 from companion.control.filters import DirtyDerivative, LowPass
-from companion.control.lamda import LamdaContinuous, LamdaDiscontinuous, mad
+from companion.control.lamda import CENTRES, GAMMA_CONTINUOUS, SIGMA, LamdaContinuous, LamdaDiscontinuous, mad
 from companion.control.types import State
 from companion.model import VelocityRefModel
 
@@ -69,6 +70,10 @@ class _SlidingSurface:
         self.d1.reset()
         self.d2.reset()
 
+    def fill_kernel_par(self, par: FloatArray) -> None:
+        """Write this surface's parameters into a compiled step's ``par`` (``kernels.pack_surface``)."""
+        kernels.pack_surface(par, self.lp, self.li, self.ld, self.d1.tau, self.i_max, self._use_dd)
+
     def step(self, mu_tilde: FloatArray, dt: float) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
         """Returns ``s, s_dot, mu_tilde_dot, mu_tilde_ddot`` (each shape (7,))."""
         self.integral = np.minimum(np.maximum(self.integral + mu_tilde * dt, -self.i_max), self.i_max)
@@ -88,9 +93,13 @@ class KinematicOnly(Compensator):
     """No dynamic compensation: ``mu_ref = mu_c`` (experiment 1)."""
 
     name = "kinematic"
+    kernel_size = kernels.P_COMP
 
     def reset(self) -> None:
         """Nothing to reset."""
+
+    def fill_kernel_par(self, par: FloatArray) -> None:
+        """No parameters of its own (``kernels.step_kinematic``)."""
 
     def step(self, state: State, mu_c: FloatArray, dt: float) -> tuple[FloatArray, dict[str, FloatArray]]:
         return mu_c.copy(), {}
@@ -124,6 +133,7 @@ class InverseDynamics(Compensator):
     """
 
     name = "inverse_dynamics"
+    kernel_size = kernels.P_ID_SIZE
 
     def __init__(self, model: VelocityRefModel, gains: InverseDynamicsGains) -> None:
         self.model = model
@@ -136,6 +146,10 @@ class InverseDynamics(Compensator):
 
     def reset(self) -> None:
         self.d_mu_c.reset()
+
+    def fill_kernel_par(self, par: FloatArray) -> None:
+        """Write the parameters into a compiled step's ``par`` (``kernels.step_inverse_dynamics``)."""
+        kernels.pack_inverse_dynamics(par, self.K_D, self.Q_D, self.d_mu_c.tau, self.model.pi, self.model.g)
 
     def step(self, state: State, mu_c: FloatArray, dt: float) -> tuple[FloatArray, dict[str, FloatArray]]:
         mu_tilde = mu_c - state.mu
@@ -181,6 +195,7 @@ class SlidingMode(Compensator):
     """
 
     name = "smc"
+    kernel_size = kernels.P_SMC_SIZE
 
     def __init__(self, model: VelocityRefModel, gains: SMCGains) -> None:
         if gains.delta <= 0:
@@ -194,6 +209,11 @@ class SlidingMode(Compensator):
     def reset(self) -> None:
         self.surface.reset()
         self.d_mu_c.reset()
+
+    def fill_kernel_par(self, par: FloatArray) -> None:
+        """Write the parameters into a compiled step's ``par`` (``kernels.step_smc``)."""
+        self.surface.fill_kernel_par(par)
+        kernels.pack_smc(par, self.k2, self.gains.delta, self.model.pi, self.model.g)
 
     def step(self, state: State, mu_c: FloatArray, dt: float) -> tuple[FloatArray, dict[str, FloatArray]]:
         mu_tilde = mu_c - state.mu
@@ -258,6 +278,7 @@ class LSMC(Compensator):
     """
 
     name = "lsmc"
+    kernel_size = kernels.P_L_SIZE
 
     def __init__(self, gains: LSMCGains) -> None:
         if gains.mode not in ("correction", "bare"):
@@ -276,6 +297,27 @@ class LSMC(Compensator):
     def reset(self) -> None:
         self.surface.reset()
         self.mu_filter.reset()
+
+    def fill_kernel_par(self, par: FloatArray) -> None:
+        """Write the parameters into a compiled step's ``par`` (``kernels.step_lsmc``)."""
+        self.surface.fill_kernel_par(par)
+        kernels.pack_lsmc(
+            par,
+            k2=self.k2,
+            k_cL=self.k_cL,
+            k_c=self.k_c,
+            k_d=self.k_d,
+            alpha=self.disc.alpha,
+            p=self.disc.p,
+            bare=self._bare,
+            tau_mu=self.mu_filter.tau,
+            zeta_c=self.cont.zeta,
+            zeta_d=self.disc.zeta,
+            gamma_c=GAMMA_CONTINUOUS,
+            gamma_d=self.disc._gamma,
+            centres=CENTRES,
+            sigma=SIGMA,
+        )
 
     def step(self, state: State, mu_c: FloatArray, dt: float) -> tuple[FloatArray, dict[str, FloatArray]]:
         mu_tilde = mu_c - self.mu_filter.step(state.mu, dt)

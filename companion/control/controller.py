@@ -2,11 +2,17 @@
 
 from __future__ import annotations
 
+import logging
 from typing import Protocol
 
 from companion.arrays import FloatArray
+from companion.control.kernels import CompiledStep, describe
 from companion.control.kinematic import KinematicController
 from companion.control.types import ControlOutput, State, VelocityLimits
+from companion.model.jit import HAVE_NUMBA
+
+log = logging.getLogger(__name__)
+_said = False  # the path line is logged once per process
 
 
 class ReferenceLike(Protocol):
@@ -68,14 +74,46 @@ class Controller:
     compensator : Compensator
     limits : VelocityLimits
         Applied to ``mu_c`` and to ``mu_ref``.
+    compiled : bool or None
+        Run the cycle as one compiled kernel (``companion.control.kernels``) instead of the readable
+        numpy code (the reference the kernels are tested against). None (default): compiled when
+        numba is installed and the compensator has a kernel (``fill_kernel_par``); the choice is
+        logged once per process. True without numba runs the kernels as plain Python (slow).
+
+    Attributes
+    ----------
+    path : str
+        ``"compiled"`` or ``"readable"``.
     """
 
-    def __init__(self, kinematic: KinematicController, compensator: Compensator, limits: VelocityLimits):
+    def __init__(
+        self,
+        kinematic: KinematicController,
+        compensator: Compensator,
+        limits: VelocityLimits,
+        *,
+        compiled: bool | None = None,
+    ):
+        global _said
         self.kinematic = kinematic
         self.compensator = compensator
         self.limits = limits
         self.kinematic.limits = limits
         self._t_prev: float | None = None
+        self._compiled: CompiledStep | None = None
+        fill = getattr(compensator, "fill_kernel_par", None)
+        if fill is not None and (HAVE_NUMBA if compiled is None else compiled):
+            par = kinematic.kernel_par(limits, int(getattr(compensator, "kernel_size", 0)))
+            fill(par)
+            self._compiled = CompiledStep(compensator.name, par)
+        if not _said:
+            _said = True
+            log.info("%s", describe())
+
+    @property
+    def path(self) -> str:
+        """``"compiled"`` (one kernel per cycle) or ``"readable"`` (the numpy reference)."""
+        return "readable" if self._compiled is None else "compiled"
 
     @property
     def name(self) -> str:
@@ -85,6 +123,8 @@ class Controller:
         """Reset filters and integrators (on hold and before tracking)."""
         self.compensator.reset()
         self._t_prev = None
+        if self._compiled is not None:
+            self._compiled.reset()
 
     def step(self, state: State, ref: ReferenceLike, dt: float) -> ControlOutput:
         """Run one cycle.
@@ -110,6 +150,8 @@ class Controller:
         the loop runs at 100 Hz), so filters hold instead of seeing a
         zero-order-held signal as a spike followed by a flat step.
         """
+        if self._compiled is not None:
+            return self._compiled.step(state, ref, dt)
         mu_c, xi, xi_tilde = self.kinematic.step(state, ref.xi_d, ref.xi_d_dot)
         dt_sample = dt if self._t_prev is None else state.t - self._t_prev
         self._t_prev = state.t

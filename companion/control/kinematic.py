@@ -7,8 +7,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from companion.arrays import FloatArray
+from companion.control import kernels
 from companion.control.types import State, VelocityLimits
 from companion.model import ModelParams, forward_kinematics, jacobian
+from companion.model.kernels import geometry
 
 
 @dataclass(frozen=True)
@@ -53,6 +55,21 @@ class KinematicController:
         self._K = np.asarray(gains.K, dtype=float)
         self._q_d = np.asarray(gains.q_d, dtype=float)
         self._mu_0 = np.zeros(7)  # secondary task; the four vehicle entries stay zero
+
+    def kernel_par(self, limits: VelocityLimits, size: int) -> FloatArray:
+        """A compiled step's ``par`` of length ``size`` with this controller's part written (``kernels.pack_common``).
+
+        Parameters
+        ----------
+        limits : VelocityLimits
+            Saturation of ``mu_c`` and ``mu_ref``.
+        size : int
+            Length of the compensator's ``par`` (its ``kernel_size``).
+        """
+        p = self.params
+        return kernels.pack_common(
+            geometry(p.l1, p.l2, p.l3, p.r), self._W, self._K, self._q_d, limits.as_array(), size
+        )
 
     def step(self, state: State, xi_d: FloatArray, xi_d_dot: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
         """One evaluation of eq. 11-12.

@@ -1,0 +1,546 @@
+"""The control step compiled: one kernel per compensator (numba), the numpy code its readable reference.
+
+Each ``step_*`` kernel runs a whole cycle of ``Controller.step`` for one compensator: forward
+kinematics and Jacobian (``companion.model.kernels``), the kinematic controller with its 3x3 solve
+and saturation, the compensator, and the final saturation. Every kernel names the readable function
+it compiles; the paper's equations are numbered there, once. ``tests/test_kernels.py`` holds the
+kernels to the readable path (1e-12 relative) on random states and over a logged closed-loop run.
+
+Data layout (flat float64 vectors, so that a call crosses the Python/numba boundary with five
+arguments and one allocation):
+
+- ``par``: parameters, written once by ``pack_*`` from the readable objects (``P_*`` offsets);
+- ``st``: the filters' and integrators' state, zero after reset (``S_*`` offsets);
+- ``inp``: ``[q (7), mu (7), xi_d (3), xi_d_dot (3)]`` of this cycle (``I_*`` offsets);
+- the returned ``out``: ``[mu_ref (7), mu_c (7), xi (3), xi_tilde (3), diagnostics...]`` (``O_*``),
+  a new array per call (the ``ControlOutput`` of a cycle holds views of it).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from typing import Any, Protocol
+
+import numpy as np
+
+from companion.arrays import FloatArray
+from companion.control.types import ControlOutput, State
+from companion.model.jit import HAVE_NUMBA, NUMBA_VERSION, kernel
+from companion.model.kernels import GEOM_SIZE, forward_kinematics_k, jacobian_k, terms_k
+
+# ---------------------------------------------------------------- layouts
+# par, common part: geometry, kinematic gains (eq. 11-12), velocity limits
+P_GEOM = 0
+P_W = P_GEOM + GEOM_SIZE
+P_K = P_W + 3
+P_QD = P_K + 3
+P_LIM = P_QD + 3
+P_COMP = P_LIM + 7
+"""First parameter of the compensator."""
+# inverse dynamics
+P_ID_KD = P_COMP
+P_ID_QD = P_ID_KD + 7
+P_ID_TAU = P_ID_QD + 7
+P_ID_G = P_ID_TAU + 1
+P_ID_PI = P_ID_G + 1
+P_ID_SIZE = P_ID_PI + 84
+# the sliding surface shared by SMC and LSMC
+P_LP = P_COMP
+P_LI = P_LP + 7
+P_LD = P_LI + 7
+P_TAU = P_LD + 7
+P_IMAX = P_TAU + 1
+P_USE_DD = P_IMAX + 1
+P_SURF_END = P_USE_DD + 1
+# SMC
+P_SMC_K2 = P_SURF_END
+P_SMC_DELTA = P_SMC_K2 + 7
+P_SMC_G = P_SMC_DELTA + 1
+P_SMC_PI = P_SMC_G + 1
+P_SMC_SIZE = P_SMC_PI + 84
+# LSMC
+P_L_K2 = P_SURF_END
+P_L_KCL = P_L_K2 + 7
+P_L_KC = P_L_KCL + 7
+P_L_KD = P_L_KC + 7
+P_L_ALPHA = P_L_KD + 7
+P_L_P = P_L_ALPHA + 1
+P_L_BARE = P_L_P + 1
+P_L_TAUMU = P_L_BARE + 1
+P_L_ZETA_C = P_L_TAUMU + 1
+P_L_ZETA_D = P_L_ZETA_C + 1
+P_L_GAMMA_C = P_L_ZETA_D + 1
+P_L_GAMMA_D = P_L_GAMMA_C + 5
+P_L_CENTRES = P_L_GAMMA_D + 25
+P_L_SIGMA = P_L_CENTRES + 5
+P_L_SIZE = P_L_SIGMA + 1
+
+# st: [have t_prev, t_prev], three filtered derivatives [have x, x (7), y (7)], integral (7), low-pass [have y, y (7)]
+S_T = 0
+S_D1 = 2
+S_D2 = S_D1 + 15
+S_DMUC = S_D2 + 15
+S_INT = S_DMUC + 15
+S_LP = S_INT + 7
+STATE_SIZE = S_LP + 8
+
+I_Q, I_MU, I_XID, I_XIDD, INPUT_SIZE = 0, 7, 14, 17, 20
+O_MUREF, O_MUC, O_XI, O_XIT, O_DIAG = 0, 7, 14, 17, 20
+
+DIAGNOSTICS: dict[str, tuple[tuple[str, tuple[int, ...]], ...]] = {
+    "kinematic": (),
+    "inverse_dynamics": (("mu_tilde", (7,)), ("sigma", (7,))),
+    "smc": (("s", (7,)), ("s_dot", (7,)), ("mu_tilde", (7,))),
+    "lsmc": (("s", (7,)), ("s_dot", (7,)), ("u_c", (7,)), ("u_d", (7,)), ("gad", (7, 25))),
+}
+"""Diagnostics of each compensator's step, in the order of ``out`` after ``O_DIAG``: name, shape."""
+
+_TINY = 1e-300  # as companion.control.lamda
+
+
+def _put(par: FloatArray, offset: int, value: Any, size: int) -> None:
+    v = np.asarray(value, dtype=float).reshape(-1)
+    if v.size != size:
+        raise ValueError(f"kernel parameter at {offset}: {size} values expected, got {v.size}")
+    par[offset : offset + size] = v
+
+
+def pack_common(geom: FloatArray, W: Any, K: Any, q_d: Any, limits: FloatArray, size: int) -> FloatArray:
+    """A ``par`` vector of ``size`` with the common part written.
+
+    Parameters
+    ----------
+    geom : ndarray, shape (4,)
+        ``[l1, l2, l3, r]`` [m].
+    W, K, q_d : array_like, shape (3,)
+        Kinematic gains (``KinematicGains``).
+    limits : ndarray, shape (7,)
+        ``VelocityLimits.as_array()``.
+    size : int
+        Length of the compensator's ``par`` (``P_*_SIZE``).
+    """
+    par = np.zeros(size)
+    _put(par, P_GEOM, geom, GEOM_SIZE)
+    _put(par, P_W, W, 3)
+    _put(par, P_K, K, 3)
+    _put(par, P_QD, q_d, 3)
+    _put(par, P_LIM, limits, 7)
+    return par
+
+
+def pack_inverse_dynamics(
+    par: FloatArray, K_D: FloatArray, Q_D: FloatArray, tau_d: float, pi: FloatArray, g: float
+) -> None:
+    """Write the parameters of ``InverseDynamics`` into ``par`` (size ``P_ID_SIZE``)."""
+    _put(par, P_ID_KD, K_D, 7)
+    _put(par, P_ID_QD, Q_D, 7)
+    par[P_ID_TAU] = tau_d
+    par[P_ID_G] = g
+    _put(par, P_ID_PI, pi, 84)
+
+
+def pack_surface(
+    par: FloatArray, lp: FloatArray, li: FloatArray, ld: FloatArray, tau_d: float, i_max: float, use_dd: bool
+) -> None:
+    """Write the parameters of ``_SlidingSurface`` into ``par``."""
+    _put(par, P_LP, lp, 7)
+    _put(par, P_LI, li, 7)
+    _put(par, P_LD, ld, 7)
+    par[P_TAU] = tau_d
+    par[P_IMAX] = i_max
+    par[P_USE_DD] = 1.0 if use_dd else 0.0
+
+
+def pack_smc(par: FloatArray, k2: FloatArray, delta: float, pi: FloatArray, g: float) -> None:
+    """Write the parameters of ``SlidingMode`` (beside its surface) into ``par`` (size ``P_SMC_SIZE``)."""
+    _put(par, P_SMC_K2, k2, 7)
+    par[P_SMC_DELTA] = delta
+    par[P_SMC_G] = g
+    _put(par, P_SMC_PI, pi, 84)
+
+
+def pack_lsmc(
+    par: FloatArray,
+    *,
+    k2: FloatArray,
+    k_cL: FloatArray,
+    k_c: FloatArray,
+    k_d: FloatArray,
+    alpha: float,
+    p: float,
+    bare: bool,
+    tau_mu: float,
+    zeta_c: float,
+    zeta_d: float,
+    gamma_c: FloatArray,
+    gamma_d: FloatArray,
+    centres: FloatArray,
+    sigma: float,
+) -> None:
+    """Write the parameters of ``LSMC`` (beside its surface) into ``par`` (size ``P_L_SIZE``)."""
+    _put(par, P_L_K2, k2, 7)
+    _put(par, P_L_KCL, k_cL, 7)
+    _put(par, P_L_KC, k_c, 7)
+    _put(par, P_L_KD, k_d, 7)
+    par[P_L_ALPHA] = alpha
+    par[P_L_P] = p
+    par[P_L_BARE] = 1.0 if bare else 0.0
+    par[P_L_TAUMU] = tau_mu
+    par[P_L_ZETA_C] = zeta_c
+    par[P_L_ZETA_D] = zeta_d
+    _put(par, P_L_GAMMA_C, gamma_c, 5)
+    _put(par, P_L_GAMMA_D, gamma_d, 25)
+    _put(par, P_L_CENTRES, centres, 5)
+    par[P_L_SIGMA] = sigma
+
+
+# ---------------------------------------------------------------- pieces (inlined by LLVM)
+
+
+@kernel
+def saturate_k(par: FloatArray, mu: FloatArray) -> None:
+    """``companion.control.types.VelocityLimits.saturate`` in place on ``mu`` (shape (7,))."""
+    for i in range(7):
+        if not math.isfinite(mu[i]):
+            mu[i] = 0.0
+    hor = par[P_LIM]
+    h = math.hypot(mu[0], mu[1])
+    if h > hor:
+        f = hor / h
+        mu[0] *= f
+        mu[1] *= f
+    for i in range(2, 7):
+        lim = par[P_LIM + i]
+        mu[i] = min(max(mu[i], -lim), lim)
+
+
+@kernel
+def kinematic_k(par: FloatArray, inp: FloatArray, out: FloatArray) -> None:
+    """``companion.control.kinematic.KinematicController.step`` (with ``_solve_spd3`` and saturation).
+
+    Writes ``mu_c``, ``xi`` and ``xi_tilde`` into ``out`` at ``O_MUC``, ``O_XI``, ``O_XIT``.
+    """
+    geom = par[P_GEOM : P_GEOM + GEOM_SIZE]
+    q = inp[I_Q : I_Q + 7]
+    xi = out[O_XI : O_XI + 3]
+    forward_kinematics_k(geom, q, xi)
+    J = np.empty((3, 7))
+    jacobian_k(geom, q, J)
+    mu_0 = np.zeros(7)
+    for i in range(3):
+        out[O_XIT + i] = inp[I_XID + i] - xi[i]
+        mu_0[4 + i] = par[P_K + i] * math.tanh(par[P_QD + i] - q[4 + i])
+    rhs = np.empty(3)
+    for i in range(3):
+        acc = 0.0
+        for k in range(7):
+            acc += J[i, k] * mu_0[k]
+        rhs[i] = inp[I_XIDD + i] + par[P_W + i] * math.tanh(out[O_XIT + i]) - acc
+    A = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            acc = 0.0
+            for k in range(7):
+                acc += J[i, k] * J[j, k]
+            A[i, j] = acc
+    a, b_, c = A[0, 0], A[0, 1], A[0, 2]
+    d, e, f = A[1, 1], A[1, 2], A[2, 2]
+    c00 = d * f - e * e
+    c01 = c * e - b_ * f
+    c02 = b_ * e - c * d
+    c11 = a * f - c * c
+    c12 = b_ * c - a * e
+    c22 = a * d - b_ * b_
+    det = a * c00 + b_ * c01 + c * c02
+    x0 = (c00 * rhs[0] + c01 * rhs[1] + c02 * rhs[2]) / det
+    x1 = (c01 * rhs[0] + c11 * rhs[1] + c12 * rhs[2]) / det
+    x2 = (c02 * rhs[0] + c12 * rhs[1] + c22 * rhs[2]) / det
+    mu_c = out[O_MUC : O_MUC + 7]
+    for k in range(7):
+        mu_c[k] = J[0, k] * x0 + J[1, k] * x1 + J[2, k] * x2 + mu_0[k]
+    saturate_k(par, mu_c)
+
+
+@kernel
+def sample_dt_k(st: FloatArray, t: float, dt: float) -> float:
+    """``Controller.step``'s sample time: ``dt`` at the first step, else ``t - t_previous``, >= 0."""
+    dt_sample = dt if st[S_T] == 0.0 else t - st[S_T + 1]
+    st[S_T] = 1.0
+    st[S_T + 1] = t
+    return max(dt_sample, 0.0)
+
+
+@kernel
+def dirty_derivative_k(st: FloatArray, off: int, tau: float, x: FloatArray, dt: float, y: FloatArray) -> None:
+    """``companion.control.filters.DirtyDerivative.step``; its state at ``st[off : off + 15]``, output into ``y``."""
+    if st[off] == 0.0 or dt <= 0.0:
+        if st[off] == 0.0:
+            st[off] = 1.0
+            for i in range(7):
+                st[off + 1 + i] = x[i]
+        for i in range(7):
+            y[i] = st[off + 8 + i]
+        return
+    for i in range(7):
+        yi = (tau * st[off + 8 + i] + (x[i] - st[off + 1 + i])) / (tau + dt)
+        st[off + 8 + i] = yi
+        st[off + 1 + i] = x[i]
+        y[i] = yi
+
+
+@kernel
+def low_pass_k(st: FloatArray, off: int, tau: float, x: FloatArray, dt: float, y: FloatArray) -> None:
+    """``companion.control.filters.LowPass.step``; its state at ``st[off : off + 8]``, output into ``y``."""
+    if st[off] == 0.0 or tau == 0.0:
+        st[off] = 1.0
+        for i in range(7):
+            st[off + 1 + i] = x[i]
+    elif dt > 0.0:
+        for i in range(7):
+            st[off + 1 + i] = (tau * st[off + 1 + i] + dt * x[i]) / (tau + dt)
+    for i in range(7):
+        y[i] = st[off + 1 + i]
+
+
+@kernel
+def surface_k(
+    par: FloatArray, st: FloatArray, mu_tilde: FloatArray, dt: float, s: FloatArray, s_dot: FloatArray, e_dd: FloatArray
+) -> None:
+    """``companion.control.compensators._SlidingSurface.step``: ``s``, ``s_dot``, ``mu_tilde_ddot`` into the outputs."""
+    i_max = par[P_IMAX]
+    for i in range(7):
+        st[S_INT + i] = min(max(st[S_INT + i] + mu_tilde[i] * dt, -i_max), i_max)
+    e_d = np.empty(7)
+    dirty_derivative_k(st, S_D1, par[P_TAU], mu_tilde, dt, e_d)
+    if par[P_USE_DD] != 0.0:
+        dirty_derivative_k(st, S_D2, par[P_TAU], e_d, dt, e_dd)
+    else:
+        e_dd[:] = 0.0
+    for i in range(7):
+        lp, li, ld = par[P_LP + i], par[P_LI + i], par[P_LD + i]
+        s[i] = lp * mu_tilde[i] + li * st[S_INT + i] + ld * e_d[i]
+        s_dot[i] = lp * e_d[i] + li * mu_tilde[i] + ld * e_dd[i]
+
+
+@kernel
+def model_feedforward_k(pi: FloatArray, g: float, inp: FloatArray, accel: FloatArray, mu_ref: FloatArray) -> None:
+    """``mu_ref = M accel + C mu + G`` (``VelocityRefModel.terms``, as eq. 13 and 26 use it)."""
+    M = np.empty((7, 7))
+    c = np.empty(7)
+    G = np.empty(7)
+    terms_k(pi.reshape((7, 12)), g, inp[I_Q : I_Q + 7], inp[I_MU : I_MU + 7], M, c, G)
+    for i in range(7):
+        acc = 0.0
+        for k in range(7):
+            acc += M[i, k] * accel[k]
+        mu_ref[i] = acc + c[i] + G[i]
+
+
+# ---------------------------------------------------------------- one compiled step per compensator
+
+
+@kernel
+def step_kinematic(par: FloatArray, st: FloatArray, inp: FloatArray, t: float, dt: float) -> FloatArray:
+    """``Controller.step`` with ``companion.control.compensators.KinematicOnly``."""
+    out = np.empty(O_DIAG)
+    kinematic_k(par, inp, out)
+    sample_dt_k(st, t, dt)
+    out[O_MUREF : O_MUREF + 7] = out[O_MUC : O_MUC + 7]
+    saturate_k(par, out[O_MUREF : O_MUREF + 7])
+    return out
+
+
+@kernel
+def step_inverse_dynamics(par: FloatArray, st: FloatArray, inp: FloatArray, t: float, dt: float) -> FloatArray:
+    """``Controller.step`` with ``companion.control.compensators.InverseDynamics.step``."""
+    out = np.empty(O_DIAG + 14)
+    kinematic_k(par, inp, out)
+    h = sample_dt_k(st, t, dt)
+    mu_c = out[O_MUC : O_MUC + 7]
+    mu_tilde = out[O_DIAG : O_DIAG + 7]
+    sigma = out[O_DIAG + 7 : O_DIAG + 14]
+    for i in range(7):
+        mu_tilde[i] = mu_c[i] - inp[I_MU + i]
+    dirty_derivative_k(st, S_DMUC, par[P_ID_TAU], mu_c, h, sigma)  # sigma holds mu_c_dot first
+    for i in range(7):
+        qd = par[P_ID_QD + i]
+        sigma[i] = sigma[i] + qd * math.tanh(par[P_ID_KD + i] * mu_tilde[i] / qd)
+    mu_ref = out[O_MUREF : O_MUREF + 7]
+    model_feedforward_k(par[P_ID_PI : P_ID_PI + 84], par[P_ID_G], inp, sigma, mu_ref)
+    saturate_k(par, mu_ref)
+    return out
+
+
+@kernel
+def step_smc(par: FloatArray, st: FloatArray, inp: FloatArray, t: float, dt: float) -> FloatArray:
+    """``Controller.step`` with ``companion.control.compensators.SlidingMode.step``."""
+    out = np.empty(O_DIAG + 21)
+    kinematic_k(par, inp, out)
+    h = sample_dt_k(st, t, dt)
+    mu_c = out[O_MUC : O_MUC + 7]
+    s = out[O_DIAG : O_DIAG + 7]
+    s_dot = out[O_DIAG + 7 : O_DIAG + 14]
+    mu_tilde = out[O_DIAG + 14 : O_DIAG + 21]
+    for i in range(7):
+        mu_tilde[i] = mu_c[i] - inp[I_MU + i]
+    e_dd = np.empty(7)
+    surface_k(par, st, mu_tilde, h, s, s_dot, e_dd)
+    accel = np.empty(7)
+    dirty_derivative_k(st, S_DMUC, par[P_TAU], mu_c, h, accel)  # mu_c_dot
+    delta = par[P_SMC_DELTA]
+    for i in range(7):
+        lp = par[P_LP + i]
+        accel[i] = (
+            accel[i]
+            + par[P_LI + i] / lp * mu_tilde[i]
+            + par[P_LD + i] / lp * e_dd[i]
+            + par[P_SMC_K2 + i] * s[i] / (abs(s[i]) + delta)
+        )
+    mu_ref = out[O_MUREF : O_MUREF + 7]
+    model_feedforward_k(par[P_SMC_PI : P_SMC_PI + 84], par[P_SMC_G], inp, accel, mu_ref)
+    saturate_k(par, mu_ref)
+    return out
+
+
+@kernel
+def step_lsmc(par: FloatArray, st: FloatArray, inp: FloatArray, t: float, dt: float) -> FloatArray:
+    """``Controller.step`` with ``companion.control.compensators.LSMC.step`` (and ``companion.control.lamda``:
+    ``mad``, ``gad`` / ``dombi_t`` / ``dombi_s``, ``LamdaContinuous``, ``LamdaDiscontinuous``)."""
+    out = np.empty(O_DIAG + 28 + 175)
+    kinematic_k(par, inp, out)
+    h = sample_dt_k(st, t, dt)
+    mu_c = out[O_MUC : O_MUC + 7]
+    s = out[O_DIAG : O_DIAG + 7]
+    s_dot = out[O_DIAG + 7 : O_DIAG + 14]
+    u_c = out[O_DIAG + 14 : O_DIAG + 21]
+    u_d = out[O_DIAG + 21 : O_DIAG + 28]
+    gads = out[O_DIAG + 28 : O_DIAG + 28 + 175]
+    mu_f = np.empty(7)
+    low_pass_k(st, S_LP, par[P_L_TAUMU], inp[I_MU : I_MU + 7], h, mu_f)
+    mu_tilde = np.empty(7)
+    for i in range(7):
+        mu_tilde[i] = mu_c[i] - mu_f[i]
+    e_dd = np.empty(7)
+    surface_k(par, st, mu_tilde, h, s, s_dot, e_dd)
+    alpha, p, sigma = par[P_L_ALPHA], par[P_L_P], par[P_L_SIGMA]
+    zeta_c, zeta_d = par[P_L_ZETA_C], par[P_L_ZETA_D]
+    hamacher = p == 1.0
+    inv_p = 1.0 / p
+    m_s = np.empty(5)
+    m_sd = np.empty(5)
+    for i in range(7):
+        o_s = min(max(par[P_L_K2 + i] * s[i], -1.0), 1.0)
+        o_sd = min(max(par[P_L_KCL + i] * s_dot[i], -1.0), 1.0)
+        acc_c = 0.0
+        for k in range(5):
+            centre = par[P_L_CENTRES + k]
+            z = (o_s - centre) / sigma
+            m_s[k] = math.exp(-0.5 * z * z)
+            z = (o_sd - centre) / sigma
+            m_sd[k] = math.exp(-0.5 * z * z)
+            acc_c += m_sd[k] * par[P_L_GAMMA_C + k]
+        u_c[i] = min(max(zeta_c * acc_c, -1.0), 1.0)
+        acc_d = 0.0
+        for a_ in range(5):
+            a = m_s[a_]
+            for b_ in range(5):
+                b = m_sd[b_]
+                ab = a * b
+                if hamacher:
+                    tn = ab / max(a + b - ab, _TINY)
+                    sn = 1.0 - (1.0 - a) * (1.0 - b) / max(1.0 - ab, _TINY)
+                else:
+                    den = ab + ((b * (1.0 - a)) ** p + (a * (1.0 - b)) ** p) ** inv_p
+                    tn = ab / max(den, _TINY)
+                    a1, b1 = 1.0 - a, 1.0 - b
+                    ab1 = a1 * b1
+                    den1 = ab1 + ((b1 * (1.0 - a1)) ** p + (a1 * (1.0 - b1)) ** p) ** inv_p
+                    sn = 1.0 - ab1 / max(den1, _TINY)
+                gd = alpha * tn + (1.0 - alpha) * sn
+                gads[25 * i + 5 * a_ + b_] = gd
+                acc_d += gd * par[P_L_GAMMA_D + 5 * a_ + b_]
+        u_d[i] = min(max(zeta_d * acc_d, -1.0), 1.0)
+    bare = par[P_L_BARE] != 0.0
+    mu_ref = out[O_MUREF : O_MUREF + 7]
+    for i in range(7):
+        u = par[P_L_KC + i] * u_c[i] + par[P_L_KD + i] * u_d[i]
+        mu_ref[i] = u if bare else mu_c[i] + u
+    saturate_k(par, mu_ref)
+    return out
+
+
+STEPS: dict[str, Callable[[FloatArray, FloatArray, FloatArray, float, float], FloatArray]] = {
+    "kinematic": step_kinematic,
+    "inverse_dynamics": step_inverse_dynamics,
+    "smc": step_smc,
+    "lsmc": step_lsmc,
+}
+"""The compiled step of each compensator name."""
+
+
+class _RefLike(Protocol):
+    @property
+    def xi_d(self) -> FloatArray: ...
+    @property
+    def xi_d_dot(self) -> FloatArray: ...
+
+
+class CompiledStep:
+    """A controller's cycle as one kernel call: ``step(state, ref, dt)`` returns the same ``ControlOutput``.
+
+    Parameters
+    ----------
+    name : str
+        Compensator name (a key of ``STEPS``).
+    par : ndarray
+        Parameters, from ``pack_common`` and the compensator's ``pack_*``.
+    """
+
+    def __init__(self, name: str, par: FloatArray) -> None:
+        self.name = name
+        self.fn = STEPS[name]
+        self.par = par
+        self.state = np.zeros(STATE_SIZE)
+        self.diagnostics = DIAGNOSTICS[name]
+
+    def reset(self) -> None:
+        """Zero the filters, integrators and the previous sample time."""
+        self.state[:] = 0.0
+
+    def step(self, state: State, ref: _RefLike, dt: float) -> ControlOutput:
+        """One cycle, as ``Controller.step``.
+
+        Parameters
+        ----------
+        state : State
+            Newest measured state.
+        ref : object with ``xi_d``, ``xi_d_dot`` (shape (3,) each)
+            Desired end-effector position [m] and velocity [m/s].
+        dt : float
+            Time since the previous step [s] (first step only).
+        """
+        inp = np.concatenate((state.q, state.mu, ref.xi_d, ref.xi_d_dot), dtype=float)
+        out = self.fn(self.par, self.state, inp, float(state.t), float(dt))
+        diag: dict[str, FloatArray] = {}
+        k = O_DIAG
+        for key, shape in self.diagnostics:
+            n = math.prod(shape)
+            diag[key] = out[k : k + n].reshape(shape) if len(shape) > 1 else out[k : k + n]
+            k += n
+        return ControlOutput(out[O_MUREF:O_MUC], out[O_MUC:O_XI], out[O_XI:O_XIT], out[O_XIT:O_DIAG], diag)
+
+
+def sample_inputs() -> tuple[FloatArray, FloatArray, FloatArray]:
+    """A ``par``-independent ``(st, inp, out)`` triple of the kernels' types, for warm-up calls."""
+    return np.zeros(STATE_SIZE), np.zeros(INPUT_SIZE), np.zeros(O_DIAG)
+
+
+def describe() -> str:
+    """One line: which path ``Controller`` takes in this process (compiled kernels or the readable numpy code)."""
+    if HAVE_NUMBA:
+        return f"control step: compiled kernels (numba {NUMBA_VERSION})"
+    return "control step: readable path: numba not installed"
+
+
+__all__: Sequence[str] = ["STEPS", "CompiledStep", "describe"]
