@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import importlib.util
 import sys
+import time
 from pathlib import Path
 
 from companion import __version__
@@ -23,7 +24,7 @@ from companion.states import ExitCode
 EXIT_CONFIG = ExitCode.CONFIG
 
 SIM_EXTRA = "pip install 'aerial-companion[sim]'"
-"""How to install the ``sim`` extra (pyproject.toml): pymavlink, matplotlib, numba."""
+"""How to install the ``sim`` extra (pyproject.toml): pymavlink, matplotlib (numba is a base dependency)."""
 LIVE_EXTRA = "pip install 'aerial-companion[live]'"
 """How to install the ``live`` extra (pyproject.toml): foxglove-sdk (module ``foxglove``)."""
 
@@ -63,7 +64,7 @@ def _note_slow_plant(command: str) -> None:
     if not _installed("numba"):
         print(
             f"companion {command}: numba is not installed, the simulated plant runs as plain Python "
-            f"(about 100x slower): {SIM_EXTRA}",
+            "(about 100x slower): pip install numba (a base dependency of aerial-companion)",
             file=sys.stderr,
         )
 
@@ -175,6 +176,13 @@ def build_parser() -> argparse.ArgumentParser:
         "the arm stays emulated",
     )
     t.add_argument("--timeout", type=_positive, default=None, help="give up after this many seconds")
+    sub.add_parser(
+        "precompile",
+        help="compile the control kernels into numba's cache (NUMBA_CACHE_DIR), so `run` never compiles in flight",
+        description="Compile (or load from the cache) the compiled control step of every compensator "
+        "(companion.control.kernels) and print the time of each and the cache folder. The systemd unit runs it "
+        "as ExecStartPre. Without numba there is nothing to compile (the readable path runs): exit 0.",
+    )
     from companion.identify_cli import add_identify_parser
     from companion.replay.cli import add_replay_parser
     from companion.status_cli import add_status_parser
@@ -349,6 +357,20 @@ def cmd_replay(args: argparse.Namespace) -> int:
     return replay(args, rerun=rerun.rerun)
 
 
+def cmd_precompile() -> int:
+    """``companion precompile``: fill numba's cache with every control kernel (exit 0)."""
+    from companion.control.kernels import describe
+    from companion.control.precompile import cache_dir, warm_up
+
+    t0 = time.perf_counter()
+    times = warm_up()
+    print(describe())
+    for name, seconds in times.items():
+        print(f"  {name:18s} {seconds:6.2f} s")
+    print(f"precompile: {len(times)} kernels in {time.perf_counter() - t0:.2f} s, cache: {cache_dir()}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = build_parser()
     args = ap.parse_args(argv)
@@ -367,6 +389,8 @@ def main(argv: list[str] | None = None) -> int:
         return run_check(str(args.config), timeout_s=args.timeout)
     if args.command == "replay":
         return cmd_replay(args)
+    if args.command == "precompile":
+        return cmd_precompile()
     if args.command == "status":
         from companion.status_cli import cmd_status
 

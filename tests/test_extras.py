@@ -1,4 +1,7 @@
-"""The ``sim`` extra (pymavlink, matplotlib, numba): a command that needs it says so first, in one line.
+"""The ``sim`` extra (pymavlink, matplotlib): a command that needs it says so first, in one line.
+
+numba is a base dependency (the airframe's compiled control step), but everything still runs
+without it: the plant and the controller as plain Python / numpy.
 
 Each case runs ``companion.cli.main`` in a fresh interpreter where the extra's
 modules are made unimportable (``sys.modules[name] = None``: ``import name``
@@ -99,11 +102,13 @@ def test_the_simulated_links_of_run_sim_need_no_extra(tmp_path):
         assert _loaded(res["modules"], extra) == [], extra
 
 
-def test_the_base_install_declares_none_of_the_sim_extra():
+def test_the_base_install_declares_none_of_the_sim_extra_and_numba_itself():
     import tomllib
 
     project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
     base = {d.split(">")[0].split("=")[0].split("<")[0].strip().lower() for d in project["dependencies"]}
     sim = {d.split(">")[0].split("=")[0].split("<")[0].strip().lower() for d in project["optional-dependencies"]["sim"]}
-    assert {"pymavlink", "matplotlib", "numba"} <= sim
+    assert {"pymavlink", "matplotlib"} <= sim
     assert base.isdisjoint(sim)
+    # the compiled control step runs on the airframe: numba (and its llvmlite) are base dependencies
+    assert {"numba", "llvmlite"} <= base

@@ -54,6 +54,8 @@ from typing import TYPE_CHECKING
 
 from companion import __version__, logging_setup
 from companion.config import Config
+from companion.control.kernels import describe
+from companion.control.precompile import warm_up
 from companion.links.base import ArmLink, ArmLinkError, FlightLink, VehicleSample
 from companion.logging_setup import WIDTH, fit, wrap
 from companion.notify import Notifier
@@ -215,6 +217,10 @@ class App:
         except ArmLinkError as err:
             print(f"companion run: arm: {err}", file=sys.stderr)
             return EXIT_CONFIG
+        # The compiled control step is compiled (or loaded from numba's cache, which the unit's
+        # ExecStartPre `companion precompile` fills) here, before READY=1: never in the loop.
+        warm = warm_up((cfg.control.compensator,))
+        log.info("%s; warm-up %s", describe(), ", ".join(f"{k} {v:.2f} s" for k, v in warm.items()) or "none")
         # READY=1 once the process is up, not when the links are healthy: a flight controller that
         # boots late must not make systemd time the start out. Until the control loop runs, the
         # asyncio side feeds the watchdog (the only loop there is); from then on only the loop does.

@@ -1,0 +1,63 @@
+"""Compile the control kernels ahead of flight: ``warm_up`` runs every compiled step once.
+
+numba compiles a kernel at its first call, for the argument types of that call, or loads the
+machine code from its cache (``cache=True``: ``NUMBA_CACHE_DIR``, else beside the source). A call
+with the ``Controller``'s own types here, before the control loop runs, means the loop never
+compiles: ``companion precompile`` (the systemd unit's ExecStartPre) fills the cache, and the
+runtime calls ``warm_up`` for its compensator before it tells systemd READY=1.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterable
+
+import numpy as np
+
+from companion.control.presets import COMPENSATORS, make_controller
+from companion.control.types import State
+from companion.model.jit import HAVE_NUMBA
+
+
+class _Ref:
+    xi_d = np.array([0.5, 0.0, -0.5])
+    xi_d_dot = np.zeros(3)
+
+
+def warm_up(names: Iterable[str] = COMPENSATORS) -> dict[str, float]:
+    """Run the compiled step of each compensator in ``names`` twice (first and later cycles).
+
+    Parameters
+    ----------
+    names : iterable of str
+        Compensators (``COMPENSATORS``).
+
+    Returns
+    -------
+    dict of str -> float
+        Seconds each took (compile or cache load included); empty without numba (nothing to
+        compile: the readable path runs).
+    """
+    out: dict[str, float] = {}
+    if not HAVE_NUMBA:
+        return out
+    for name in names:
+        t0 = time.perf_counter()
+        ctl = make_controller(name)
+        if ctl.path == "compiled":
+            for t in (0.0, 0.01):
+                ctl.step(State(np.zeros(7), np.zeros(7), t), _Ref(), 0.01)
+        out[name] = time.perf_counter() - t0
+    return out
+
+
+def cache_dir() -> str:
+    """Where numba keeps the compiled kernels: ``NUMBA_CACHE_DIR`` or, unset, beside the sources."""
+    if not HAVE_NUMBA:
+        return "(no numba)"
+    from numba.core.config import CACHE_DIR
+
+    return str(CACHE_DIR) or "beside the sources (__pycache__; NUMBA_CACHE_DIR unset)"
+
+
+__all__ = ["cache_dir", "warm_up"]
