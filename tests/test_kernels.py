@@ -1,0 +1,342 @@
+"""The compiled control step (companion.control.kernels) against the readable numpy path it compiles.
+
+- random states: 10,000 per compensator (and per LSMC variant), fed as one stream so the filters'
+  and integrators' state is exercised too; every output and diagnostic within 1e-12 of the readable
+  path's, relative to the largest magnitude of that signal in the cycle;
+- a whole 60 s lockstep run per compensator: the states the readable closed loop saw are recorded
+  and fed, cycle by cycle, to a compiled controller (not two closed loops, which part after one
+  rounding difference);
+- the model kernels (forward kinematics, Jacobian, M, C mu, G) on random states;
+- no compilation after READY=1: the runtime with numba's cache cleared compiles before READY and
+  never in its loop (numba's own "numba:compile" events);
+- without numba the readable path runs and says so.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from companion.control import COMPENSATORS, Controller, LSMCGains, State, gains_for, make_controller
+from companion.control.compensators import LSMC
+from companion.control.kinematic import KinematicController
+from companion.control.types import ControlOutput, VelocityLimits
+from companion.model import ModelParams, VelocityRefModel, forward_kinematics, jacobian
+from companion.model import kernels as mk
+from companion.model.jit import HAVE_NUMBA
+
+ROOT = Path(__file__).resolve().parents[1]
+RTOL = 1e-12
+N_RANDOM = 10_000
+
+needs_numba = pytest.mark.skipif(not HAVE_NUMBA, reason="numba not installed: only the readable path exists")
+
+
+class Ref:
+    def __init__(self, xi_d: np.ndarray, xi_d_dot: np.ndarray) -> None:
+        self.xi_d = xi_d
+        self.xi_d_dot = xi_d_dot
+
+
+def random_inputs(n: int, seed: int) -> list[tuple[State, Ref]]:
+    """States inside the valid domain, as the loop sees them.
+
+    Vehicle within a few metres, any yaw, joints within their travel (q1 any heading, q2 and q3
+    within +-1.6 rad), velocities up to a few m/s and rad/s (some beyond the limits, so every
+    saturation branch runs), references around the end effector; the sample time advances by
+    10 ms with one in ten samples repeated (telemetry not refreshed: dt = 0, the filters hold).
+    """
+    rng = np.random.default_rng(seed)
+    out = []
+    t = 0.0
+    for _ in range(n):
+        q = np.concatenate(
+            [
+                rng.uniform(-5.0, 5.0, 2),
+                rng.uniform(0.5, 10.0, 1),
+                rng.uniform(-np.pi, np.pi, 2),
+                rng.uniform(-1.6, 1.6, 2),
+            ]
+        )
+        mu = rng.normal(0.0, 1.0, 7) * rng.choice([0.1, 1.0, 3.0])
+        xi = forward_kinematics(ModelParams(), q)
+        ref = Ref(xi + rng.normal(0.0, 0.3, 3) * rng.choice([0.1, 1.0, 5.0]), rng.normal(0.0, 0.5, 3))
+        if rng.random() > 0.1:
+            t += 0.01
+        out.append((State(q, mu, t), ref))
+    return out
+
+
+def rel_err(a: np.ndarray, b: np.ndarray) -> float:
+    """``max |a - b| / max |b|`` (0 when both are zero)."""
+    scale = float(np.max(np.abs(b))) if np.size(b) else 0.0
+    diff = float(np.max(np.abs(a - b))) if np.size(b) else 0.0
+    return 0.0 if diff == 0.0 else diff / max(scale, 1e-300)
+
+
+def compare(a: ControlOutput, b: ControlOutput) -> dict[str, float]:
+    """Relative error of every signal of ``a`` (compiled) against ``b`` (readable)."""
+    errs = {k: rel_err(getattr(a, k), getattr(b, k)) for k in ("mu_ref", "mu_c", "xi", "xi_tilde")}
+    assert set(a.diagnostics) == set(b.diagnostics)
+    for k, v in b.diagnostics.items():
+        assert a.diagnostics[k].shape == v.shape, k
+        errs[k] = rel_err(a.diagnostics[k], v)
+    return errs
+
+
+def pair(name: str, gains=None) -> tuple[Controller, Controller]:
+    """(compiled, readable) controllers of the same construction."""
+    p = ModelParams()
+
+    def build(compiled: bool) -> Controller:
+        c = make_controller(name, p, gains=gains)
+        return Controller(c.kinematic, c.compensator, c.limits, compiled=compiled)
+
+    a, b = build(True), build(False)
+    assert (a.path, b.path) == ("compiled", "readable")
+    return a, b
+
+
+VARIANTS = {
+    **{name: (name, None) for name in COMPENSATORS},
+    "lsmc-paper": ("lsmc", gains_for("lsmc", "paper")),  # lambda_d != 0: the second derivative runs
+    "lsmc-dombi-bare": ("lsmc", replace(gains_for("lsmc"), p=2.5, alpha=0.3, mode="bare")),
+    "smc-paper": ("smc", gains_for("smc", "paper")),
+}
+
+
+@needs_numba
+@pytest.mark.parametrize("variant", list(VARIANTS))
+def test_kernels_equal_the_readable_path_on_random_states(variant):
+    name, gains = VARIANTS[variant]
+    a, b = pair(name, gains)
+    worst: dict[str, float] = {}
+    saturated = 0
+    for k, (state, ref) in enumerate(random_inputs(N_RANDOM, seed=list(VARIANTS).index(variant))):
+        oa, ob = a.step(state, ref, 0.01), b.step(state, ref, 0.01)
+        for key, e in compare(oa, ob).items():
+            worst[key] = max(worst.get(key, 0.0), e)
+        saturated += bool(np.any(np.abs(ob.mu_ref[2:]) == b.limits.as_array()[2:]))
+        if k == N_RANDOM // 2:  # a reset in the middle: both forget the same way
+            a.reset()
+            b.reset()
+    print(f"\n{variant}: worst relative error", {k: f"{v:.1e}" for k, v in worst.items()})
+    assert saturated > 100  # the saturation branches ran
+    assert max(worst.values()) <= RTOL, worst
+
+
+@needs_numba
+def test_the_check_can_fail_a_wrong_parameter_is_seen():
+    # the comparison above is not vacuous: one gain off by 1e-9 relative is caught
+    from companion.control import kernels as ck
+
+    a, b = pair("lsmc")
+    a._compiled.par[ck.P_L_KD] *= 1.0 + 1e-9  # k_d of the first channel
+    errs = [max(compare(a.step(s, r, 0.01), b.step(s, r, 0.01)).values()) for s, r in random_inputs(200, seed=3)]
+    assert max(errs) > RTOL
+
+
+def test_model_kernels_equal_the_readable_model_on_random_states():
+    p = ModelParams(m0=2.9, armature=(0.012, 0.009, 0.004))
+    model = VelocityRefModel.from_params(p)
+    rng = np.random.default_rng(7)
+    pi = model.pi * rng.uniform(0.5, 1.5, model.pi.shape)  # an identified table: rows differ
+    model = VelocityRefModel(pi, p.g)
+    geom = mk.geometry(p.l1, p.l2, p.l3, p.r)
+    xi, J, M, c, G = np.empty(3), np.empty((3, 7)), np.empty((7, 7)), np.empty(7), np.empty(7)
+    worst = 0.0
+    for _ in range(N_RANDOM if HAVE_NUMBA else 500):
+        q = np.concatenate([rng.uniform(-5, 5, 3), rng.uniform(-np.pi, np.pi, 4)])
+        mu = rng.normal(0.0, 2.0, 7)
+        mk.forward_kinematics_k(geom, q, xi)
+        mk.jacobian_k(geom, q, J)
+        mk.terms_k(model.pi, model.g, q, mu, M, c, G)
+        t = model.terms(q, mu)
+        worst = max(
+            worst,
+            rel_err(xi, forward_kinematics(p, q)),
+            rel_err(J, jacobian(p, q)),
+            rel_err(M, t.M),
+            rel_err(c, t.c),
+            rel_err(G, t.G),
+        )
+    assert worst <= RTOL, worst
+
+
+@needs_numba
+@pytest.mark.parametrize("name", ["lsmc", "smc", "inverse_dynamics"])
+def test_kernels_follow_a_whole_60_s_lockstep_run_cycle_by_cycle(name, monkeypatch):
+    from hil.lockstep import Experiment, run_experiment
+
+    seen: list[tuple[Controller, State, Ref, float, ControlOutput]] = []
+    readable_step = Controller.step
+
+    def record(self, state, ref, dt):
+        out = readable_step(self, state, ref, dt)
+        st = State(np.array(state.q, dtype=float), np.array(state.mu, dtype=float), float(state.t))
+        seen.append((self, st, Ref(np.array(ref.xi_d, dtype=float), np.array(ref.xi_d_dot, dtype=float)), dt, out))
+        return out
+
+    # the closed loop runs the readable path (its Controllers are built without the kernels)
+    monkeypatch.setattr("companion.control.controller.HAVE_NUMBA", False)
+    monkeypatch.setattr(Controller, "step", record)
+    run_experiment(Experiment(compensator=name, time_scale=5.0, duration_s=60.0, seed=1))
+    monkeypatch.undo()
+    assert len(seen) == 6000 and all(c.path == "readable" for c, *_ in seen)
+    loop = seen[0][0]
+    twin = Controller(loop.kinematic, loop.compensator, loop.limits, compiled=True)
+    assert twin.path == "compiled"
+    worst: dict[str, float] = {}
+    for _, state, ref, dt, out in seen:
+        for key, e in compare(twin.step(state, ref, dt), out).items():
+            worst[key] = max(worst.get(key, 0.0), e)
+    print(f"\n{name}, 60 s lockstep: worst relative error", {k: f"{v:.1e}" for k, v in worst.items()})
+    assert max(worst.values()) <= RTOL, worst
+
+
+_READY_PROBE = r"""
+import json, sys, threading, time
+sys.path.insert(0, {tests!r})
+from numba.core import event as ev
+
+compiles = []
+
+
+class Listener(ev.Listener):
+    def on_start(self, event):
+        f = event.data["dispatcher"].py_func
+        compiles.append((time.monotonic(), f.__module__ + "." + f.__name__))
+
+    def on_end(self, event):
+        pass
+
+
+ev.register("numba:compile", Listener())
+from pathlib import Path
+from companion.notify import Notifier
+from companion.control.controller import Controller
+from test_runtime_loop import Run, make_cfg
+from hil.links import SimWorld
+
+ready = []
+notifier_ready = Notifier.ready
+def on_ready(self, status=None):
+    ready.append(time.monotonic())
+    return notifier_ready(self, status)
+Notifier.ready = on_ready
+steps = []
+controller_step = Controller.step
+def on_step(self, state, ref, dt):
+    steps.append((time.monotonic(), self.path))
+    return controller_step(self, state, ref, dt)
+Controller.step = on_step
+
+cfg = make_cfg(Path({tmp!r}))
+world = SimWorld(cfg, start_in_air=True, joints0=(0.0, 0.3, -0.3))
+run = Run(cfg, world)
+run.wait(lambda s: s.state == "ready", 600, "ready")
+time.sleep(0.1)
+assert world.flight.pilot_set_mode("offboard")
+run.wait(lambda s: s.state == "tracking", 10, "tracking")
+time.sleep(2.0)
+code = run.stop()
+ours = [(t, f) for t, f in compiles if f.startswith("companion.")]
+print(json.dumps({{"code": code, "ready": ready, "compiles": ours, "steps": steps}}))
+"""
+
+
+@needs_numba
+@pytest.mark.slow
+def test_no_compilation_after_ready(tmp_path):
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "numba-cache"), PYTHONPATH=str(ROOT))
+    p = subprocess.run(
+        [sys.executable, "-c", _READY_PROBE.format(tests=str(ROOT / "tests"), tmp=str(tmp_path))],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
+    assert p.returncode == 0, p.stderr[-3000:]
+    res = json.loads(p.stdout.splitlines()[-1])
+    assert res["code"] == 0 and len(res["ready"]) == 1
+    t_ready = res["ready"][0]
+    compiled = [f for _, f in res["compiles"]]
+    # the cache was empty: the configured compensator's step was compiled, before READY=1 ...
+    assert "companion.control.kernels.step_lsmc" in compiled, compiled
+    assert all(t < t_ready for t, _ in res["compiles"]), [(t - t_ready, f) for t, f in res["compiles"]]
+    # ... and the loop then ran the compiled step for seconds without compiling anything
+    after = [path for t, path in res["steps"] if t > t_ready]
+    assert len(after) >= 100 and set(after) == {"compiled"}, (len(after), set(after))
+    print(f"\n{len(compiled)} kernels compiled before READY=1, none after; {len(after)} compiled steps after it")
+
+
+_NO_NUMBA = r"""
+import contextlib, io, json, logging, sys
+sys.modules["numba"] = None
+logging.basicConfig(level=logging.INFO, format="%(message)s", stream=sys.stdout)
+import numpy as np
+from companion.control import State, make_controller
+from companion.cli import main
+ctl = make_controller("lsmc")
+class Ref:
+    xi_d = np.array([0.5, 0.0, -0.5]); xi_d_dot = np.zeros(3)
+out = ctl.step(State(np.zeros(7), np.zeros(7)), Ref(), 0.01)
+buf = io.StringIO()
+with contextlib.redirect_stdout(buf):
+    code = main(["precompile"])
+print(json.dumps({"path": ctl.path, "finite": bool(np.all(np.isfinite(out.mu_ref))), "code": code,
+                  "precompile": buf.getvalue()}))
+"""
+
+
+def test_without_numba_the_readable_path_runs_and_says_so(tmp_path):
+    p = subprocess.run(
+        [sys.executable, "-c", _NO_NUMBA],
+        cwd=tmp_path,
+        env=dict(os.environ, PYTHONPATH=str(ROOT)),
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert p.returncode == 0, p.stderr[-3000:]
+    lines = p.stdout.splitlines()
+    res = json.loads(lines[-1])
+    assert "control step: readable path: numba not installed" in lines
+    assert res["path"] == "readable" and res["finite"] and res["code"] == 0
+    assert "readable path: numba not installed" in res["precompile"] and "0 kernels" in res["precompile"]
+
+
+def test_a_compensator_without_a_kernel_takes_the_readable_path():
+    class Fake:
+        name = "fake"
+
+        def reset(self) -> None:
+            pass
+
+        def step(self, state, mu_c, dt):
+            return mu_c.copy(), {}
+
+    p = ModelParams()
+    ctl = Controller(KinematicController(p, gains_for("kinematic")), Fake(), VelocityLimits())
+    assert ctl.path == "readable"
+    out = ctl.step(State(np.zeros(7), np.zeros(7)), Ref(np.array([0.5, 0.0, -0.5]), np.zeros(3)), 0.01)
+    assert np.all(np.isfinite(out.mu_ref))
+
+
+def test_compiled_outputs_of_successive_cycles_are_independent_arrays():
+    # a ControlOutput holds views of the kernel's output; the next cycle must not overwrite it
+    ctl = make_controller("lsmc", gains=LSMCGains())
+    assert isinstance(ctl.compensator, LSMC)
+    s = State(np.zeros(7), np.zeros(7), 0.0)
+    first = ctl.step(s, Ref(np.array([0.5, 0.0, -0.5]), np.zeros(3)), 0.01)
+    kept = first.mu_ref.copy(), first.diagnostics["gad"].copy()
+    ctl.step(State(np.ones(7), np.ones(7), 0.01), Ref(np.array([1.5, 1.0, 0.5]), np.ones(3)), 0.01)
+    assert np.array_equal(first.mu_ref, kept[0]) and np.array_equal(first.diagnostics["gad"], kept[1])
