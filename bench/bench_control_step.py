@@ -1,11 +1,18 @@
-"""Time one full control step for each compensator on this machine.
+"""Time one full control step for each compensator: compiled kernel vs the readable numpy path.
 
-A step is what the onboard loop runs per cycle: forward kinematics, Jacobian,
-kinematic controller (eq. 11-12), the compensator and saturation. States and
-references are drawn around the paper's lemniscate so every branch runs.
+A step is what the onboard loop runs per cycle: forward kinematics, Jacobian, kinematic
+controller (eq. 11-12), the compensator and saturation. States and references are drawn around
+the paper's lemniscate so every branch runs. Both paths, and a naive scalar LAMDA, are timed
+interleaved in one process, so machine noise hits all alike; the ratios are the figures (absolute
+times vary from machine to machine).
 
-Prints median and p99 per compensator, and their ratio to the 10 ms cycle
-budget of 100 Hz, measured side by side in one run.
+Ratios printed (issue 14):
+
+- the compiled LSMC step against a naive scalar reference of eq. 28-33 over the 7 channels (one
+  plain Python loop over the channels, no numpy: memberships, both tables, the GAD of eq. 30 and
+  the normalisation zeta of eq. 33 computed each call as the equations read): target <= 1 %;
+- each compiled step (LSMC, inverse dynamics, SMC, kinematic) against its readable numpy step:
+  target <= 10 %.
 
 Usage: python bench/bench_control_step.py [--steps N]
 """
@@ -14,16 +21,73 @@ from __future__ import annotations
 
 import argparse
 import gc
+import math
 import platform
 import time
 
 import numpy as np
 
-from companion.control import COMPENSATORS, State, make_controller
+from companion.control import COMPENSATORS, Controller, State, make_controller
+from companion.control.lamda import GAMMA_CONTINUOUS, GAMMA_DISCONTINUOUS
 from companion.model import ModelParams
+from companion.model.jit import HAVE_NUMBA, NUMBA_VERSION
 from companion.trajectory import Lemniscate
 
 BUDGET_S = 0.010  # one cycle at 100 Hz
+NAIVE_TARGET = 0.01
+NUMPY_TARGET = 0.10
+
+# the tables as plain lists (the naive reference uses no numpy)
+_CENTRES = [-1.0, -0.5, 0.0, 0.5, 1.0]
+_SIGMA = 0.25
+_G_CONT = [float(x) for x in GAMMA_CONTINUOUS]
+_G_DISC = [[float(x) for x in row] for row in GAMMA_DISCONTINUOUS]
+
+
+def _mad(o: float, rho: float) -> float:
+    """eq. 28: Gaussian marginal adequacy degree."""
+    return math.exp(-0.5 * ((o - rho) / _SIGMA) ** 2)
+
+
+def _dombi_t(a: float, b: float, p: float) -> float:
+    """Dombi T-norm as printed, 1 / (1 + (((1-a)/a)^p + ((1-b)/b)^p)^(1/p)); 0 if a or b is 0."""
+    if a == 0.0 or b == 0.0:
+        return 0.0
+    return 1.0 / (1.0 + (((1.0 - a) / a) ** p + ((1.0 - b) / b) ** p) ** (1.0 / p))
+
+
+def _gad(a: float, b: float, alpha: float, p: float) -> float:
+    """eq. 30: alpha T(a, b) + (1 - alpha) S(a, b), S the dual of T."""
+    return alpha * _dombi_t(a, b, p) + (1.0 - alpha) * (1.0 - _dombi_t(1.0 - a, 1.0 - b, p))
+
+
+def naive_lamda(s, s_dot, k2, k_cL, k_c, k_d, alpha: float, p: float) -> list[float]:
+    """The LAMDA part of the LSMC (eq. 28-33, 35, 37-38) over 7 channels, scalar Python.
+
+    Returns ``u = k_c LSMC(s_dot) + k_d LSMC(s, s_dot)`` per channel [m/s, rad/s].
+    """
+    # eq. 33, each call: zeta = max(gamma) / crisp output of the extreme object (1, 1)
+    ext = [_mad(1.0, r) for r in _CENTRES]
+    zeta_c = max(_G_CONT) / sum(g * m for g, m in zip(_G_CONT, ext, strict=True))
+    den = 0.0
+    for i in range(5):
+        for j in range(5):
+            den += _G_DISC[i][j] * _gad(ext[i], ext[j], alpha, p)
+    zeta_d = max(max(row) for row in _G_DISC) / den
+    u = []
+    for c in range(7):
+        o_s = min(max(k2[c] * s[c], -1.0), 1.0)  # eq. 27 scaled into [-1, 1]
+        o_sd = min(max(k_cL[c] * s_dot[c], -1.0), 1.0)
+        m_s = [_mad(o_s, r) for r in _CENTRES]  # eq. 28
+        m_sd = [_mad(o_sd, r) for r in _CENTRES]
+        u_c = zeta_c * sum(g * m for g, m in zip(_G_CONT, m_sd, strict=True))  # eq. 32, Table 1
+        acc = 0.0
+        for i in range(5):
+            for j in range(5):
+                acc += _G_DISC[i][j] * _gad(m_s[i], m_sd[j], alpha, p)  # eq. 30-31, Table 2
+        u_d = zeta_d * acc
+        u.append(k_c[c] * min(max(u_c, -1.0), 1.0) + k_d[c] * min(max(u_d, -1.0), 1.0))
+    return u
 
 
 def inputs(n: int, seed: int = 0):
@@ -35,55 +99,91 @@ def inputs(n: int, seed: int = 0):
         State(
             np.concatenate([r.xi_d + rng.normal(0, 0.1, 3) - [0.38, 0, -0.52], rng.normal(0, 0.3, 4)]),
             rng.normal(0, 0.2, 7),
+            0.01 * i,
         )
-        for r in refs
+        for i, r in enumerate(refs)
     ]
     return states, refs
 
 
+def _clock_each(fn, args_list) -> list[int]:
+    clock = time.perf_counter_ns
+    out = []
+    for args in args_list:
+        t0 = clock()
+        fn(*args)
+        out.append(clock() - t0)
+    return out
+
+
 def bench(n: int, rounds: int = 10) -> dict[str, np.ndarray]:
-    """Time every compensator, interleaved in rounds so machine noise hits all alike."""
+    """Median-ready samples [s]: ``<name>/numpy``, ``<name>/compiled`` and ``lsmc/naive``, interleaved in rounds."""
     p = ModelParams()
     states, refs = inputs(n)
-    ctls = {name: make_controller(name, p) for name in COMPENSATORS}
-    for ctl in ctls.values():  # warm-up
+    ctls: dict[str, Controller] = {}
+    for name in COMPENSATORS:
+        c = make_controller(name, p)
+        ctls[f"{name}/numpy"] = Controller(c.kinematic, c.compensator, c.limits, compiled=False)
+        ctls[f"{name}/compiled"] = Controller(c.kinematic, c.compensator, c.limits, compiled=HAVE_NUMBA)
+    for ctl in ctls.values():  # warm-up (compiles the kernels)
         for s, r in zip(states[:200], refs[:200], strict=True):
             ctl.step(s, r, 0.01)
         ctl.reset()
-    out = {name: [] for name in ctls}
-    clock = time.perf_counter_ns
+    # the naive LAMDA on the surface values the LSMC sees along these inputs
+    lsmc = ctls["lsmc/numpy"].compensator
+    g = lsmc.gains
+    gains = (list(lsmc.k2), list(lsmc.k_cL), list(lsmc.k_c), list(lsmc.k_d), float(g.alpha), float(g.p))
+    naive_args = []
+    ref_ctl = make_controller("lsmc", p)
+    for s, r in zip(states, refs, strict=True):
+        out = ref_ctl.step(s, r, 0.01)
+        sv, sdv = out.diagnostics["s"], out.diagnostics["s_dot"]
+        args = ([float(x) for x in sv], [float(x) for x in sdv], *gains)
+        want = ref_ctl.compensator.k_c * out.diagnostics["u_c"] + ref_ctl.compensator.k_d * out.diagnostics["u_d"]
+        got = np.array(naive_lamda(*args))
+        if not np.allclose(got, want, rtol=1e-9, atol=1e-12):  # the reference computes what the LSMC computes
+            raise AssertionError(f"naive LAMDA differs from the LSMC: {got} vs {want}")
+        naive_args.append(args)
+    out_ns: dict[str, list[int]] = {k: [] for k in [*ctls, "lsmc/naive"]}
     per_round = max(1, n // rounds)
     gc.disable()
     try:
         for k in range(rounds):
             chunk = range(k * per_round, (k + 1) * per_round)
-            for name, ctl in ctls.items():
-                times = out[name]
-                for i in chunk:
-                    t0 = clock()
-                    ctl.step(states[i], refs[i], 0.01)
-                    times.append(clock() - t0)
+            for key, ctl in ctls.items():
+                out_ns[key] += _clock_each(ctl.step, [(states[i], refs[i], 0.01) for i in chunk])
+            out_ns["lsmc/naive"] += _clock_each(naive_lamda, [naive_args[i] for i in chunk])
     finally:
         gc.enable()
-    return {name: np.array(v) * 1e-9 for name, v in out.items()}
+    return {k: np.array(v) * 1e-9 for k, v in out_ns.items()}
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--steps", type=int, default=5000, help="steps timed per compensator (default 5000)")
+    ap.add_argument("--steps", type=int, default=5000, help="steps timed per compensator and path (default 5000)")
     args = ap.parse_args()
     print(
         f"control step, {args.steps} steps each, {platform.python_implementation()} {platform.python_version()}, "
-        f"numpy {np.__version__}, {platform.machine()}"
+        f"numpy {np.__version__}, numba {NUMBA_VERSION or 'not installed'}, {platform.machine()}, "
+        f"{platform.node()}"
     )
-    print(f"{'compensator':18s} {'median':>10s} {'p99':>10s} {'median/10ms':>12s} {'p99/10ms':>10s}")
     results = bench(args.steps)
+    med = {k: float(np.median(v)) for k, v in results.items()}
+    p99 = {k: float(np.percentile(v, 99)) for k, v in results.items()}
+    print(f"{'step':28s} {'median':>10s} {'p99':>10s} {'median/10ms':>12s}")
+    for key in [*(f"{n}/{w}" for n in COMPENSATORS for w in ("numpy", "compiled")), "lsmc/naive"]:
+        label = key if key != "lsmc/naive" else "lsmc/naive LAMDA eq. 28-33"
+        print(f"{label:28s} {med[key] * 1e6:8.1f}us {p99[key] * 1e6:8.1f}us {med[key] / BUDGET_S:12.4f}")
+    print("ratios (median of the compiled step / median of the other):")
+    r = med["lsmc/compiled"] / med["lsmc/naive"]
+    print(f"  lsmc compiled / naive scalar LAMDA  {r:7.4f}  target <= {NAIVE_TARGET:.2f}: {_verdict(r, NAIVE_TARGET)}")
     for name in COMPENSATORS:
-        t = results[name]
-        med, p99 = np.median(t), np.percentile(t, 99)
-        print(f"{name:18s} {med * 1e6:8.1f}us {p99 * 1e6:8.1f}us {med / BUDGET_S:12.4f} {p99 / BUDGET_S:10.4f}")
-    lsmc = np.median(results["lsmc"]) * 1e6
-    print(f"target: lsmc median <= 60 us -> {lsmc:.1f} us ({'met' if lsmc <= 60 else 'NOT met'})")
+        r = med[f"{name}/compiled"] / med[f"{name}/numpy"]
+        print(f"  {name:17s} compiled / numpy  {r:7.4f}  target <= {NUMPY_TARGET:.2f}: {_verdict(r, NUMPY_TARGET)}")
+
+
+def _verdict(ratio: float, target: float) -> str:
+    return "met" if ratio <= target else "NOT met"
 
 
 if __name__ == "__main__":

@@ -6,12 +6,12 @@ and saturation, the compensator, and the final saturation. Every kernel names th
 it compiles; the paper's equations are numbered there, once. ``tests/test_kernels.py`` holds the
 kernels to the readable path (1e-12 relative) on random states and over a logged closed-loop run.
 
-Data layout (flat float64 vectors, so that a call crosses the Python/numba boundary with five
+Data layout (flat float64 vectors, so that a call crosses the Python/numba boundary with few
 arguments and one allocation):
 
 - ``par``: parameters, written once by ``pack_*`` from the readable objects (``P_*`` offsets);
 - ``st``: the filters' and integrators' state, zero after reset (``S_*`` offsets);
-- ``inp``: ``[q (7), mu (7), xi_d (3), xi_d_dot (3)]`` of this cycle (``I_*`` offsets);
+- the cycle's inputs ``q``, ``mu`` (shape (7,)), ``xi_d``, ``xi_d_dot`` (shape (3,)), ``t``, ``dt``;
 - the returned ``out``: ``[mu_ref (7), mu_c (7), xi (3), xi_tilde (3), diagnostics...]`` (``O_*``),
   a new array per call (the ``ControlOutput`` of a cycle holds views of it).
 """
@@ -85,7 +85,6 @@ S_INT = S_DMUC + 15
 S_LP = S_INT + 7
 STATE_SIZE = S_LP + 8
 
-I_Q, I_MU, I_XID, I_XIDD, INPUT_SIZE = 0, 7, 14, 17, 20
 O_MUREF, O_MUC, O_XI, O_XIT, O_DIAG = 0, 7, 14, 17, 20
 
 DIAGNOSTICS: dict[str, tuple[tuple[str, tuple[int, ...]], ...]] = {
@@ -216,27 +215,31 @@ def saturate_k(par: FloatArray, mu: FloatArray) -> None:
 
 
 @kernel
-def kinematic_k(par: FloatArray, inp: FloatArray, out: FloatArray) -> None:
+def kinematic_k(
+    par: FloatArray, q: FloatArray, mu: FloatArray, xi_d: FloatArray, xi_d_dot: FloatArray, out: FloatArray
+) -> None:
     """``companion.control.kinematic.KinematicController.step`` (with ``_solve_spd3`` and saturation).
 
-    Writes ``mu_c``, ``xi`` and ``xi_tilde`` into ``out`` at ``O_MUC``, ``O_XI``, ``O_XIT``.
+    Writes ``mu_c``, ``xi`` and ``xi_tilde`` into ``out`` at ``O_MUC``, ``O_XI``, ``O_XIT``; checks
+    the inputs' lengths first (``mu`` is not used here).
     """
+    if q.shape[0] != 7 or mu.shape[0] != 7 or xi_d.shape[0] != 3 or xi_d_dot.shape[0] != 3:
+        raise ValueError("control step: q and mu must have 7 entries, xi_d and xi_d_dot 3")
     geom = par[P_GEOM : P_GEOM + GEOM_SIZE]
-    q = inp[I_Q : I_Q + 7]
     xi = out[O_XI : O_XI + 3]
     forward_kinematics_k(geom, q, xi)
     J = np.empty((3, 7))
     jacobian_k(geom, q, J)
     mu_0 = np.zeros(7)
     for i in range(3):
-        out[O_XIT + i] = inp[I_XID + i] - xi[i]
+        out[O_XIT + i] = xi_d[i] - xi[i]
         mu_0[4 + i] = par[P_K + i] * math.tanh(par[P_QD + i] - q[4 + i])
     rhs = np.empty(3)
     for i in range(3):
         acc = 0.0
         for k in range(7):
             acc += J[i, k] * mu_0[k]
-        rhs[i] = inp[I_XIDD + i] + par[P_W + i] * math.tanh(out[O_XIT + i]) - acc
+        rhs[i] = xi_d_dot[i] + par[P_W + i] * math.tanh(out[O_XIT + i]) - acc
     A = np.empty((3, 3))
     for i in range(3):
         for j in range(3):
@@ -324,12 +327,14 @@ def surface_k(
 
 
 @kernel
-def model_feedforward_k(pi: FloatArray, g: float, inp: FloatArray, accel: FloatArray, mu_ref: FloatArray) -> None:
+def model_feedforward_k(
+    pi: FloatArray, g: float, q: FloatArray, mu: FloatArray, accel: FloatArray, mu_ref: FloatArray
+) -> None:
     """``mu_ref = M accel + C mu + G`` (``VelocityRefModel.terms``, as eq. 13 and 26 use it)."""
     M = np.empty((7, 7))
     c = np.empty(7)
     G = np.empty(7)
-    terms_k(pi.reshape((7, 12)), g, inp[I_Q : I_Q + 7], inp[I_MU : I_MU + 7], M, c, G)
+    terms_k(pi.reshape((7, 12)), g, q, mu, M, c, G)
     for i in range(7):
         acc = 0.0
         for k in range(7):
@@ -341,10 +346,19 @@ def model_feedforward_k(pi: FloatArray, g: float, inp: FloatArray, accel: FloatA
 
 
 @kernel
-def step_kinematic(par: FloatArray, st: FloatArray, inp: FloatArray, t: float, dt: float) -> FloatArray:
+def step_kinematic(
+    par: FloatArray,
+    st: FloatArray,
+    q: FloatArray,
+    mu: FloatArray,
+    xi_d: FloatArray,
+    xi_d_dot: FloatArray,
+    t: float,
+    dt: float,
+) -> FloatArray:
     """``Controller.step`` with ``companion.control.compensators.KinematicOnly``."""
     out = np.empty(O_DIAG)
-    kinematic_k(par, inp, out)
+    kinematic_k(par, q, mu, xi_d, xi_d_dot, out)
     sample_dt_k(st, t, dt)
     out[O_MUREF : O_MUREF + 7] = out[O_MUC : O_MUC + 7]
     saturate_k(par, out[O_MUREF : O_MUREF + 7])
@@ -352,38 +366,56 @@ def step_kinematic(par: FloatArray, st: FloatArray, inp: FloatArray, t: float, d
 
 
 @kernel
-def step_inverse_dynamics(par: FloatArray, st: FloatArray, inp: FloatArray, t: float, dt: float) -> FloatArray:
+def step_inverse_dynamics(
+    par: FloatArray,
+    st: FloatArray,
+    q: FloatArray,
+    mu: FloatArray,
+    xi_d: FloatArray,
+    xi_d_dot: FloatArray,
+    t: float,
+    dt: float,
+) -> FloatArray:
     """``Controller.step`` with ``companion.control.compensators.InverseDynamics.step``."""
     out = np.empty(O_DIAG + 14)
-    kinematic_k(par, inp, out)
+    kinematic_k(par, q, mu, xi_d, xi_d_dot, out)
     h = sample_dt_k(st, t, dt)
     mu_c = out[O_MUC : O_MUC + 7]
     mu_tilde = out[O_DIAG : O_DIAG + 7]
     sigma = out[O_DIAG + 7 : O_DIAG + 14]
     for i in range(7):
-        mu_tilde[i] = mu_c[i] - inp[I_MU + i]
+        mu_tilde[i] = mu_c[i] - mu[i]
     dirty_derivative_k(st, S_DMUC, par[P_ID_TAU], mu_c, h, sigma)  # sigma holds mu_c_dot first
     for i in range(7):
         qd = par[P_ID_QD + i]
         sigma[i] = sigma[i] + qd * math.tanh(par[P_ID_KD + i] * mu_tilde[i] / qd)
     mu_ref = out[O_MUREF : O_MUREF + 7]
-    model_feedforward_k(par[P_ID_PI : P_ID_PI + 84], par[P_ID_G], inp, sigma, mu_ref)
+    model_feedforward_k(par[P_ID_PI : P_ID_PI + 84], par[P_ID_G], q, mu, sigma, mu_ref)
     saturate_k(par, mu_ref)
     return out
 
 
 @kernel
-def step_smc(par: FloatArray, st: FloatArray, inp: FloatArray, t: float, dt: float) -> FloatArray:
+def step_smc(
+    par: FloatArray,
+    st: FloatArray,
+    q: FloatArray,
+    mu: FloatArray,
+    xi_d: FloatArray,
+    xi_d_dot: FloatArray,
+    t: float,
+    dt: float,
+) -> FloatArray:
     """``Controller.step`` with ``companion.control.compensators.SlidingMode.step``."""
     out = np.empty(O_DIAG + 21)
-    kinematic_k(par, inp, out)
+    kinematic_k(par, q, mu, xi_d, xi_d_dot, out)
     h = sample_dt_k(st, t, dt)
     mu_c = out[O_MUC : O_MUC + 7]
     s = out[O_DIAG : O_DIAG + 7]
     s_dot = out[O_DIAG + 7 : O_DIAG + 14]
     mu_tilde = out[O_DIAG + 14 : O_DIAG + 21]
     for i in range(7):
-        mu_tilde[i] = mu_c[i] - inp[I_MU + i]
+        mu_tilde[i] = mu_c[i] - mu[i]
     e_dd = np.empty(7)
     surface_k(par, st, mu_tilde, h, s, s_dot, e_dd)
     accel = np.empty(7)
@@ -398,17 +430,26 @@ def step_smc(par: FloatArray, st: FloatArray, inp: FloatArray, t: float, dt: flo
             + par[P_SMC_K2 + i] * s[i] / (abs(s[i]) + delta)
         )
     mu_ref = out[O_MUREF : O_MUREF + 7]
-    model_feedforward_k(par[P_SMC_PI : P_SMC_PI + 84], par[P_SMC_G], inp, accel, mu_ref)
+    model_feedforward_k(par[P_SMC_PI : P_SMC_PI + 84], par[P_SMC_G], q, mu, accel, mu_ref)
     saturate_k(par, mu_ref)
     return out
 
 
 @kernel
-def step_lsmc(par: FloatArray, st: FloatArray, inp: FloatArray, t: float, dt: float) -> FloatArray:
+def step_lsmc(
+    par: FloatArray,
+    st: FloatArray,
+    q: FloatArray,
+    mu: FloatArray,
+    xi_d: FloatArray,
+    xi_d_dot: FloatArray,
+    t: float,
+    dt: float,
+) -> FloatArray:
     """``Controller.step`` with ``companion.control.compensators.LSMC.step`` (and ``companion.control.lamda``:
     ``mad``, ``gad`` / ``dombi_t`` / ``dombi_s``, ``LamdaContinuous``, ``LamdaDiscontinuous``)."""
     out = np.empty(O_DIAG + 28 + 175)
-    kinematic_k(par, inp, out)
+    kinematic_k(par, q, mu, xi_d, xi_d_dot, out)
     h = sample_dt_k(st, t, dt)
     mu_c = out[O_MUC : O_MUC + 7]
     s = out[O_DIAG : O_DIAG + 7]
@@ -417,7 +458,7 @@ def step_lsmc(par: FloatArray, st: FloatArray, inp: FloatArray, t: float, dt: fl
     u_d = out[O_DIAG + 21 : O_DIAG + 28]
     gads = out[O_DIAG + 28 : O_DIAG + 28 + 175]
     mu_f = np.empty(7)
-    low_pass_k(st, S_LP, par[P_L_TAUMU], inp[I_MU : I_MU + 7], h, mu_f)
+    low_pass_k(st, S_LP, par[P_L_TAUMU], mu, h, mu_f)
     mu_tilde = np.empty(7)
     for i in range(7):
         mu_tilde[i] = mu_c[i] - mu_f[i]
@@ -470,7 +511,12 @@ def step_lsmc(par: FloatArray, st: FloatArray, inp: FloatArray, t: float, dt: fl
     return out
 
 
-STEPS: dict[str, Callable[[FloatArray, FloatArray, FloatArray, float, float], FloatArray]] = {
+StepKernel = Callable[
+    [FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, float, float], FloatArray
+]
+"""A compiled step: ``(par, st, q, mu, xi_d, xi_d_dot, t, dt) -> out``."""
+
+STEPS: dict[str, StepKernel] = {
     "kinematic": step_kinematic,
     "inverse_dynamics": step_inverse_dynamics,
     "smc": step_smc,
@@ -503,6 +549,17 @@ class CompiledStep:
         self.par = par
         self.state = np.zeros(STATE_SIZE)
         self.diagnostics = DIAGNOSTICS[name]
+        # where each diagnostic sits in ``out`` (slices made once; a cycle only takes views)
+        self._vectors: list[tuple[str, slice]] = []
+        self._matrices: list[tuple[str, slice, tuple[int, ...]]] = []
+        k = O_DIAG
+        for key, shape in self.diagnostics:
+            n = math.prod(shape)
+            if len(shape) == 1:
+                self._vectors.append((key, slice(k, k + n)))
+            else:
+                self._matrices.append((key, slice(k, k + n), shape))
+            k += n
 
     def reset(self) -> None:
         """Zero the filters, integrators and the previous sample time."""
@@ -510,6 +567,10 @@ class CompiledStep:
 
     def step(self, state: State, ref: _RefLike, dt: float) -> ControlOutput:
         """One cycle, as ``Controller.step``.
+
+        The arrays go to the kernel as they are when their types are those it was compiled for
+        (float64, contiguous, writable); anything else (a kernel frozen by ``freeze`` refuses it
+        with TypeError instead of compiling) is copied into fresh float64 arrays first.
 
         Parameters
         ----------
@@ -520,20 +581,41 @@ class CompiledStep:
         dt : float
             Time since the previous step [s] (first step only).
         """
-        inp = np.concatenate((state.q, state.mu, ref.xi_d, ref.xi_d_dot), dtype=float)
-        out = self.fn(self.par, self.state, inp, float(state.t), float(dt))
-        diag: dict[str, FloatArray] = {}
-        k = O_DIAG
-        for key, shape in self.diagnostics:
-            n = math.prod(shape)
-            diag[key] = out[k : k + n].reshape(shape) if len(shape) > 1 else out[k : k + n]
-            k += n
+        try:
+            out = self.fn(self.par, self.state, state.q, state.mu, ref.xi_d, ref.xi_d_dot, state.t, dt)
+        except TypeError:
+            out = self.fn(
+                self.par,
+                self.state,
+                _f64(state.q, 7),
+                _f64(state.mu, 7),
+                _f64(ref.xi_d, 3),
+                _f64(ref.xi_d_dot, 3),
+                float(state.t),
+                float(dt),
+            )
+        diag = {key: out[sl] for key, sl in self._vectors}
+        for key, sl, shape in self._matrices:
+            diag[key] = out[sl].reshape(shape)
         return ControlOutput(out[O_MUREF:O_MUC], out[O_MUC:O_XI], out[O_XI:O_XIT], out[O_XIT:O_DIAG], diag)
 
 
-def sample_inputs() -> tuple[FloatArray, FloatArray, FloatArray]:
-    """A ``par``-independent ``(st, inp, out)`` triple of the kernels' types, for warm-up calls."""
-    return np.zeros(STATE_SIZE), np.zeros(INPUT_SIZE), np.zeros(O_DIAG)
+def _f64(x: Any, n: int) -> FloatArray:
+    a = np.array(x, dtype=float)
+    if a.shape != (n,):
+        raise ValueError(f"control step: an input of shape {a.shape}, ({n},) expected")
+    return a
+
+
+def freeze(names: Sequence[str]) -> None:
+    """Forbid any further compilation of the steps of ``names`` (call after their warm-up).
+
+    A call with argument types not compiled before then raises TypeError (``CompiledStep.step``
+    copies the inputs into float64 arrays and calls again) instead of compiling in the loop.
+    """
+    if HAVE_NUMBA:
+        for name in names:
+            STEPS[name].disable_compile()  # type: ignore[attr-defined]
 
 
 def describe() -> str:
@@ -543,4 +625,4 @@ def describe() -> str:
     return "control step: readable path: numba not installed"
 
 
-__all__: Sequence[str] = ["STEPS", "CompiledStep", "describe"]
+__all__: Sequence[str] = ["STEPS", "CompiledStep", "describe", "freeze"]

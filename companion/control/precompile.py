@@ -14,6 +14,7 @@ from collections.abc import Iterable
 
 import numpy as np
 
+from companion.control import kernels
 from companion.control.presets import COMPENSATORS, make_controller
 from companion.control.types import State
 from companion.model.jit import HAVE_NUMBA
@@ -24,13 +25,16 @@ class _Ref:
     xi_d_dot = np.zeros(3)
 
 
-def warm_up(names: Iterable[str] = COMPENSATORS) -> dict[str, float]:
+def warm_up(names: Iterable[str] = COMPENSATORS, *, freeze: bool = False) -> dict[str, float]:
     """Run the compiled step of each compensator in ``names`` twice (first and later cycles).
 
     Parameters
     ----------
     names : iterable of str
         Compensators (``COMPENSATORS``).
+    freeze : bool
+        Forbid any later compilation of these steps (``kernels.freeze``): what the runtime does
+        before its loop, so an input of an unexpected type is copied, never compiled for.
 
     Returns
     -------
@@ -48,6 +52,8 @@ def warm_up(names: Iterable[str] = COMPENSATORS) -> dict[str, float]:
             for t in (0.0, 0.01):
                 ctl.step(State(np.zeros(7), np.zeros(7), t), _Ref(), 0.01)
         out[name] = time.perf_counter() - t0
+    if freeze:
+        kernels.freeze(list(out))
     return out
 
 
@@ -55,9 +61,9 @@ def cache_dir() -> str:
     """Where numba keeps the compiled kernels: ``NUMBA_CACHE_DIR`` or, unset, beside the sources."""
     if not HAVE_NUMBA:
         return "(no numba)"
-    from numba.core.config import CACHE_DIR
+    from numba.core import config
 
-    return str(CACHE_DIR) or "beside the sources (__pycache__; NUMBA_CACHE_DIR unset)"
+    return str(getattr(config, "CACHE_DIR", "")) or "beside the sources (__pycache__; NUMBA_CACHE_DIR unset)"
 
 
 __all__ = ["cache_dir", "warm_up"]

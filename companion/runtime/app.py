@@ -218,8 +218,8 @@ class App:
             print(f"companion run: arm: {err}", file=sys.stderr)
             return EXIT_CONFIG
         # The compiled control step is compiled (or loaded from numba's cache, which the unit's
-        # ExecStartPre `companion precompile` fills) here, before READY=1: never in the loop.
-        warm = warm_up((cfg.control.compensator,))
+        # ExecStartPre `companion precompile` fills) here, before READY=1, then frozen: never in the loop.
+        warm = warm_up((cfg.control.compensator,), freeze=True)
         log.info("%s; warm-up %s", describe(), ", ".join(f"{k} {v:.2f} s" for k, v in warm.items()) or "none")
         # READY=1 once the process is up, not when the links are healthy: a flight controller that
         # boots late must not make systemd time the start out. Until the control loop runs, the
