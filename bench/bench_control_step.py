@@ -14,7 +14,12 @@ Ratios printed (issue 14):
 - each compiled step (LSMC, inverse dynamics, SMC, kinematic) against its readable numpy step:
   target <= 10 %.
 
-Usage: python bench/bench_control_step.py [--steps N]
+With ``--in-loop S`` (``--no-warm``: without the loop's ``Controller.warm`` in its spin): also
+``Controller.step`` inside the real 100 Hz loop (the App against the
+simulated links, tracking with LSMC, as ``bench/bench_loop.py`` runs it) for S seconds, p50 and p99,
+against the same calls replayed in a tight loop: target p50 in the loop within 2x of the tight loop.
+
+Usage: python bench/bench_control_step.py [--steps N] [--in-loop S [--no-warm]]
 """
 
 from __future__ import annotations
@@ -158,9 +163,71 @@ def bench(n: int, rounds: int = 10) -> dict[str, np.ndarray]:
     return {k: np.array(v) * 1e-9 for k, v in out_ns.items()}
 
 
+def in_loop(seconds: float, warm_up: bool = True) -> dict[str, float]:
+    """``Controller.step`` timed inside the 100 Hz loop, then the same calls in a tight loop [s].
+
+    The loop runs ``Controller.warm`` when its thread wakes, ``LoopOptions.spin_s`` (300 us)
+    before the deadline; ``warm_up=False`` turns that into a no-op, for comparison.
+    """
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from bench_loop import _run_once
+
+    calls: list[tuple[Controller, State, object, float]] = []
+    times: list[int] = []
+    step = Controller.step
+    clock = time.perf_counter_ns
+
+    def timed(self, state, ref, dt):
+        t0 = clock()
+        out = step(self, state, ref, dt)
+        times.append(clock() - t0)
+        calls.append((self, state, ref, dt))
+        return out
+
+    Controller.step = timed  # type: ignore[method-assign]
+    warm = Controller.warm
+    if not warm_up:
+        Controller.warm = lambda self: None  # type: ignore[method-assign]
+    try:
+        summary = _run_once(100.0, seconds, None)
+    finally:
+        Controller.step = step  # type: ignore[method-assign]
+        Controller.warm = warm  # type: ignore[method-assign]
+    if not calls:
+        raise RuntimeError(f"the loop never stepped the controller: {summary}")
+    loop_ctl = calls[0][0]
+    twin = Controller(loop_ctl.kinematic, loop_ctl.compensator, loop_ctl.limits)
+    tight: list[int] = []
+    gc.disable()
+    try:
+        for _ in range(3):
+            twin.reset()
+            for _, state, ref, dt in calls:
+                t0 = clock()
+                twin.step(state, ref, dt)
+                tight.append(clock() - t0)
+    finally:
+        gc.enable()
+    a, b = np.array(times) * 1e-9, np.array(tight) * 1e-9
+    return {
+        "path": loop_ctl.path,
+        "n": len(a),
+        "loop_p50": float(np.median(a)),
+        "loop_p99": float(np.percentile(a, 99)),
+        "tight_p50": float(np.median(b)),
+        "tight_p99": float(np.percentile(b, 99)),
+        "overruns": summary.get("overruns", -1),
+    }
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--steps", type=int, default=5000, help="steps timed per compensator and path (default 5000)")
+    ap.add_argument("--in-loop", type=float, default=0.0, metavar="S", help="also time the step in the loop for S s")
+    ap.add_argument("--no-warm", action="store_true", help="with --in-loop: the loop's Controller.warm() a no-op")
     args = ap.parse_args()
     print(
         f"control step, {args.steps} steps each, {platform.python_implementation()} {platform.python_version()}, "
@@ -180,6 +247,17 @@ def main() -> None:
     for name in COMPENSATORS:
         r = med[f"{name}/compiled"] / med[f"{name}/numpy"]
         print(f"  {name:17s} compiled / numpy  {r:7.4f}  target <= {NUMPY_TARGET:.2f}: {_verdict(r, NUMPY_TARGET)}")
+    if args.in_loop > 0:
+        r = in_loop(args.in_loop, not args.no_warm)
+        ratio = r["loop_p50"] / r["tight_p50"]
+        print(
+            f"Controller.step ({r['path']}, lsmc{', no warm-up' if args.no_warm else ''}) in the 100 Hz loop, "
+            f"{r['n']} calls: "
+            f"p50 {r['loop_p50'] * 1e6:.1f} us, "
+            f"p99 {r['loop_p99'] * 1e6:.1f} us; the same calls in a tight loop: p50 {r['tight_p50'] * 1e6:.1f} us, "
+            f"p99 {r['tight_p99'] * 1e6:.1f} us"
+        )
+        print(f"  loop p50 / tight p50 {ratio:6.2f}  target <= 2: {_verdict(ratio, 2.0)}")
 
 
 def _verdict(ratio: float, target: float) -> str:

@@ -1,6 +1,8 @@
 import sys
 from pathlib import Path
 
+import pytest
+
 sys.path.insert(0, str(Path(__file__).parent))  # test helpers (closed_loop.py)
 
 
@@ -8,3 +10,16 @@ def pytest_configure(config):
     config.addinivalue_line(
         "markers", "slow: a long closed-loop simulation in a file `make test-fast` otherwise runs (left out there)"
     )
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _compiled_control_step():
+    """Compile the control kernels once, before the first test (``companion precompile``).
+
+    The runtime compiles or loads its kernel before READY=1; a test that waits a few seconds
+    for READY (or a ``companion run`` subprocess) must find numba's cache filled, not compile
+    there (tens of seconds on a cold cache, after any edit of the kernels' sources).
+    """
+    from companion.control.precompile import warm_up
+
+    warm_up()

@@ -340,3 +340,60 @@ def test_compiled_outputs_of_successive_cycles_are_independent_arrays():
     kept = first.mu_ref.copy(), first.diagnostics["gad"].copy()
     ctl.step(State(np.ones(7), np.ones(7), 0.01), Ref(np.array([1.5, 1.0, 0.5]), np.ones(3)), 0.01)
     assert np.array_equal(first.mu_ref, kept[0]) and np.array_equal(first.diagnostics["gad"], kept[1])
+
+
+@needs_numba
+def test_warm_changes_nothing():
+    # Controller.warm (run by the loop in its spin) re-runs the kernel on a copy of the state
+    a, b = pair("lsmc")
+    c = make_controller("lsmc")
+    c.warm()  # before any step: nothing to do
+    for k, (s, r) in enumerate(random_inputs(300, seed=11)):
+        oc = c.step(s, r, 0.01)
+        oa = a.step(s, r, 0.01)
+        if k % 3 == 0:
+            c.warm()
+            c.warm()
+        assert np.array_equal(oc.mu_ref, oa.mu_ref) and np.array_equal(oc.diagnostics["s"], oa.diagnostics["s"])
+    b.warm()  # the readable path: a no-op
+
+
+_FROZEN = r"""
+import json
+import numpy as np
+from companion.control import State, make_controller
+from companion.control.kernels import step_lsmc
+from companion.control.precompile import warm_up
+warm_up(["lsmc"], freeze=True)
+n = len(step_lsmc.signatures)
+ctl, ref_ctl = make_controller("lsmc"), make_controller("lsmc")
+class Ref:
+    xi_d = np.array([0.5, 0.0, -0.5]); xi_d_dot = np.zeros(3)
+q = np.linspace(0.1, 0.7, 7); q.flags.writeable = False            # read-only: another numba type
+mu = np.arange(7)                                                   # int64
+a = ctl.step(State(q, mu, 1), Ref(), 0.01)                          # int t
+b = ref_ctl.step(State(q.copy(), mu.astype(float), 1.0), Ref(), 0.01)
+try:
+    ctl.step(State(np.zeros(3), np.zeros(7)), Ref(), 0.01)
+    short = "accepted"
+except ValueError as err:
+    short = str(err)
+print(json.dumps({"before": n, "after": len(step_lsmc.signatures), "equal": bool(np.array_equal(a.mu_ref, b.mu_ref)),
+                  "short": short}))
+"""
+
+
+@needs_numba
+def test_a_frozen_kernel_copies_odd_inputs_instead_of_compiling(tmp_path):
+    p = subprocess.run(
+        [sys.executable, "-c", _FROZEN],
+        cwd=tmp_path,
+        env=dict(os.environ, PYTHONPATH=str(ROOT)),
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert p.returncode == 0, p.stderr[-3000:]
+    res = json.loads(p.stdout.splitlines()[-1])
+    assert res["before"] == res["after"] == 1 and res["equal"], res
+    assert "must have 7 entries" in res["short"], res

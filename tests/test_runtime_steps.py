@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 from companion.config import parse_config
+from companion.control import Controller
 from companion.control.estimate import predict_q
 from companion.links.base import ArmSample, VehicleSample
 from companion.model import (
@@ -277,9 +278,14 @@ class _Arm:
 def test_the_steps_replay_the_old_loop_on_its_logged_inputs(g, cfg):
     """Each cycle's logged reads, through the new steps (the loop's `_compute`, its torque policy, the
     record), give the old loop's state, observation, triggers, state-machine state, the command it
-    sent and its record: bit for bit, except ``xi_tilt`` (1e-12, see test_tilted_tip_is_the_old_one_to_1e12)."""
+    sent and its record: bit for bit, except ``xi_tilt`` (1e-12, see test_tilted_tip_is_the_old_one_to_1e12).
+
+    The controller runs its readable numpy path here (the old loop's; bit for bit); the compiled
+    step equals it to 1e-12 (tests/test_kernels.py)."""
     log, arm = _Events(), _Arm()
     loop = ControlLoop(cfg, flight=None, arm=arm, log=log)  # type: ignore[arg-type]
+    c = loop.commander.controller
+    loop.commander.controller = Controller(c.kinematic, c.compensator, c.limits, compiled=False)
     loop.t0_ns = int(g["t0_ns"])
     loop._mono_offset_s = float(g["mono_offset_s"])
     n = len(g["c_t"])

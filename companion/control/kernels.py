@@ -548,6 +548,8 @@ class CompiledStep:
         self.fn = STEPS[name]
         self.par = par
         self.state = np.zeros(STATE_SIZE)
+        self._scratch = np.zeros(STATE_SIZE)  # warm()'s copy of the state
+        self._last: tuple[Any, ...] | None = None
         self.diagnostics = DIAGNOSTICS[name]
         # where each diagnostic sits in ``out`` (slices made once; a cycle only takes views)
         self._vectors: list[tuple[str, slice]] = []
@@ -565,6 +567,18 @@ class CompiledStep:
         """Zero the filters, integrators and the previous sample time."""
         self.state[:] = 0.0
 
+    def warm(self) -> None:
+        """Run the kernel once more on the last cycle's inputs, on a copy of the state (no effect).
+
+        Brings the kernel's code and data back into the caches, e.g. just before a cycle's
+        deadline after the thread slept (``bench/bench_control_step.py --in-loop``). Nothing
+        happens before the first step.
+        """
+        if self._last is None:
+            return
+        self._scratch[:] = self.state
+        self.fn(self.par, self._scratch, *self._last)
+
     def step(self, state: State, ref: _RefLike, dt: float) -> ControlOutput:
         """One cycle, as ``Controller.step``.
 
@@ -581,19 +595,14 @@ class CompiledStep:
         dt : float
             Time since the previous step [s] (first step only).
         """
+        args = (state.q, state.mu, ref.xi_d, ref.xi_d_dot, state.t, dt)
         try:
-            out = self.fn(self.par, self.state, state.q, state.mu, ref.xi_d, ref.xi_d_dot, state.t, dt)
+            out = self.fn(self.par, self.state, *args)
         except TypeError:
-            out = self.fn(
-                self.par,
-                self.state,
-                _f64(state.q, 7),
-                _f64(state.mu, 7),
-                _f64(ref.xi_d, 3),
-                _f64(ref.xi_d_dot, 3),
-                float(state.t),
-                float(dt),
-            )
+            q, mu, xd, xdd = _f64(state.q, 7), _f64(state.mu, 7), _f64(ref.xi_d, 3), _f64(ref.xi_d_dot, 3)
+            args = (q, mu, xd, xdd, float(state.t), float(dt))
+            out = self.fn(self.par, self.state, *args)
+        self._last = args
         diag = {key: out[sl] for key, sl in self._vectors}
         for key, sl, shape in self._matrices:
             diag[key] = out[sl].reshape(shape)
