@@ -71,7 +71,13 @@ class _SlidingSurface:
         self.d2.reset()
 
     def fill_kernel_par(self, par: FloatArray) -> None:
-        """Write this surface's parameters into a compiled step's ``par`` (``kernels.pack_surface``)."""
+        """Write this surface's parameters into a compiled step's ``par`` (``kernels.pack_surface``).
+
+        Parameters
+        ----------
+        par : ndarray, shape (kernel_size,)
+            The step's parameter vector (``companion.control.kernels`` layout), written in place.
+        """
         kernels.pack_surface(par, self.lp, self.li, self.ld, self.d1.tau, self.i_max, self._use_dd)
 
     def step(self, mu_tilde: FloatArray, dt: float) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
@@ -99,7 +105,13 @@ class KinematicOnly(Compensator):
         """Nothing to reset."""
 
     def fill_kernel_par(self, par: FloatArray) -> None:
-        """No parameters of its own (``kernels.step_kinematic``)."""
+        """No parameters of its own (``kernels.step_kinematic``).
+
+        Parameters
+        ----------
+        par : ndarray, shape (kernel_size,)
+            The step's parameter vector (``companion.control.kernels`` layout), written in place.
+        """
 
     def step(self, state: State, mu_c: FloatArray, dt: float) -> tuple[FloatArray, dict[str, FloatArray]]:
         return mu_c.copy(), {}
@@ -148,7 +160,13 @@ class InverseDynamics(Compensator):
         self.d_mu_c.reset()
 
     def fill_kernel_par(self, par: FloatArray) -> None:
-        """Write the parameters into a compiled step's ``par`` (``kernels.step_inverse_dynamics``)."""
+        """Write the parameters into a compiled step's ``par`` (``kernels.step_inverse_dynamics``).
+
+        Parameters
+        ----------
+        par : ndarray, shape (kernel_size,)
+            The step's parameter vector (``companion.control.kernels`` layout), written in place.
+        """
         kernels.pack_inverse_dynamics(par, self.K_D, self.Q_D, self.d_mu_c.tau, self.model.pi, self.model.g)
 
     def step(self, state: State, mu_c: FloatArray, dt: float) -> tuple[FloatArray, dict[str, FloatArray]]:
@@ -211,7 +229,13 @@ class SlidingMode(Compensator):
         self.d_mu_c.reset()
 
     def fill_kernel_par(self, par: FloatArray) -> None:
-        """Write the parameters into a compiled step's ``par`` (``kernels.step_smc``)."""
+        """Write the parameters into a compiled step's ``par`` (``kernels.step_smc``).
+
+        Parameters
+        ----------
+        par : ndarray, shape (kernel_size,)
+            The step's parameter vector (``companion.control.kernels`` layout), written in place.
+        """
         self.surface.fill_kernel_par(par)
         kernels.pack_smc(par, self.k2, self.gains.delta, self.model.pi, self.model.g)
 
@@ -299,7 +323,13 @@ class LSMC(Compensator):
         self.mu_filter.reset()
 
     def fill_kernel_par(self, par: FloatArray) -> None:
-        """Write the parameters into a compiled step's ``par`` (``kernels.step_lsmc``)."""
+        """Write the parameters into a compiled step's ``par`` (``kernels.step_lsmc``).
+
+        Parameters
+        ----------
+        par : ndarray, shape (kernel_size,)
+            The step's parameter vector (``companion.control.kernels`` layout), written in place.
+        """
         self.surface.fill_kernel_par(par)
         kernels.pack_lsmc(
             par,

@@ -34,16 +34,6 @@ class Compensator(Protocol):
 
     name: str
 
-    def warm(self) -> None:
-        """Bring the compiled step's code and data into the caches without changing anything.
-
-        The compiled path runs its kernel on the last cycle's inputs and a copy of its state;
-        the readable path does nothing. Meant for the idle end of a cycle, before the next
-        deadline (measured by ``bench/bench_control_step.py --in-loop --warm``).
-        """
-        if self._compiled is not None:
-            self._compiled.warm()
-
     def reset(self) -> None:
         """Reset filters and integrators (on hold and before tracking)."""
         ...
@@ -134,7 +124,7 @@ class Controller:
 
         The compiled path runs its kernel on the last cycle's inputs and a copy of its state;
         the readable path does nothing. Meant for the idle end of a cycle, before the next
-        deadline (measured by ``bench/bench_control_step.py --in-loop --warm``).
+        deadline (measured by ``bench/bench_control_step.py --in-loop`` against ``--no-warm``).
         """
         if self._compiled is not None:
             self._compiled.warm()

@@ -112,12 +112,16 @@ def pack_common(geom: FloatArray, W: Any, K: Any, q_d: Any, limits: FloatArray, 
     ----------
     geom : ndarray, shape (4,)
         ``[l1, l2, l3, r]`` [m].
-    W, K, q_d : array_like, shape (3,)
-        Kinematic gains (``KinematicGains``).
+    W : array_like, shape (3,)
+        Weight of the saturated position error (``KinematicGains.W``) [1/s x m].
+    K : array_like, shape (3,)
+        Weight of the joint error (``KinematicGains.K``) [rad/s].
+    q_d : array_like, shape (3,)
+        Desired joint configuration [rad].
     limits : ndarray, shape (7,)
-        ``VelocityLimits.as_array()``.
+        ``VelocityLimits.as_array()`` [m/s, rad/s].
     size : int
-        Length of the compensator's ``par`` (``P_*_SIZE``).
+        Length of the compensator's ``par`` (``P_*_SIZE``) [-].
     """
     par = np.zeros(size)
     _put(par, P_GEOM, geom, GEOM_SIZE)
@@ -131,7 +135,21 @@ def pack_common(geom: FloatArray, W: Any, K: Any, q_d: Any, limits: FloatArray, 
 def pack_inverse_dynamics(
     par: FloatArray, K_D: FloatArray, Q_D: FloatArray, tau_d: float, pi: FloatArray, g: float
 ) -> None:
-    """Write the parameters of ``InverseDynamics`` into ``par`` (size ``P_ID_SIZE``)."""
+    """Write the parameters of ``InverseDynamics`` into ``par`` (size ``P_ID_SIZE``).
+
+    Parameters
+    ----------
+    par : ndarray, shape (P_ID_SIZE,)
+        Written in place.
+    K_D, Q_D : ndarray, shape (7,)
+        Diagonals of the calibration matrices of eq. 14 [-].
+    tau_d : float
+        Time constant of the filtered derivative of mu_c [s].
+    pi : ndarray, shape (7, 12)
+        Base-parameter table of the model (``VelocityRefModel.pi``).
+    g : float
+        Gravity [m/s^2].
+    """
     _put(par, P_ID_KD, K_D, 7)
     _put(par, P_ID_QD, Q_D, 7)
     par[P_ID_TAU] = tau_d
@@ -142,7 +160,21 @@ def pack_inverse_dynamics(
 def pack_surface(
     par: FloatArray, lp: FloatArray, li: FloatArray, ld: FloatArray, tau_d: float, i_max: float, use_dd: bool
 ) -> None:
-    """Write the parameters of ``_SlidingSurface`` into ``par``."""
+    """Write the parameters of ``_SlidingSurface`` into ``par``.
+
+    Parameters
+    ----------
+    par : ndarray, shape (P_SMC_SIZE,) or (P_L_SIZE,)
+        Written in place.
+    lp, li, ld : ndarray, shape (7,)
+        Surface weights lambda_p, lambda_i, lambda_d of eq. 16.
+    tau_d : float
+        Time constant of the filtered derivatives [s].
+    i_max : float
+        Clamp of the integral of mu_tilde, [m] or [rad] by channel.
+    use_dd : bool
+        Whether the second derivative is computed (lambda_d weighted).
+    """
     _put(par, P_LP, lp, 7)
     _put(par, P_LI, li, 7)
     _put(par, P_LD, ld, 7)
@@ -152,7 +184,21 @@ def pack_surface(
 
 
 def pack_smc(par: FloatArray, k2: FloatArray, delta: float, pi: FloatArray, g: float) -> None:
-    """Write the parameters of ``SlidingMode`` (beside its surface) into ``par`` (size ``P_SMC_SIZE``)."""
+    """Write the parameters of ``SlidingMode`` (beside its surface) into ``par`` (size ``P_SMC_SIZE``).
+
+    Parameters
+    ----------
+    par : ndarray, shape (P_SMC_SIZE,)
+        Written in place.
+    k2 : ndarray, shape (7,)
+        Gain of the smoothed switching term of eq. 26.
+    delta : float
+        Boundary of ``s / (|s| + delta)`` [-].
+    pi : ndarray, shape (7, 12)
+        Base-parameter table of the model.
+    g : float
+        Gravity [m/s^2].
+    """
     _put(par, P_SMC_K2, k2, 7)
     par[P_SMC_DELTA] = delta
     par[P_SMC_G] = g
@@ -177,7 +223,35 @@ def pack_lsmc(
     centres: FloatArray,
     sigma: float,
 ) -> None:
-    """Write the parameters of ``LSMC`` (beside its surface) into ``par`` (size ``P_L_SIZE``)."""
+    """Write the parameters of ``LSMC`` (beside its surface) into ``par`` (size ``P_L_SIZE``).
+
+    Parameters
+    ----------
+    par : ndarray, shape (P_L_SIZE,)
+        Written in place.
+    k2, k_cL : ndarray, shape (7,)
+        Input scalings of s and s_dot (eq. 37, 35).
+    k_c, k_d : ndarray, shape (7,)
+        Output gains of the continuous and discontinuous parts (eq. 38), [m/s] or [rad/s].
+    alpha : float
+        GAD exigency [-].
+    p : float
+        Dombi sensitivity [-].
+    bare : bool
+        ``mu_ref = u_LSMC`` instead of ``mu_c + u_LSMC``.
+    tau_mu : float
+        Time constant of the low-pass on the measured mu [s].
+    zeta_c, zeta_d : float
+        Normalisations of eq. 33 [-].
+    gamma_c : ndarray, shape (5,)
+        Table 1.
+    gamma_d : ndarray, shape (25,)
+        Table 2, row-major (s class, s_dot class).
+    centres : ndarray, shape (5,)
+        Class centres rho_k [-].
+    sigma : float
+        Class standard deviation [-].
+    """
     _put(par, P_L_K2, k2, 7)
     _put(par, P_L_KCL, k_cL, 7)
     _put(par, P_L_KC, k_c, 7)
@@ -621,6 +695,11 @@ def freeze(names: Sequence[str]) -> None:
 
     A call with argument types not compiled before then raises TypeError (``CompiledStep.step``
     copies the inputs into float64 arrays and calls again) instead of compiling in the loop.
+
+    Parameters
+    ----------
+    names : sequence of str
+        Compensators (keys of ``STEPS``).
     """
     if HAVE_NUMBA:
         for name in names:

@@ -64,7 +64,7 @@ class KinematicController:
         limits : VelocityLimits
             Saturation of ``mu_c`` and ``mu_ref``.
         size : int
-            Length of the compensator's ``par`` (its ``kernel_size``).
+            Length of the compensator's ``par`` (its ``kernel_size``) [-].
         """
         p = self.params
         return kernels.pack_common(
