@@ -1,4 +1,4 @@
-"""The ``sim`` extra (matplotlib; pymavlink before it became a base dependency): a command that needs it says so first, in one line.
+"""The ``sim`` extra (matplotlib): a command that needs it says so first, in one line.
 
 numba is a base dependency (the airframe's compiled control step), but everything still runs
 without it: the plant and the controller as plain Python / numpy.
