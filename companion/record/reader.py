@@ -1,19 +1,17 @@
-"""Reading a flight log back, including one whose writer never finished.
+"""Reading a flight log back, finished, cut short or damaged.
 
-A finished file is read through its index (``mcap.reader.make_reader``). A file
-without a footer (crash, power loss, a copy taken mid-flight) is read as a
-stream (``mcap.stream_reader.StreamReader``, the loop inside
-``NonSeekingReader.iter_messages``, used directly so that metadata records come
-out of the same single pass) up to the cut: every chunk that is complete
-before the cut is kept, the partial one is dropped (its length or CRC does not
-check out), and `FlightLog.warning` says so.
+The file is read in one pass over its records (`companion.record.scan`): every chunk
+that decompresses and passes its CRC is kept, also after a damaged one (the scan
+resynchronises on the next intact chunk), so a flipped byte costs one chunk and the
+cut of an unfinished file (crash, power loss, a copy taken mid-flight) costs the chunk
+in progress. `FlightLog.losses` lists the stretches skipped with the cycles and times
+lost there, and `FlightLog.warning` says it in one line.
 
 The input file is opened read-only and never written.
 """
 
 from __future__ import annotations
 
-import struct
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -21,13 +19,11 @@ from typing import Any
 
 import numpy as np
 import orjson
-from mcap.opcode import Opcode
-from mcap.reader import FOOTER_SIZE, make_reader
-from mcap.records import Channel, Message, Metadata
-from mcap.stream_reader import StreamReader
+from mcap.records import Channel, Message
 
 from .cycle import SCHEMA_VERSION, CycleRecord
-from .writer import TOPIC_CONFIG, TOPIC_CYCLE, TOPIC_EVENT, TOPIC_META, TOPIC_SERVO_HEALTH
+from .scan import Scan, scan
+from .writer import TOPIC_CONFIG, TOPIC_CYCLE, TOPIC_EVENT, TOPIC_META, TOPIC_SERVO_HEALTH, log_channels
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 
@@ -58,7 +54,14 @@ class FlightLog:
         Number of messages decoded (all topics).
     warning : str or None
         One line when something is missing, e.g. ``"log ends abruptly (no
-        footer): recovered 812 cycles up to t = 8.110 s"``.
+        footer): recovered 812 cycles up to t = 8.110 s"`` or ``"log is damaged:
+        recovered 2700 of 3000 cycles; lost 300 cycles in 1 damaged stretch: 300
+        cycles (3.000 s) between t = 9.990 and 13.000 s (chunk at byte 52311: CRC
+        mismatch, bytes 52311-61004)"``.
+    losses : list of LostSpan
+        The damaged stretches skipped (not the cut of an unfinished file), in file order.
+    cycles_written : int or None
+        Cycle messages the file's summary counts (a finished file), else None.
     """
 
     path: Path
@@ -71,6 +74,8 @@ class FlightLog:
     truncated: bool = False
     recovered_messages: int = 0
     warning: str | None = None
+    losses: list[LostSpan] = field(default_factory=list)
+    cycles_written: int | None = None
     _arrays: dict[str, np.ndarray] | None = field(default=None, repr=False, compare=False)
 
     def arrays(self) -> dict[str, np.ndarray]:
@@ -103,78 +108,101 @@ class FlightLog:
 
 
 def read_log(path: str | Path) -> FlightLog:
-    """Read a flight log written by `FlightLogWriter`, finished or not.
+    """Read a flight log written by `FlightLogWriter`, finished, cut short or damaged.
+
+    Every intact chunk is read, also after a damaged one (`companion.record.scan`);
+    `FlightLog.losses` and `FlightLog.warning` say what could not be read.
 
     Raises
     ------
     LogError
-        The file is missing, empty, not an MCAP file, not a companion log, or
-        written with another record schema version.
+        The file is missing, empty, unreadable (permissions, I/O error), not an
+        MCAP file, not a companion log, or written with another record schema version.
     """
     path = Path(path)
-    if not path.is_file():
-        raise LogError(f"{path}: no such file" if not path.exists() else f"{path} is not a regular file")
-    size = path.stat().st_size
-    if size == 0:
+    try:
+        if not path.is_file():
+            raise LogError(f"{path}: no such file" if not path.exists() else f"{path} is not a regular file")
+        data = path.read_bytes()
+    except OSError as exc:
+        raise LogError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    if not data:
         raise LogError(f"{path} is empty (0 bytes): not a flight log")
-    with open(path, "rb") as f:
-        head = f.read(len(MCAP_MAGIC))
-        if head != MCAP_MAGIC[: len(head)]:
-            raise LogError(f"{path} is not an MCAP file (bad magic {head!r})")
-        damage: Exception | None = None
-        if _has_footer(f, size):
-            log = _Collector(path)
-            try:
-                f.seek(0)
-                _read_indexed(f, log)
-                return log.result(truncated=False)
-            except LogError:
-                raise
-            except Exception as exc:  # noqa: BLE001 - a damaged finished file: read what streams
-                damage = exc
-        log = _Collector(path)
-        f.seek(0)
-        cut = _read_stream(f, log)
-        return log.result(truncated=damage is None, problem=damage or cut)
-
-
-def _has_footer(f: Any, size: int) -> bool:
-    """True if the file ends with a footer record and the closing magic."""
-    if size < 2 * len(MCAP_MAGIC) + FOOTER_SIZE:
-        return False
-    f.seek(size - len(MCAP_MAGIC) - FOOTER_SIZE)
-    tail = f.read(FOOTER_SIZE + len(MCAP_MAGIC))
-    opcode, length = struct.unpack_from("<BQ", tail)
-    return bool(opcode == Opcode.FOOTER and length == FOOTER_SIZE - 9 and tail.endswith(MCAP_MAGIC))
-
-
-def _read_indexed(f: Any, log: _Collector) -> None:
-    """A finished file, through its summary. Log-time order: mcap's insert-order
-    mode would decompress every chunk before yielding the first message."""
-    reader = make_reader(f, validate_crcs=True)
-    for _schema, channel, message in reader.iter_messages(log_time_order=True):
-        log.take(channel, message)
-    for record in reader.iter_metadata():
+    head = data[: len(MCAP_MAGIC)]
+    if head != MCAP_MAGIC[: len(head)]:
+        raise LogError(f"{path} is not an MCAP file (bad magic {head!r})")
+    found = scan(data)
+    log = _Collector(path)
+    channels, assumed = _channels(found)
+    for record in found.metadata:
         log.metadata[record.name] = dict(record.metadata)
+    # log-time order within each topic, as an indexed reader gives (stable: file order among equal stamps)
+    for message in sorted(found.messages, key=lambda m: m.log_time):
+        channel = channels.get(message.channel_id)
+        if channel is not None:
+            log.take(channel, message)
+    return log.result(found, channels, assumed)
 
 
-def _read_stream(f: Any, log: _Collector) -> Exception | None:
-    """Read records in file order until the end or the cut; return what stopped it."""
-    channels: dict[int, Channel] = {}
-    records = StreamReader(f, validate_crcs=True).records
-    while True:
-        try:
-            record = next(records)
-        except StopIteration:
-            return None
-        except Exception as exc:  # noqa: BLE001 - the cut: EndOfFile, struct.error, CRC, ...
-            return exc
-        if isinstance(record, Channel):
-            channels[record.id] = record
-        elif isinstance(record, Message) and record.channel_id in channels:
-            log.take(channels[record.channel_id], record)
-        elif isinstance(record, Metadata):
-            log.metadata[record.name] = dict(record.metadata)
+def _channels(found: Scan) -> tuple[dict[int, Channel], bool]:
+    """The channels by id, and whether some were assumed.
+
+    Where messages name channels whose records are lost (a damaged first chunk of a file
+    without a summary) and the file is a companion log, this writer's layout is assumed:
+    ids 1, 2, ... in `log_channels` order.
+    """
+    channels = dict(found.channels)
+    unknown = {m.channel_id for m in found.messages} - set(channels)
+    library = found.header.library if found.header is not None else ""
+    if not unknown or not (library.startswith("aerial-companion/") or "companion" in {m.name for m in found.metadata}):
+        return channels, False
+    for i, (topic, _schema, meta) in enumerate(log_channels(foxglove=True), start=1):
+        if i in unknown:
+            channels[i] = Channel(id=i, topic=topic, message_encoding="json", schema_id=0, metadata=meta)
+    return channels, True
+
+
+@dataclass(frozen=True)
+class LostSpan:
+    """A stretch of a flight log that could not be read.
+
+    Attributes
+    ----------
+    offset, end : int
+        Byte range skipped in the file.
+    what : str
+        Why (e.g. ``"chunk at byte 4096: CRC mismatch"``).
+    cycles : int or None
+        Cycles lost there: from the cycle counters on either side, else from the damaged
+        chunk's message index; None if unknown.
+    t_from, t_to : float or None
+        Times of the last cycle recovered before and the first after [s]; None: none.
+    seconds : float or None
+        Time lost [s]: ``cycles`` times the median cycle period of the log.
+    """
+
+    offset: int
+    end: int
+    what: str
+    cycles: int | None
+    t_from: float | None
+    t_to: float | None
+    seconds: float | None
+
+    def describe(self) -> str:
+        """One phrase, e.g. ``"12 cycles (0.120 s) between t = 3.000 and 3.130 s (chunk at byte 4096: ...)"``."""
+        n = "an unknown number of cycles" if self.cycles is None else f"{self.cycles} cycles"
+        if self.seconds is not None:
+            n += f" ({self.seconds:.3f} s)"
+        if self.t_from is None and self.t_to is None:
+            where = "with no cycle recovered on either side"
+        elif self.t_from is None:
+            where = f"before t = {self.t_to:.3f} s"
+        elif self.t_to is None:
+            where = f"after t = {self.t_from:.3f} s"
+        else:
+            where = f"between t = {self.t_from:.3f} and {self.t_to:.3f} s"
+        return f"{n} {where} ({self.what}, bytes {self.offset}-{self.end})"
 
 
 class _Collector:
@@ -223,19 +251,122 @@ class _Collector:
                 f"this reader understands {SCHEMA_VERSION}"
             )
 
-    def result(self, *, truncated: bool, problem: Exception | None = None) -> FlightLog:
+    def result(self, found: Scan, channels: dict[int, Channel], assumed: bool) -> FlightLog:
+        """The log, its losses and its warning; `LogError` if the file is not a companion log."""
         log = self.log
-        log.truncated = truncated
-        if not truncated and problem is None and log.meta is None:
-            topics = ", ".join(sorted(self._topics)) or "none"
+        log.truncated = found.cut
+        library = found.header.library if found.header is not None else ""
+        ours = (
+            library.startswith("aerial-companion/")
+            or any(t.startswith("/companion/") for t in self._topics)
+            or "companion" in log.metadata
+        )
+        if not ours and (found.footer or found.messages or channels):
+            topics = ", ".join(sorted(self._topics or {c.topic for c in channels.values()})) or "none"
             raise LogError(f"{log.path} is an MCAP file but not a companion flight log (topics: {topics})")
-        if truncated or problem is not None:
-            n = len(log.cycles)
-            what = "log ends abruptly (no footer)" if truncated else f"log is damaged ({problem!r})"
-            log.warning = f"{what}: recovered {n} cycles" + (f" up to t = {log.cycles[-1]['t']:.3f} s" if n else "")
-            if log.meta is None:
-                log.warning += "; its meta message is lost, so the schema version is unchecked"
+        notes = []
+        if log.meta is None and "companion" in log.metadata:
+            log.meta = _meta_from_metadata(log.metadata["companion"])
+            version = log.meta.get("schema_version")
+            if version is not None and str(version) != str(SCHEMA_VERSION):
+                raise LogError(
+                    f"{log.path} was written with record schema version {version}, "
+                    f"this reader understands {SCHEMA_VERSION}"
+                )
+            notes.append("its meta message is lost (taken from the MCAP metadata record)")
+        elif log.meta is None and (found.cut or found.damage):
+            notes.append("its meta message is lost, so the schema version is unchecked")
+        if log.config is None and (found.cut or found.damage):
+            notes.append("its config message is lost")
+        if assumed:
+            notes.append("channel records lost: topics assumed from this writer's layout")
+        cycle_ids = {i for i, c in channels.items() if c.topic == TOPIC_CYCLE}
+        log.losses = _losses(log.cycles, found, cycle_ids)
+        written = None
+        if found.statistics is not None and cycle_ids:
+            written = sum(found.statistics.channel_message_counts.get(i, 0) for i in cycle_ids)
+        log.cycles_written = written
+        log.warning = _warning(log, found, written, notes)
         return log
+
+
+def _meta_from_metadata(entries: dict[str, str]) -> dict[str, Any]:
+    """The meta message rebuilt from the ``"companion"`` metadata record (non-strings JSON-encoded there)."""
+    meta: dict[str, Any] = {}
+    for key, text in entries.items():
+        try:
+            value = orjson.loads(text)
+        except orjson.JSONDecodeError:
+            value = text
+        meta[key] = value if not isinstance(value, str) else text
+    return meta
+
+
+def _cycle_field(cycle: Any, name: str) -> Any:
+    value = cycle.get(name) if isinstance(cycle, dict) else None
+    return value if isinstance(value, int | float) and not isinstance(value, bool) else None
+
+
+def _losses(cycles: list[Any], found: Scan, cycle_ids: set[int]) -> list[LostSpan]:
+    """One `LostSpan` per damaged stretch (the cut of an unfinished file is not one: it is `truncated`)."""
+    times = np.array([t for c in cycles if (t := _cycle_field(c, "t")) is not None], dtype=float)
+    period = float(np.median(np.diff(times))) if len(times) > 2 else None
+    is_cycle = [m.channel_id in cycle_ids for m in found.messages]
+    before = np.concatenate([[0], np.cumsum(is_cycle)]) if is_cycle else np.zeros(1, int)
+    spans = []
+    for d in found.damage:
+        if found.cut and d.resume >= found.size:
+            continue  # the end of an unfinished file
+        k = int(before[min(d.messages_before, len(before) - 1)])
+        prev = cycles[k - 1] if k > 0 else None
+        nxt = cycles[k] if k < len(cycles) else None
+        n: int | None = None
+        c0, c1 = _cycle_field(prev, "cycle"), _cycle_field(nxt, "cycle")
+        if c1 is not None and (c0 is not None or prev is None):
+            n = int(c1 - (c0 if c0 is not None else -1) - 1)
+        elif cycle_ids & set(d.lost_index):
+            n = sum(d.lost_index.get(i, 0) for i in cycle_ids)
+        spans.append(
+            LostSpan(
+                d.offset,
+                d.resume,
+                d.what,
+                n,
+                _cycle_field(prev, "t"),
+                _cycle_field(nxt, "t"),
+                None if n is None or period is None else n * period,
+            )
+        )
+    return spans
+
+
+def _warning(log: FlightLog, found: Scan, written: int | None, notes: list[str]) -> str | None:
+    """One line: what was recovered and what was lost, where; None for a whole, finished log."""
+    n = len(log.cycles)
+    lost = [s for s in log.losses if s.cycles != 0]
+    if not found.cut and not log.losses and not notes:
+        return None
+    parts = []
+    if found.cut:
+        head = "log ends abruptly (no footer)" + (" and is damaged" if log.losses else "")
+        last = _cycle_field(log.cycles[-1], "t") if n else None
+        parts.append(f"{head}: recovered {n} cycles" + (f" up to t = {last:.3f} s" if last is not None else ""))
+    else:
+        of = f" of {written}" if written is not None else ""
+        parts.append(f"log is damaged: recovered {n}{of} cycles")
+    if lost:
+        total = sum(s.cycles or 0 for s in lost)
+        unknown = any(s.cycles is None for s in lost)
+        parts.append(
+            f"lost {total}{'+' if unknown else ''} cycles in {len(lost)} damaged stretch"
+            f"{'es' if len(lost) > 1 else ''}: " + "; ".join(s.describe() for s in lost)
+        )
+    if len(lost) < len(log.losses):
+        parts.append(
+            "damaged, no cycles lost: "
+            + "; ".join(f"{s.what}, bytes {s.offset}-{s.end}" for s in log.losses if s.cycles == 0)
+        )
+    return "; ".join(parts + notes)
 
 
 def _columns(rows: list[dict[str, Any]]) -> dict[str, np.ndarray]:
