@@ -271,6 +271,32 @@ class LogConfig:
     flush_interval_s: float = setting(
         1.0, gt=0, le=10, unit="s", doc="MCAP flush period (a crash loses at most this much)"
     )
+    min_free_factor: float = setting(
+        2.0,
+        ge=1,
+        le=100,
+        unit="1",
+        doc="`companion run` refuses to start (exit 2) unless log.dir has this many times the bytes the configured "
+        "flight writes: (approach bound + trajectory duration + station_time + log.margin_s) x control.rate_hz x "
+        "bytes per cycle (measured per compensator at 100 Hz, companion.record.writer.BYTES_PER_CYCLE, times the "
+        "compression's factor); the approach bound is the geofence diagonal at approach_speed (minimum-jerk peak "
+        "1.875), an endless trajectory counts as log.endless_mission_s",
+    )
+    margin_s: float = setting(
+        120.0,
+        ge=0,
+        le=86400,
+        unit="s",
+        doc="Logged time besides the mission, for the free-space check: on the ground before take-off, the take-off, "
+        "the landing",
+    )
+    endless_mission_s: float = setting(
+        1800.0,
+        gt=0,
+        le=86400,
+        unit="s",
+        doc="How long an endless trajectory (kind station without duration) counts for the free-space check",
+    )
 
 
 @section

@@ -162,6 +162,10 @@ def format_snapshot(s: dict[str, Any]) -> list[str]:
         lines.append(
             f"log       {log.get('path')}, {_bytes(log.get('size_bytes'))}, {log.get('dropped')} records dropped"
         )
+        if log.get("failed"):
+            lines.append(
+                f"          FAILED: {log['failed']} ({log.get('lost_after_failure')} cycles not written since)"
+            )
     else:
         lines.append("log       not open yet")
     disk = s.get("disk") or {}

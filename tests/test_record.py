@@ -320,11 +320,13 @@ def test_failed_writer_thread_never_blocks_the_producer_and_close_reports_it(tmp
     for i in range(50):
         w.write_cycle(make_record(rng, i))
         time.sleep(0.001)
+    assert w.failure is not None and "No space left on device" in w.failure
     with pytest.raises(RuntimeError, match="No space left on device"):
         w.close()
-    assert w.cycles_written == 5 and w.dropped == 45
+    # what reached the disk is the last flush before the failure; everything else is counted as lost
+    assert w.cycles_written <= 5 and w.cycles_written + w.dropped == 50
     log = read_log(path)
-    assert log.truncated and len(log.cycles) <= 5
+    assert log.truncated and len(log.cycles) == w.cycles_written
 
 
 CHILD = textwrap.dedent(

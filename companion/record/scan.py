@@ -137,12 +137,13 @@ def scan(data: bytes) -> Scan:
     damaged: Damage | None = None  # the damage that Message Index records now following belong to
     while pos < end_of_data:
         try:
+            chunk = _chunk_or_none(data, pos, end_of_data)
+            if chunk is not None:
+                _take(chunk[0], out)
+                damaged, pos = None, chunk[1]
+                continue
             opcode, body, end = _record(data, pos, end_of_data)
-            if opcode == Opcode.CHUNK:
-                records = _chunk_records(body)
-                _take(records, out)
-                damaged = None
-            elif opcode == Opcode.MESSAGE_INDEX:
+            if opcode == Opcode.MESSAGE_INDEX:
                 index = MessageIndex.read(_stream(body))
                 if damaged is not None:
                     damaged.lost_index[index.channel_id] = len(index.records)
@@ -207,32 +208,63 @@ def _message(buf: Any, i: int, end: int) -> Message:
     return Message(channel_id=channel_id, log_time=log_time, data=data, publish_time=publish_time, sequence=sequence)
 
 
-def _chunk_records(body: memoryview) -> list[Schema | Channel | Message]:
-    """The inner records of a Chunk record's body, checked; `_Bad` if it is damaged."""
-    if len(body) < _CHUNK_HEAD.size:
-        raise _Bad("chunk too short")
-    _start, _end, usize, crc, clen = _CHUNK_HEAD.unpack_from(body)
-    if usize > _MAX_CHUNK:
-        raise _Bad(f"chunk of {usize} bytes stated")
-    i = _CHUNK_HEAD.size
-    compression = bytes(body[i : i + clen])
+def _chunk_or_none(data: bytes, pos: int, limit: int) -> tuple[list[Schema | Channel | Message], int] | None:
+    """`_chunk_at` for a record that says it is a chunk (`_Bad` if damaged); for any other record, the
+    chunk it is if its opcode byte alone was damaged, else None."""
+    try:
+        return _chunk_at(data, pos, limit)
+    except _Bad:
+        if data[pos] == Opcode.CHUNK:
+            raise
+        return None
+
+
+def _chunk_at(data: bytes, pos: int, limit: int) -> tuple[list[Schema | Channel | Message], int]:
+    """The inner records and the end of the Chunk record at ``pos``, checked; `_Bad` if it is damaged.
+
+    No single field is trusted: the chunk's data length and the record's length each say where
+    the data ends (either may be the damaged one), and the CRC (when stored) says whether the
+    content is intact, whatever the stated uncompressed size. So a flipped byte in the opcode,
+    a length or the size costs nothing; one in the data, the CRC or the compression costs the chunk.
+    """
+    h = pos + _RECORD.size
+    if h + _CHUNK_HEAD.size > limit:
+        raise _Bad(f"incomplete record at byte {pos} (file ends)")
+    (length,) = struct.unpack_from("<Q", data, pos + 1)
+    _start, _end, usize, crc, clen = _CHUNK_HEAD.unpack_from(data, h)
+    i = h + _CHUNK_HEAD.size
+    compression = data[i : i + clen] if clen <= 4 else b"?"
     if compression not in _COMPRESSIONS:
         raise _Bad(f"chunk compression {compression[:16]!r}")
     i += clen
-    if i + 8 > len(body):
-        raise _Bad("chunk too short")
-    (dlen,) = struct.unpack_from("<Q", body, i)
+    if i + 8 > limit:
+        raise _Bad(f"incomplete record at byte {pos} (file ends)")
+    (dlen,) = struct.unpack_from("<Q", data, i)
     i += 8
-    if i + dlen > len(body):
-        raise _Bad("chunk data beyond its record")
-    raw = body[i : i + dlen]
+    # the shorter first: a decompressor may ignore trailing bytes, never missing ones
+    ends = sorted(e for e in {i + dlen, h + length} if i <= e <= limit)
+    if not ends:
+        raise _Bad(f"incomplete record at byte {pos} ({dlen} bytes of chunk data announced, {limit - i} left)")
+    bad = _Bad("?")
+    for end in ends:
+        try:
+            return _inner_records(_decompress(memoryview(data)[i:end], compression, usize, crc)), end
+        except _Bad as exc:
+            bad = exc
+    raise bad
+
+
+def _decompress(raw: memoryview, compression: bytes, usize: int, crc: int) -> bytes:
+    """A chunk's content, checked against its CRC (else against its stated size); `_Bad` if damaged."""
     try:
         if compression == b"zstd":
             import zstandard
 
-            if zstandard.frame_content_size(raw) not in (usize, -1):
-                raise ValueError("zstd frame size differs from the chunk's")
-            buf = zstandard.ZstdDecompressor().decompress(raw, max_output_size=usize)
+            size = zstandard.frame_content_size(raw)
+            size = size if size >= 0 and crc else usize
+            if size > _MAX_CHUNK:
+                raise ValueError(f"{size} bytes stated")
+            buf = zstandard.ZstdDecompressor().decompress(raw, max_output_size=size)
         elif compression == b"lz4":
             import lz4.frame
 
@@ -241,17 +273,21 @@ def _chunk_records(body: memoryview) -> list[Schema | Channel | Message]:
             buf = bytes(raw)
     except Exception as exc:  # noqa: BLE001 - zstd/lz4 errors: a damaged chunk
         raise _Bad(f"cannot decompress ({exc})") from None
-    if len(buf) != usize:
-        raise _Bad(f"decompresses to {len(buf)} bytes, not {usize}")
     if crc and zlib.crc32(buf) != crc:
         raise _Bad("CRC mismatch")
+    if not crc and len(buf) != usize:
+        raise _Bad(f"decompresses to {len(buf)} bytes, not {usize}")
+    return buf
+
+
+def _inner_records(buf: bytes) -> list[Schema | Channel | Message]:
     records: list[Schema | Channel | Message] = []
-    j = 0
+    j, size = 0, len(buf)
     try:
-        while j < usize:
+        while j < size:
             opcode, n = _RECORD.unpack_from(buf, j)
             j += _RECORD.size
-            if j + n > usize:
+            if j + n > size:
                 raise ValueError("inner record beyond the chunk")
             if opcode == Opcode.MESSAGE:
                 records.append(_message(buf, j, j + n))
@@ -310,8 +346,7 @@ def _next_chunk(data: bytes, p: int, stop: int, limit: int) -> int | None:
         if p < 0:
             return None
         try:
-            _op, body, _end = _record(data, p, limit)
-            _chunk_records(body)
+            _chunk_at(data, p, limit)
             return p
         except _Bad:
             p += 1

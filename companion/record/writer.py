@@ -26,6 +26,13 @@ Compression: ``COMPRESSION`` is zstd when the mcap writer can import
 ``zstandard``, else lz4 when it can import ``lz4``, else none. mcap 1.6 declares
 both as dependencies, so a normal install writes zstd.
 
+A file that cannot be written (disk full, I/O error: any ``OSError``) does not stop
+the run: the writer sets `FlightLogWriter.failure` (one line) at once, stops writing
+to that file, and from then on counts the records it no longer writes (the live-view
+tap still gets them); ``close`` then raises with `FlightLogWriter.failure_report`:
+since when, what the file holds (everything up to its last flush) and how much was
+lost. The runtime turns ``failure`` into an event and a status-line field.
+
 A crash leaves a readable file: the first chunk (schemas, channels, config,
 meta) is flushed at once, and then the writer flushes (closes the chunk in
 progress, writes it, ``fsync``) about every ``flush_interval_s``; `read_log`
@@ -35,6 +42,7 @@ recovers everything up to the last flush of a file that was never closed.
 from __future__ import annotations
 
 import collections
+import errno
 import math
 import os
 import platform
@@ -104,7 +112,33 @@ def _pick_compression() -> CompressionType:
 
 COMPRESSION: CompressionType = _pick_compression()
 
+BYTES_PER_CYCLE: dict[str, int] = {"lsmc": 2400, "smc": 650, "inverse_dynamics": 600, "kinematic": 400}
+"""On-disk bytes of a flight log per control cycle at 100 Hz, by compensator (zstd chunks, with the
+Foxglove /tf and /scene at 20 Hz): measured on 40 s lockstep logs of the 5x lemniscate (lsmc 2368,
+smc 635, inverse_dynamics 561, kinematic 373; SITL runtime logs of lsmc: 1462 and 1951), rounded up.
+Most of lsmc's is its diagnostic (the 7 x 25 GAD array). tests/test_log_space.py measures them again."""
+COMPRESSION_FACTOR: dict[str, float] = {"zstd": 1.0, "lz4": 1.9, "none": 2.7}
+"""Size relative to zstd of the same chunks (measured on the lsmc log's chunks: lz4 1.87, none 2.64)."""
+
+
+def log_bytes(compensator: str, rate_hz: float, duration_s: float) -> int:
+    """Bytes a flight log takes for ``duration_s`` [s] at ``rate_hz`` [Hz] with ``compensator``.
+
+    ``BYTES_PER_CYCLE`` (the largest for an unknown compensator) x `COMPRESSION_FACTOR` of the
+    compression this writer uses x cycles.
+    """
+    per_cycle = BYTES_PER_CYCLE.get(compensator, max(BYTES_PER_CYCLE.values()))
+    return math.ceil(per_cycle * COMPRESSION_FACTOR.get(COMPRESSION.name.lower(), 1.0) * rate_hz * duration_s)
+
+
 _STOP = object()  # sentinel on the queue: drain and stop
+
+
+def describe_os_error(exc: BaseException) -> str:
+    """``"ENOSPC: No space left on device"`` for an OSError with an errno, else ``repr(exc)``."""
+    if isinstance(exc, OSError) and exc.errno is not None:
+        return f"{errno.errorcode.get(exc.errno, str(exc.errno))}: {exc.strerror or exc}"
+    return repr(exc)
 
 
 class FlightLogWriter:
@@ -123,7 +157,9 @@ class FlightLogWriter:
         short bursts (at most ``burst_s`` of Python work, then a short sleep,
         so it never holds the GIL long against the control loop). Events and
         servo-health samples are never dropped (an overflow deque takes them
-        when the queue is full).
+        when the queue is full). A write that fails (``OSError``) sets `failure`;
+        the thread then keeps taking records off the queue and counts them
+        (`dropped`, `records_lost`), so the producer never notices.
     queue_size : int
         Capacity of the queue in records (non-blocking mode).
     flush_interval_s : float
@@ -180,12 +216,23 @@ class FlightLogWriter:
         self.blocking = blocking
         self.start_epoch_ns = time.time_ns() if start_epoch_ns is None else int(start_epoch_ns)
         self.compression = COMPRESSION.name.lower()
-        self.dropped = 0
-        """Cycle records lost because the queue was full (non-blocking mode)."""
+        self._queue_full = 0  # cycles dropped on a full queue (producer thread only)
         self.cycles_written = 0
+        """Cycle records in the file (after a failure: up to its last successful flush)."""
         self.encode_errors = 0
         self.error: BaseException | None = None
-        """The exception that stopped the writer thread, if any."""
+        """The exception that made the file unwritable, if any."""
+        self.failure: str | None = None
+        """One line once the file cannot be written (e.g. ``"cannot write X: ENOSPC: No space left on device"``),
+        else None. Set by the thread that met the error, after `error` and `failed_monotonic`."""
+        self.failed_monotonic: float | None = None
+        """``time.monotonic()`` of the failed write."""
+        self.failed_t: float | None = None
+        """Record time [s] of the newest record handed to the file when it failed."""
+        self.saved_t: float | None = None
+        """Record time [s] of the newest record certainly in the file after a failure (its last flush)."""
+        self.records_lost = 0
+        """Events and servo-health samples not written because the file had failed."""
         self._flush_interval_s = float(flush_interval_s)
         self._fsync = fsync
         self._closed = False
@@ -193,7 +240,9 @@ class FlightLogWriter:
         self._t_end = 0.0  # latest record time written [s]
         self._last_state = ""
         self._first_encode_error = ""
-        self._lost = 0
+        self._lost = 0  # cycles not in the file because it failed (the writing thread only)
+        self._flushed_cycles = 0
+        self._flushed_t = 0.0
         self._sequence: dict[int, int] = collections.defaultdict(int)
         self.tap = tap
         self.tap_error: BaseException | None = None
@@ -239,7 +288,40 @@ class FlightLogWriter:
         try:
             self._queue.put_nowait(record)
         except queue.Full:
-            self.dropped += 1
+            self._queue_full += 1
+
+    @property
+    def dropped(self) -> int:
+        """Cycle records not in the file: dropped on a full queue, or after the file failed."""
+        return self._queue_full + self._lost
+
+    @property
+    def lost_after_failure(self) -> int:
+        """Cycle records not in the file because it had failed (those after its last flush)."""
+        return self._lost
+
+    @property
+    def failure_code(self) -> str:
+        """Short name of what made the file unwritable: ``"ENOSPC"``, ``"EIO"``, ... (else the exception's
+        type); "" while it can be written."""
+        err = self.error
+        if self.failure is None or err is None:
+            return ""
+        if isinstance(err, OSError) and err.errno is not None:
+            return errno.errorcode.get(err.errno, type(err).__name__)
+        return type(err).__name__
+
+    def failure_report(self) -> str:
+        """One line on a failed file: since when, why, what it holds and what was lost; "" if it has not failed."""
+        if self.failure is None:
+            return ""
+        saved = f"t = {self.saved_t:.3f} s" if self.saved_t is not None else "its start"
+        failed = f" at t = {self.failed_t:.3f} s" if self.failed_t is not None else ""
+        return (
+            f"flight log {self.failure}{failed}: the file holds the records up to {saved} (its last flush); "
+            f"{self._lost} cycles and {self.records_lost} events/health samples lost after that, "
+            f"{self._queue_full} cycles dropped on a full queue"
+        )
 
     def write_event(self, event: EventRecord) -> None:
         """Log an event (never dropped)."""
@@ -255,8 +337,8 @@ class FlightLogWriter:
         Raises
         ------
         RuntimeError
-            If the writer thread had failed (e.g. disk full); the file then
-            holds everything up to its last flush.
+            If the file could not be written (disk full, I/O error: `failure`); the
+            message is `failure_report` (the file holds everything up to its last flush).
         """
         if self._closed:
             return
@@ -269,21 +351,25 @@ class FlightLogWriter:
                 except queue.Full:
                     continue
             self._thread.join()
-            self.dropped += self._lost
             self._count_unwritten()
         try:
-            if self.error is None:
+            if self.failure is None:
                 while not self.blocking and self._overflow:
                     self._write_record(self._overflow.popleft())
                 self._write_record(self._summary_event())
                 self._mcap.finish()
                 self._flush()
         except Exception as exc:  # noqa: BLE001 - reported below
-            self.error = exc
+            self._fail(exc)
         finally:
-            self._file.close()
-        if self.error is not None:
-            raise RuntimeError(f"flight log {self.path}: writer failed: {self.error!r}") from self.error
+            try:
+                self._file.close()
+            except OSError as exc:  # flushing the buffer of a failed file fails again
+                if self.failure is None:
+                    self._fail(exc)
+        if self.failure is not None:
+            self.records_lost += len(self._overflow) if not self.blocking else 0
+            raise RuntimeError(self.failure_report()) from self.error
 
     def __enter__(self) -> FlightLogWriter:
         return self
@@ -342,7 +428,8 @@ class FlightLogWriter:
         stamp = max(0, self.start_epoch_ns + round(t * 1e9)) if math.isfinite(t) else self.start_epoch_ns
         sequence = self._sequence[channel_id]
         self._sequence[channel_id] = sequence + 1
-        self._mcap.add_message(channel_id, stamp, data, stamp, sequence)
+        if self.failure is None:  # after a failure only the tap (live view) still gets the messages
+            self._mcap.add_message(channel_id, stamp, data, stamp, sequence)
         if self.tap is not None:
             try:
                 self.tap(topic, stamp, data)
@@ -354,12 +441,34 @@ class FlightLogWriter:
 
     def _flush(self) -> None:
         self._next_flush = time.monotonic() + self._flush_interval_s
-        if not self._dirty:
+        if not self._dirty or self.failure is not None:
             return
         self._mcap.flush()
         if self._fsync:
             os.fsync(self._file.fileno())
         self._dirty = False
+        self._flushed_cycles, self._flushed_t = self.cycles_written, self._t_end
+
+    def _fail(self, exc: BaseException) -> None:
+        """The file cannot be written (called once, by the thread that met ``exc``): stop writing to it,
+        count what it lost since its last flush, then publish `failure`."""
+        if self.failure is not None:
+            return
+        self.error = exc
+        self.failed_monotonic = time.monotonic()
+        self.failed_t, self.saved_t = self._t_end, self._flushed_t
+        self._lost += self.cycles_written - self._flushed_cycles  # in the chunk that did not reach the disk
+        self.cycles_written = self._flushed_cycles
+        self.failure = f"cannot write {self.path}: {describe_os_error(exc)}"
+
+    def _discard(self, record: Any) -> None:
+        """After a failure: count a record instead of writing it; the tap still gets it."""
+        if isinstance(record, CycleRecord):
+            self._lost += 1
+        else:
+            self.records_lost += 1
+        if self.tap is not None:
+            self._write_queued(record)
 
     def _run(self) -> None:
         """Writer thread: take records off the queue, write in bursts, flush on time."""
@@ -379,18 +488,35 @@ class FlightLogWriter:
                 if item is _STOP:
                     return
                 while self._overflow:
-                    self._write_queued(self._overflow.popleft())
+                    self._write_or_discard(self._overflow.popleft())
                 if item is not None:
-                    self._write_queued(item)
+                    self._write_or_discard(item)
                     item = None
-                if time.monotonic() >= self._next_flush:
-                    self._flush()
+                if time.monotonic() >= self._next_flush:  # after a failure: only the next wake-up time
+                    try:
+                        self._flush()
+                    except Exception as exc:  # noqa: BLE001 - disk full, I/O error: the flight goes on
+                        self._fail(exc)
                 if time.perf_counter() - burst_start > self.burst_s:
                     time.sleep(self.pause_s)
                     burst_start = time.perf_counter()
         except BaseException as exc:  # noqa: BLE001 - the producer must never see it; close() reports it
-            self.error = exc
-            self._lost = int(isinstance(item, CycleRecord))  # taken off the queue, never written
+            self._fail(exc)
+            self._lost += int(isinstance(item, CycleRecord))  # taken off the queue, never written
+
+    def _write_or_discard(self, record: Any) -> None:
+        """Writer thread: one record into the file, or counted once the file has failed."""
+        if self.failure is not None:
+            self._discard(record)
+            return
+        before = self.cycles_written
+        try:
+            self._write_queued(record)
+        except Exception as exc:  # noqa: BLE001 - disk full, I/O error: the flight goes on
+            counted = self.cycles_written > before  # failed after the cycle itself was added: _fail counts it
+            self._fail(exc)
+            if not counted:
+                self._discard(record)
 
     def _write_queued(self, record: Any) -> None:
         try:
@@ -402,7 +528,8 @@ class FlightLogWriter:
         topic = _TOPIC_OF_TYPE[type(record)]
         self._add(topic, record.t, data)
         if topic is TOPIC_CYCLE:
-            self.cycles_written += 1
+            if self.failure is None:
+                self.cycles_written += 1
             self._foxglove(record)
 
     def _foxglove(self, record: CycleRecord) -> None:
@@ -418,7 +545,7 @@ class FlightLogWriter:
             except queue.Empty:
                 return
             if isinstance(item, CycleRecord):
-                self.dropped += 1
+                self._lost += 1
             elif item is not _STOP:
                 self._overflow.append(item)
 

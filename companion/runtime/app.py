@@ -3,7 +3,8 @@
 ``App(cfg, flight, arm).run()`` is one linear coroutine (MAVSDK-example
 style: short awaits, each with a timeout):
 
-1. check that ``log.dir`` is writable (exit 2 otherwise), open the arm
+1. check that ``log.dir`` is writable and has room for the configured flight
+   (`check_log_space`, ``log.min_free_factor``; exit 2 otherwise), open the arm
    (``ArmLinkError``: one line on stderr, exit 2, nothing moved). The arm is
    opened before the flight controller is looked for, so that a missing
    device fails at once instead of behind a connection retried for ever;
@@ -43,6 +44,7 @@ import asyncio
 import logging
 import math
 import os
+import shutil
 import signal
 import sys
 import threading
@@ -52,12 +54,15 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+import numpy as np
+
 from companion import __version__, logging_setup
 from companion.config import Config
 from companion.links.base import ArmLink, ArmLinkError, FlightLink, VehicleSample
 from companion.logging_setup import WIDTH, fit, wrap
 from companion.notify import Notifier
 from companion.record import EventRecord, FlightLogWriter
+from companion.record.writer import log_bytes
 from companion.runtime.loop import ControlLoop, LoopOptions, LoopStatus
 from companion.states import ExitCode, LandedState, OpState
 
@@ -206,7 +211,7 @@ class App:
 
     async def _run(self) -> int:
         cfg = self.cfg
-        problem = _check_log_dir(cfg.log.dir)
+        problem = _check_log_dir(cfg.log.dir) or check_log_space(cfg)
         if problem:
             print(f"companion run: log.dir: {problem}", file=sys.stderr)
             return EXIT_CONFIG
@@ -326,6 +331,7 @@ class App:
     async def _supervise(self) -> int:
         """Status and events until a stop request or a dead control thread; returns the exit code so far."""
         next_status = 0.0
+        log_failed = False
         while not self._stop.is_set():
             try:
                 await asyncio.wait_for(self._stop.wait(), 0.1)
@@ -336,11 +342,35 @@ class App:
                 print(f"companion run: control thread died: {self._ctl.error!r}", file=sys.stderr)
                 self.stop_reason = "control thread died"
                 return EXIT_RUNTIME
+            if not log_failed and self._writer.failure is not None:
+                log_failed = True
+                self._log_failed()
+                next_status = 0.0  # the status line says so now, not in up to a second
             now = time.monotonic()
             if now >= next_status:
                 self._set_status(self._status_line())
                 next_status = now + STATUS_PERIOD_S
         return EXIT_OK
+
+    def _log_failed(self) -> None:
+        """The flight log cannot be written: an event (console, ground station) and the status line; fly on."""
+        w = self._writer
+        code = w.failure_code
+        since = time.monotonic() - (w.failed_monotonic or time.monotonic())
+        self._event(
+            "error",
+            f"log write failed{f' ({code})' if code else ''}, flight goes on: {w.failure}"
+            + (f" at t = {w.failed_t:.3f} s" if w.failed_t is not None else "")
+            + (f"; the file holds the records up to t = {w.saved_t:.3f} s" if w.saved_t is not None else "")
+            + "; further records are counted, not written",
+            {
+                "log": str(w.path),
+                "error": w.failure,
+                "failed_t": w.failed_t,
+                "saved_t": w.saved_t,
+                "noticed_after_s": since,
+            },
+        )
 
     async def _sitl_policy(self) -> None:
         """arm -> take off -> (hold streams) -> offboard, once; land when the mission is done."""
@@ -442,7 +472,7 @@ class App:
             print(f"companion run: closing the links: {err!r}", file=sys.stderr)
         try:
             self._writer.close()
-        except RuntimeError as err:
+        except RuntimeError as err:  # the file could not be written: since when, what it holds, what was lost
             print(f"companion run: {err}", file=sys.stderr)
             code = max(code, EXIT_RUNTIME)
         self._set_status(f"stopped ({reason}): {after}")
@@ -450,7 +480,13 @@ class App:
             for line in (
                 f"timing: {loop.timing.summary_line()}",
                 f"arm reads failed: {loop.arm_read_failures} (longest run {loop.arm_read_failures_longest})",
-                f"log: {self.log_path} ({self._writer.dropped} records dropped)",
+                f"log: {self.log_path} ({self._writer.dropped} records dropped"
+                + (
+                    f", {self._writer.lost_after_failure} of them after it failed: {self._writer.failure}"
+                    if self._writer.failure
+                    else ""
+                )
+                + ")",
             ):
                 print(wrap(STATUS_PREFIX + line), flush=True)
         return code
@@ -527,7 +563,10 @@ class App:
             print(wrap(f"companion: [{ev.t:8.3f}] {ev.kind} -> {ev.state}: {ev.reason}"), flush=True)
 
     def _status_line(self) -> str:
-        return status_line(self._ctl.status, self._ctl.timing.lateness.percentile(99), self._ctl.timing.overruns)
+        log_failed = self.log.failure_code if self.log is not None else ""
+        return status_line(
+            self._ctl.status, self._ctl.timing.lateness.percentile(99), self._ctl.timing.overruns, log_failed=log_failed
+        )
 
     async def _start_status_server(self) -> StatusServer | None:
         """The socket of `companion status` (``status.socket``); None if off or it cannot be served."""
@@ -592,6 +631,40 @@ def _check_log_dir(directory: str) -> str:
     return ""
 
 
+def flight_seconds(cfg: Config) -> float:
+    """How long the configured flight is logged [s], for the free-space check (``log.min_free_factor``).
+
+    The approach's bound (the geofence's diagonal at ``approach_speed``, minimum-jerk peak 1.875) +
+    the trajectory's duration (``log.endless_mission_s`` if endless) + ``station_time`` + ``log.margin_s``.
+    """
+    mission = cfg.trajectory.mission()
+    diagonal = float(np.linalg.norm(np.subtract(cfg.geofence.max_m, cfg.geofence.min_m)))
+    approach = 1.875 * diagonal / mission.approach_speed if mission.approach else 0.0
+    track = mission.trajectory.duration
+    if not math.isfinite(track):
+        track = cfg.log.endless_mission_s
+    return approach + track + mission.station_time + cfg.log.margin_s
+
+
+def check_log_space(cfg: Config) -> str:
+    """'' if ``log.dir`` has room for the configured flight (``log.min_free_factor``), else the problem."""
+    seconds = flight_seconds(cfg)
+    per_flight = log_bytes(cfg.control.compensator, cfg.control.rate_hz, seconds)
+    needed = cfg.log.min_free_factor * per_flight
+    try:
+        free = shutil.disk_usage(cfg.log.dir).free
+    except OSError as err:
+        return f"cannot tell the free space of {cfg.log.dir}: {err.strerror}"
+    if free >= needed:
+        return ""
+    return (
+        f"{cfg.log.dir} has {free / 1e6:.1f} MB free, the configured flight needs {needed / 1e6:.1f} MB "
+        f"({seconds:.0f} s logged at {cfg.control.rate_hz:g} Hz with {cfg.control.compensator}: "
+        f"{per_flight / 1e6:.1f} MB, x log.min_free_factor {cfg.log.min_free_factor:g}); free space or lower "
+        "log.margin_s / the mission"
+    )
+
+
 def _log_path(directory: str, t_wall_ns: int) -> Path:
     """``<dir>/<UTC start time>.mcap``, e.g. ``20250101T120000.123Z.mcap`` (a suffix if taken)."""
     t = datetime.fromtimestamp(t_wall_ns / 1e9, UTC)
@@ -608,10 +681,17 @@ STATUS_PREFIX = "companion: "
 """What the console puts before a status line (`App._set_status`)."""
 
 
-def status_line(st: LoopStatus, lateness_p99_s: float, overruns: int, width: int = WIDTH - len(STATUS_PREFIX)) -> str:
+def status_line(
+    st: LoopStatus,
+    lateness_p99_s: float,
+    overruns: int,
+    width: int = WIDTH - len(STATUS_PREFIX),
+    log_failed: str = "",
+) -> str:
     """The once-a-second status line, at most ``width`` characters.
 
-    ``state (hold cause): reason | phase P | mode, armed, landed state | tel age | arm | ee error | p99``.
+    ``state (hold cause): reason | phase P | mode, armed, landed state | tel age | arm | ee error | p99``,
+    with ``LOG FAILED (ENOSPC)`` first after the reason once the flight log cannot be written (never left out).
     When too long, the lateness, the ee error, the telemetry age and the phase are left out, then the reason
     is shortened (``...``): the whole status is in the log's events and `LoopStatus` (``companion status``).
 
@@ -624,6 +704,8 @@ def status_line(st: LoopStatus, lateness_p99_s: float, overruns: int, width: int
         Control cycles that missed their deadline so far.
     width : int
         The longest line [characters].
+    log_failed : str
+        Why the flight log cannot be written (e.g. ``"ENOSPC"``), "" while it can.
     """
     head = st.state + (f" ({st.hold_cause})" if st.hold_cause else "")
     reason = st.reason if st.state in (OpState.FAILSAFE, OpState.HOLDING, OpState.STANDBY) and st.reason else ""
@@ -631,6 +713,7 @@ def status_line(st: LoopStatus, lateness_p99_s: float, overruns: int, width: int
     arm = ("ok" if st.arm_ok else "not answering") + ("" if st.torque_on else ", torque off")
     # (priority, text): the highest numbers are left out first when the line is too long
     fields = [
+        (0, f"LOG FAILED ({log_failed})" if log_failed else ""),
         (1, f"phase {st.phase}" if st.phase else ""),
         (0, f"{st.flight_mode}, {'armed' if st.armed else 'disarmed'}, {st.landed_state}"),
         (2, f"tel {age}"),

@@ -87,7 +87,8 @@ def snapshot(app: Any, live_url: str | None = None) -> dict[str, Any]:
         [s], flight mode, armed, landed state); ``arm`` (ok, torque, stowed, read failures);
         ``ee_error_m`` [m]; ``loop`` (rate [Hz], running, cycles, overruns, lateness / compute /
         io p50/p99/max [ms]); ``last_failsafe`` (t [s], reason, time_utc) or None; ``log``
-        (path, size_bytes, dropped) or None; ``disk`` (path, free_bytes, total_bytes) of the log
+        (path, size_bytes, dropped; ``failed``: why the file cannot be written, or None;
+        ``lost_after_failure``: cycles not written since) or None; ``disk`` (path, free_bytes, total_bytes) of the log
         directory; ``live`` (the live view's URL) or None.
     """
     from companion import __version__
@@ -163,8 +164,14 @@ def snapshot(app: Any, live_url: str | None = None) -> dict[str, Any]:
             size = os.stat(app.log_path).st_size
         except OSError:
             size = None
-        dropped = app.log.dropped if app.log is not None else 0
-        out["log"] = {"path": str(app.log_path), "size_bytes": size, "dropped": dropped}
+        w = app.log
+        out["log"] = {
+            "path": str(app.log_path),
+            "size_bytes": size,
+            "dropped": w.dropped if w is not None else 0,
+            "failed": w.failure if w is not None else None,
+            "lost_after_failure": w.lost_after_failure if w is not None else 0,
+        }
     try:
         du = shutil.disk_usage(cfg.log.dir)
         out["disk"] = {"path": cfg.log.dir, "free_bytes": du.free, "total_bytes": du.total}

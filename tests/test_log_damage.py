@@ -1,0 +1,252 @@
+"""Flight logs that survive damage (issue 12, item 7): byte flips and truncations, checked against the
+mcap library, and a writer whose file fails (ENOSPC) mid-run."""
+
+from __future__ import annotations
+
+import errno
+import io
+import re
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import orjson
+import pytest
+from mcap.data_stream import ReadDataStream
+from mcap.reader import make_reader
+from mcap.records import Chunk, Message
+from mcap.stream_reader import CRCValidationError, breakup_chunk
+from test_record import make_record, write_log
+
+import companion.record.writer as writer_module
+from companion.record import TOPIC_CYCLE, FlightLogWriter, read_log
+from companion.runtime.loop import SWITCH_INTERVAL_S
+
+N_CYCLES = 1000
+
+
+@pytest.fixture(scope="module")
+def log_file(tmp_path_factory) -> tuple[Path, bytes, list]:
+    """A finished log of 1000 cycles in ~40 small chunks; (path, bytes, chunk indexes)."""
+    path = tmp_path_factory.mktemp("damage") / "full.mcap"
+    write_log(path, N_CYCLES, chunk_size=32 * 1024)
+    data = path.read_bytes()
+    with open(path, "rb") as f:
+        chunks = sorted(make_reader(f).get_summary().chunk_indexes, key=lambda c: c.chunk_start_offset)
+    return path, data, chunks
+
+
+def cycle_channel(data: bytes) -> int:
+    summary = make_reader(io.BytesIO(data)).get_summary()
+    return next(c.id for c in summary.channels.values() if c.topic == TOPIC_CYCLE)
+
+
+def mcap_chunk_cycles(data: bytes, offset: int, channel: int) -> tuple[bool, list[dict]]:
+    """What the mcap library makes of the chunk at ``offset``: (its CRC holds, its cycles read with CRC checks off)."""
+    stream = ReadDataStream(io.BytesIO(data[offset + 9 :]))
+    try:
+        chunk = Chunk.read(stream)
+        records = breakup_chunk(chunk, validate_crc=False)
+    except Exception:  # noqa: BLE001 - the library cannot read it at all
+        return False, []
+    try:
+        breakup_chunk(chunk, validate_crc=True)
+        intact = True
+    except (CRCValidationError, Exception):  # noqa: BLE001
+        intact = False
+    cycles = []
+    for r in records:
+        if isinstance(r, Message) and r.channel_id == channel:
+            try:
+                cycles.append(orjson.loads(r.data))
+            except orjson.JSONDecodeError:
+                pass
+    return intact, cycles
+
+
+def check_against_mcap(original: list[dict], damaged: bytes, chunks: list, channel: int, log) -> int:
+    """Every cycle of every chunk the mcap library reads intact is recovered; nothing recovered that the
+    writer did not write; the warning counts the cycles lost. Returns the cycles lost."""
+    expected = []
+    for ci in chunks:
+        intact, cycles = mcap_chunk_cycles(damaged, ci.chunk_start_offset, channel)
+        if intact:
+            expected += cycles
+    got = log.cycles
+    got_ids = {c["cycle"] for c in got}
+    assert {c["cycle"] for c in expected} <= got_ids  # every intact chunk's cycles
+    by_id = {c["cycle"]: c for c in original}
+    assert all(by_id[c["cycle"]] == c for c in got)  # and only what was written, unchanged
+    assert [c["cycle"] for c in got] == sorted(got_ids)
+    lost = N_CYCLES - len(got)
+    if lost:
+        assert log.warning is not None and f"recovered {len(got)} of {N_CYCLES} cycles" in log.warning
+        assert f"lost {lost} cycles" in log.warning, log.warning
+        assert sum(s.cycles for s in log.losses) == lost
+        for span in log.losses:
+            if span.cycles:  # where: the recovered cycles on either side of the gap
+                before = [c["t"] for c in got if span.t_from is not None and c["t"] <= span.t_from]
+                assert span.t_from is None or before[-1] == span.t_from
+                missing = [c for c in original if c["cycle"] not in got_ids]
+                assert span.t_to is None or span.t_to > max(m["t"] for m in missing) or span.t_to > span.t_from
+    return lost
+
+
+@pytest.mark.parametrize("which", ["first", "first_with_cycles", "middle", "last"])
+def test_byte_flips_cost_one_chunk_at_most(log_file, tmp_path, which):
+    path, data, chunks = log_file
+    original = read_log(path).cycles
+    assert len(original) == N_CYCLES and len(chunks) > 20
+    channel = cycle_channel(data)
+    index = {"first": 0, "first_with_cycles": 1, "middle": len(chunks) // 2, "last": len(chunks) - 1}[which]
+    ci = chunks[index]
+    rng = np.random.default_rng(index)
+    # the opcode, the record length, the stated times/size, the CRC, the compression, the data length, data
+    header = [0, 1, 5, 9, 17, 25, 33, 37, 41, 45, 49]
+    positions = header + sorted(rng.integers(50, ci.chunk_length, size=6).tolist())
+    summary = []
+    for k in positions:
+        damaged = bytearray(data)
+        damaged[ci.chunk_start_offset + k] ^= 0x5A
+        bad = tmp_path / f"flip_{which}_{k}.mcap"
+        bad.write_bytes(damaged)
+        log = read_log(bad)
+        lost = check_against_mcap(original, bytes(damaged), chunks, channel, log)
+        summary.append((k, lost))
+        if index == 0 and k >= 50:  # the channels' chunk: the summary still names every topic
+            assert len(log.cycles) == N_CYCLES and log.meta is not None and "meta message is lost" in log.warning
+    print(f"\n{which} chunk ({ci.chunk_length} bytes): byte -> cycles lost {summary}")
+    assert any(lost for _, lost in summary) or index == 0  # the data flips did damage something
+
+
+def test_flips_in_a_log_without_footer_and_a_lost_first_chunk(log_file, tmp_path):
+    """No summary to name the channels: this writer's layout is assumed (and said)."""
+    path, data, chunks = log_file
+    cut = bytearray(data[: chunks[-1].chunk_start_offset])  # unfinished: no summary, last chunk partial
+    cut[chunks[0].chunk_start_offset + chunks[0].chunk_length // 2] ^= 0xFF
+    mid = chunks[len(chunks) // 2]
+    cut[mid.chunk_start_offset + mid.chunk_length // 2] ^= 0xFF
+    bad = tmp_path / "cut_flipped.mcap"
+    bad.write_bytes(cut)
+    log = read_log(bad)
+    channel = cycle_channel(data)
+    expected = [
+        c for ci in chunks[1:-1] if ci is not mid for c in mcap_chunk_cycles(data, ci.chunk_start_offset, channel)[1]
+    ]
+    assert [c["cycle"] for c in log.cycles] == [c["cycle"] for c in expected]
+    assert log.truncated and "topics assumed from this writer's layout" in log.warning
+    assert log.meta is not None and log.meta["schema_version"] == 1  # from the metadata record
+    n_mid = len(mcap_chunk_cycles(data, mid.chunk_start_offset, channel)[1])
+    assert f"lost {n_mid} cycles" in log.warning, log.warning
+
+
+def test_truncation_at_20_offsets_recovers_every_complete_chunk(log_file, tmp_path):
+    path, data, chunks = log_file
+    channel = cycle_channel(data)
+    per_chunk = [
+        (ci.chunk_start_offset + ci.chunk_length, mcap_chunk_cycles(data, ci.chunk_start_offset, channel)[1])
+        for ci in chunks
+    ]
+    rng = np.random.default_rng(20)
+    offsets = sorted(set(rng.integers(1, len(data), size=16).tolist()) | {9, 100, per_chunk[3][0], len(data) - 1})
+    assert len(offsets) >= 20
+    for offset in offsets:
+        cut = tmp_path / f"cut_{offset}.mcap"
+        cut.write_bytes(data[:offset])
+        log = read_log(cut)
+        complete = [c["cycle"] for end, cycles in per_chunk if end <= offset for c in cycles]
+        assert [c["cycle"] for c in log.cycles] == complete, offset
+        assert log.truncated and log.warning.startswith("log ends abruptly (no footer): recovered"), offset
+        if complete:
+            assert f"recovered {len(complete)} cycles up to t = {log.cycles[-1]['t']:.3f} s" in log.warning
+
+
+def test_damaged_and_cut_logs_replay_with_what_was_lost(log_file, tmp_path, capsys):
+    from companion.cli import main
+
+    path, data, chunks = log_file
+    damaged = bytearray(data)
+    mid = chunks[len(chunks) // 2]
+    damaged[mid.chunk_start_offset + mid.chunk_length // 2] ^= 0xFF
+    bad = tmp_path / "mid.mcap"
+    bad.write_bytes(damaged)
+    assert main(["replay", str(bad)]) == 0
+    err = capsys.readouterr().err
+    assert err.startswith("companion replay: warning: log is damaged: recovered ") and err.count("\n") == 1
+    assert re.search(
+        r"lost \d+ cycles in 1 damaged stretch: \d+ cycles \([\d.]+ s\) between t = [\d.]+ and [\d.]+ s", err
+    )
+
+
+# --------------------------------------------------------------------------- a file that cannot be written
+
+
+class FullDisk(io.FileIO):
+    """A file on a disk that is full once ``limit`` bytes are in it (ENOSPC from then on)."""
+
+    limit = 0
+    failed_at: float | None = None
+
+    def write(self, b) -> int:
+        if self.tell() + len(b) > self.limit:
+            if FullDisk.failed_at is None:
+                FullDisk.failed_at = time.monotonic()
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return super().write(b)
+
+
+def test_writer_that_gets_enospc_says_so_at_once_and_never_blocks(tmp_path, monkeypatch):
+    FullDisk.limit, FullDisk.failed_at = 60_000, None
+    monkeypatch.setattr(writer_module, "open", lambda p, mode: FullDisk(p, mode.replace("b", "")), raising=False)
+    path = tmp_path / "full.mcap"
+    w = FlightLogWriter(path, blocking=False, flush_interval_s=0.05, fsync=False)
+    rng = np.random.default_rng(3)
+    calls, noticed, failed_i = [], None, 0
+    n = 600
+    records = [make_record(rng, i) for i in range(n)]
+    old_switch = sys.getswitchinterval()
+    sys.setswitchinterval(SWITCH_INTERVAL_S)  # as while the control loop runs (companion.runtime.loop)
+    try:
+        for i in range(n):  # 100 Hz for 6 s
+            t0 = time.perf_counter()
+            w.write_cycle(records[i])
+            calls.append(time.perf_counter() - t0)
+            if noticed is None and w.failure is not None:
+                noticed, failed_i = time.monotonic(), i
+            time.sleep(0.01)
+    finally:
+        sys.setswitchinterval(old_switch)
+    assert FullDisk.failed_at is not None and noticed is not None, "the disk never filled"
+    assert w.failure.startswith(f"cannot write {path}: ENOSPC: No space left on device") and w.failure_code == "ENOSPC"
+    assert noticed - FullDisk.failed_at < 1.0  # the producer sees it within a second (at once, in fact)
+    assert w.failed_monotonic is not None and w.failed_monotonic - FullDisk.failed_at < 0.1
+    call_s = np.array(calls)
+    for name, part in (("before the failure", call_s[:failed_i]), ("after", call_s[failed_i:])):
+        print(
+            f"\nwrite_cycle {name}: p50 {np.median(part) * 1e6:.0f} us, p99 {np.percentile(part, 99) * 1e6:.0f} us, "
+            f"max {part.max() * 1e3:.2f} ms"
+        )
+    # the control loop never waited on the failed disk (a put_nowait; the max is the machine's scheduling)
+    assert call_s.max() < 5e-3
+    with pytest.raises(RuntimeError) as info:
+        w.close()
+    report = str(info.value)
+    print(f"\n{report}; noticed {noticed - FullDisk.failed_at:.3f} s after the failed write")
+    assert "ENOSPC" in report and f"{w.lost_after_failure} cycles" in report and "\n" not in report
+    assert w.cycles_written + w.dropped == n and w.lost_after_failure > 0
+    log = read_log(path)
+    assert len(log.cycles) == w.cycles_written > 0 and log.truncated
+    assert log.cycles[-1]["t"] == pytest.approx(w.saved_t)
+
+
+def test_status_line_says_the_log_failed_even_when_short():
+    from companion.runtime.app import status_line
+    from companion.runtime.loop import LoopStatus
+
+    st = LoopStatus()
+    line = status_line(st, 0.001, 0, log_failed="ENOSPC")
+    assert "LOG FAILED (ENOSPC)" in line
+    short = status_line(st, 0.001, 0, width=60, log_failed="ENOSPC")
+    assert "LOG FAILED (ENOSPC)" in short and len(short) <= 60
+    assert "LOG FAILED" not in status_line(st, 0.001, 0)
