@@ -13,6 +13,7 @@ from companion.model import BASE_PARAMETERS, ModelParams, VelocityRefModel
 from companion.model.identify import CHANNELS, identify
 from companion.parameter_table import table_to_toml
 from companion.record import LogError, read_log
+from companion.replay.cli import writable_folder
 from companion.states import OpState
 
 
@@ -32,18 +33,47 @@ def add_identify_parser(sub) -> None:
     p.add_argument("--validation", type=float, default=0.25, help="share of samples held out for validation")
 
 
+NEEDED = ("t", "q", "mu", "mu_ref")
+"""Cycle fields the fit needs (checked against the record's schema, `companion.replay.loader.check_columns`)."""
+
+
+def _fail(message: str) -> int:
+    print(f"companion identify: {message}", file=sys.stderr)
+    return 2
+
+
 def cmd_identify(args) -> int:
-    """Run ``companion identify``; exit 2 on unreadable logs or too little data."""
+    """Run ``companion identify``; exit 2 with one line on unreadable logs, logs of the wrong shape, too
+    little data, a fit that fails or an output that cannot be written (never a traceback)."""
+    problem = writable_folder(args.output.parent)
+    if problem:
+        return _fail(f"-o {args.output}: {args.output.parent}: {problem}")
+    try:
+        return _identify(args)
+    except OSError as e:
+        return _fail(f"{e.filename + ': ' if e.filename else ''}{e.strerror or e}")
+    except Exception as e:  # noqa: BLE001 - logs of a shape nothing here expects: one line, not a traceback
+        return _fail(f"cannot fit {', '.join(map(str, args.logs))}: {type(e).__name__}: {e}")
+
+
+def _identify(args) -> int:
+    from companion.replay.loader import check_columns
+
     ts, qs, mus, refs, ages = [], [], [], [], []
     for path in args.logs:
         try:
             log = read_log(path)
         except LogError as e:
-            print(f"companion identify: {e}", file=sys.stderr)
-            return 2
+            return _fail(str(e))
         if log.warning:
             print(f"companion identify: {path}: {log.warning}", file=sys.stderr)
-        a = log.arrays()
+        if not log.cycles:
+            continue  # nothing recovered: counted below as no tracking cycles
+        a, wrong = check_columns(log.arrays(), len(log.cycles))
+        missing = [name for name in NEEDED if name not in a]
+        if missing:
+            why = "; ".join(p for p in wrong if p.split(":")[0] in missing) or "absent"
+            return _fail(f"{path}: the cycles have no usable {', '.join(missing)} ({why})")
         keep = np.array([s == OpState.TRACKING for s in a["state"]]) if "state" in a else np.ones(len(a["t"]), bool)
         ts.append(a["t"][keep])
         qs.append(a["q"][keep])
@@ -51,10 +81,9 @@ def cmd_identify(args) -> int:
         refs.append(a["mu_ref"][keep])
         if "telemetry_age_s" in a:
             ages.append(a["telemetry_age_s"][keep])
-    t = np.concatenate(ts)
+    t = np.concatenate(ts) if ts else np.empty(0)
     if len(t) < 200:
-        print(f"companion identify: only {len(t)} tracking cycles in the logs, need at least 200", file=sys.stderr)
-        return 2
+        return _fail(f"only {len(t)} tracking cycles in the logs, need at least 200")
     latency = float(np.nanmedian(np.concatenate(ages))) if ages else 0.0
     prior = VelocityRefModel.from_params(ModelParams())
     res = identify(
@@ -80,7 +109,9 @@ def cmd_identify(args) -> int:
             f"{ch:8s} {res.cond[i]:8.3g} {res.r2_fit[i]:8.4f} {res.r2_validation[i]:8.4f} "
             f"{rv.get('identified', nan7)[i]:14.4f} {rv.get('prior', nan7)[i]:14.4f}  {', '.join(names) or '-'}"
         )
-    args.output.parent.mkdir(parents=True, exist_ok=True)
-    args.output.write_text(table_to_toml(res.table, res, source=", ".join(str(p) for p in args.logs)))
+    try:
+        args.output.write_text(table_to_toml(res.table, res, source=", ".join(str(p) for p in args.logs)))
+    except OSError as e:
+        return _fail(f"-o {args.output}: cannot write it ({e.strerror or e})")
     print(f"wrote {args.output}")
     return 0

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import errno
 import io
+import os
 import re
 import sys
 import time
@@ -250,3 +251,145 @@ def test_status_line_says_the_log_failed_even_when_short():
     short = status_line(st, 0.001, 0, width=60, log_failed="ENOSPC")
     assert "LOG FAILED (ENOSPC)" in short and len(short) <= 60
     assert "LOG FAILED" not in status_line(st, 0.001, 0)
+
+
+# --------------------------------------------------------------------------- replay and identify on any input
+
+
+def mcap_with(path: Path, cycles: list, *, library: str = "aerial-companion/0.1.0", finish: bool = True) -> Path:
+    """An MCAP file with a companion meta message and ``cycles`` (anything JSON) on the cycle topic."""
+    from mcap.writer import Writer
+
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start(library=library)
+        sc = w.register_schema("companion.Cycle", "jsonschema", b"{}")
+        c = w.register_channel(TOPIC_CYCLE, "json", sc, {"schema_version": "1"})
+        sm = w.register_schema("companion.Meta", "jsonschema", b"{}")
+        m = w.register_channel("/companion/meta", "json", sm, {"schema_version": "1"})
+        w.add_message(m, 0, orjson.dumps({"schema_version": 1, "source": "runtime"}), 0)
+        for i, cyc in enumerate(cycles):
+            w.add_message(c, i + 1, orjson.dumps(cyc), i + 1)
+        if finish:
+            w.finish()
+        else:
+            w.flush()
+    return path
+
+
+def cycle(i: int, **over) -> dict:
+    z7 = [0.0] * 7
+    return {"cycle": i, "t": i * 0.01, "state": "tracking", "q": z7, "mu": z7, "mu_ref": z7} | over
+
+
+WRONG_SHAPES = {
+    "a list, not an object": [[1, 2, 3]] * 300,
+    "null": [None] * 300,
+    "t a string": [cycle(i, t="x") for i in range(300)],
+    "t null": [cycle(i, t=None) for i in range(300)],
+    "q too short": [cycle(i, q=[0.0]) for i in range(300)],
+    "q ragged": [cycle(i, q=[0.0] * (7 if i % 2 else 3)) for i in range(300)],
+    "fields missing": [{"cycle": i, "t": i * 0.01, "state": "tracking"} for i in range(300)],
+    "nested objects": [cycle(i, state=5, q={"a": 1}, mu=None, mu_ref="x") for i in range(300)],
+    "half good": [cycle(i) if i % 2 else [i] for i in range(600)],
+}
+
+
+def run(capsys, argv: list[str]) -> tuple[int, str, str]:
+    from companion.cli import main
+
+    code = main(argv)
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def no_traceback(code: int, err: str) -> None:
+    assert "Traceback" not in err and code in (0, 2), err
+    if code == 2:
+        assert err.count("\n") >= 1 and all(ln.startswith("companion ") for ln in err.splitlines()), err
+
+
+@pytest.mark.parametrize("name", sorted(WRONG_SHAPES))
+def test_messages_of_the_wrong_shape_never_give_a_traceback(tmp_path, capsys, name):
+    path = mcap_with(tmp_path / "shape.mcap", WRONG_SHAPES[name])
+    code, out, err = run(capsys, ["replay", str(path)])
+    no_traceback(code, err)
+    assert code == 0 and out  # a summary of what is there
+    # (fields a cycle may lack: the summary leaves their figures out; q is not among the summary's fields)
+    if name not in ("fields missing", "q too short", "q ragged"):
+        assert "warning:" in err and err.count("\n") == 1, err  # and a line on what was left out
+    code, out, err = run(capsys, ["identify", str(path), "-o", str(tmp_path / "p.toml")])
+    no_traceback(code, err)
+    if name == "half good":  # the good half is fitted
+        assert code == 0 and "300 messages of the wrong shape skipped" in err, err
+    else:
+        assert code == 2 and err.splitlines()[-1].startswith("companion identify: "), err
+        assert not (tmp_path / "p.toml").exists()
+
+
+def test_no_tracking_cycles_left_after_a_cut(log_file, tmp_path, capsys):
+    path, data, chunks = log_file
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: chunks[1].chunk_start_offset + 20])  # only the channels' chunk is complete
+    code, out, err = run(capsys, ["identify", str(cut), "-o", str(tmp_path / "p.toml")])
+    assert code == 2 and "recovered 0 cycles" in err and "only 0 tracking cycles" in err, err
+    code, out, err = run(capsys, ["replay", str(cut)])
+    assert code == 0 and "recovered 0 cycles" in err and "Traceback" not in err
+
+
+@pytest.mark.parametrize("finish", [True, False])
+def test_foreign_mcap_with_and_without_footer(tmp_path, capsys, finish):
+    from mcap.writer import Writer
+
+    path = tmp_path / "camera.mcap"
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start()
+        c = w.register_channel("/camera/info", "json", w.register_schema("x", "jsonschema", b"{}"))
+        for i in range(100):
+            w.add_message(c, i, orjson.dumps({"a": i}), i)
+        w.finish() if finish else w.flush()
+    for argv in (["replay", str(path)], ["identify", str(path), "-o", str(tmp_path / "p.toml")]):
+        code, out, err = run(capsys, argv)
+        assert code == 2 and err.count("\n") == 1 and "not a companion flight log (topics: /camera/info)" in err, err
+
+
+def test_unreadable_file_exit_2(log_file, tmp_path, capsys, monkeypatch):
+    """PermissionError, simulated (CI runs as root, which reads everything)."""
+    path, data, _ = log_file
+    locked = tmp_path / "locked.mcap"
+    locked.write_bytes(data)
+    real_open, real_read = open, Path.read_bytes
+
+    def deny(p, *a, **k):
+        if Path(p) == locked:
+            raise PermissionError(13, "Permission denied", str(p))
+        return real_open(p, *a, **k)
+
+    monkeypatch.setattr("builtins.open", deny)
+    monkeypatch.setattr(Path, "read_bytes", lambda self: deny(self) and real_read(self))
+    for argv in (["replay", str(locked)], ["identify", str(locked), "-o", str(tmp_path / "p.toml")]):
+        code, out, err = run(capsys, argv)
+        assert code == 2 and err.count("\n") == 1 and f"{locked}: cannot read: Permission denied" in err, err
+
+
+@pytest.mark.skipif(hasattr(os, "geteuid") and os.geteuid() == 0, reason="root reads a mode-000 file anyway")
+def test_unreadable_file_exit_2_for_real(log_file, tmp_path, capsys):
+    path, data, _ = log_file
+    locked = tmp_path / "locked.mcap"
+    locked.write_bytes(data)
+    locked.chmod(0)
+    code, out, err = run(capsys, ["replay", str(locked)])
+    assert code == 2 and "Permission denied" in err and err.count("\n") == 1
+
+
+def test_output_folder_that_cannot_be_created(log_file, tmp_path, capsys):
+    path, _, _ = log_file
+    for argv, flag in (
+        (["replay", str(path), "--plots", "/proc/nope"], "--plots /proc/nope: cannot create it"),
+        (["replay", str(path), "--html", "/proc/nope/r.html"], "--html /proc/nope: cannot create it"),
+        (["replay", str(path), "--foxglove", "/proc/nope"], "--foxglove /proc/nope: cannot create it"),
+        (["identify", str(path), "-o", "/proc/nope/p.toml"], "-o /proc/nope/p.toml: /proc/nope: cannot create it"),
+    ):
+        code, out, err = run(capsys, argv)
+        assert code == 2 and out == "" and err.count("\n") == 1 and flag in err, (argv, err)

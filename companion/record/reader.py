@@ -280,6 +280,11 @@ class _Collector:
             notes.append("its config message is lost")
         if assumed:
             notes.append("channel records lost: topics assumed from this writer's layout")
+        malformed = _drop_malformed(log)
+        if malformed:
+            notes.append(
+                f"{malformed} messages of the wrong shape skipped (not a JSON object, or a cycle without a time)"
+            )
         cycle_ids = {i for i, c in channels.items() if c.topic == TOPIC_CYCLE}
         log.losses = _losses(log.cycles, found, cycle_ids)
         written = None
@@ -288,6 +293,17 @@ class _Collector:
         log.cycles_written = written
         log.warning = _warning(log, found, written, notes)
         return log
+
+
+def _drop_malformed(log: FlightLog) -> int:
+    """Remove cycles, events and servo-health samples that are not JSON objects, and cycles without a
+    numeric ``t``; return how many. (Everything downstream indexes them by field.)"""
+    n = 0
+    for rows, need_t in ((log.cycles, True), (log.events, False), (log.servo_health, False)):
+        keep = [r for r in rows if isinstance(r, dict) and (not need_t or _cycle_field(r, "t") is not None)]
+        n += len(rows) - len(keep)
+        rows[:] = keep
+    return n
 
 
 def _meta_from_metadata(entries: dict[str, str]) -> dict[str, Any]:
@@ -353,7 +369,7 @@ def _warning(log: FlightLog, found: Scan, written: int | None, notes: list[str])
         parts.append(f"{head}: recovered {n} cycles" + (f" up to t = {last:.3f} s" if last is not None else ""))
     else:
         of = f" of {written}" if written is not None else ""
-        parts.append(f"log is damaged: recovered {n}{of} cycles")
+        parts.append(f"{'log is damaged: ' if log.losses else ''}recovered {n}{of} cycles")
     if lost:
         total = sum(s.cycles or 0 for s in lost)
         unknown = any(s.cycles is None for s in lost)
@@ -408,7 +424,10 @@ def _stack(values: list[Any]) -> np.ndarray | None:
         values = [fill if v is None else v for v in values]
     try:
         return np.asarray(values, dtype=float)
-    except ValueError:  # shapes differ between cycles: keep one array per cycle
+    except (TypeError, ValueError):  # shapes differ between cycles: keep one array per cycle
         column = np.empty(len(values), dtype=object)
-        column[:] = [np.asarray(v, dtype=float) for v in values]
+        try:
+            column[:] = [np.asarray(v, dtype=float) for v in values]
+        except (TypeError, ValueError):  # not numbers at all (a log of the wrong shape): leave it out
+            return None
         return column

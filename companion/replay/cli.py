@@ -13,6 +13,7 @@ which is handed the simulator's ``rerun`` (``hil.rerun``) for ``--rerun``:
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -92,11 +93,33 @@ def _check_args(args: argparse.Namespace) -> str | None:
         return "--rerun takes exactly one log"
     if args.html is not None and args.html.resolve() in inputs:
         return f"--html {args.html}: that is an input log; choose another file"
+    for flag, folder in (("--plots", args.plots), ("--foxglove", args.foxglove), ("--html", _parent(args.html))):
+        problem = writable_folder(folder)
+        if problem:
+            return f"{flag} {folder}: {problem}"
     return None
 
 
+def _parent(path: Path | None) -> Path | None:
+    return None if path is None else path.parent
+
+
+def writable_folder(folder: Path | None) -> str:
+    """'' if ``folder`` (None: nothing to check) exists or can be created, and is writable; else the problem."""
+    if folder is None:
+        return ""
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        return f"cannot create it ({e.strerror or e})"
+    if not os.access(folder, os.W_OK | os.X_OK):
+        return "not writable by this user"
+    return ""
+
+
 def cmd_replay(args: argparse.Namespace, rerun: Callable[..., list] | None = None) -> int:
-    """Run ``companion replay``; returns the exit code.
+    """Run ``companion replay``; returns the exit code. Never a traceback: whatever goes wrong with
+    an input or an output is one line on stderr and exit 2.
 
     Parameters
     ----------
@@ -106,6 +129,16 @@ def cmd_replay(args: argparse.Namespace, rerun: Callable[..., list] | None = Non
         ``hil.rerun.rerun`` (``(log, controller, gains_file, transient_s) -> list of RunTrace``),
         needed when ``args.rerun`` is set.
     """
+    try:
+        return _replay(args, rerun)
+    except OSError as e:  # an output that cannot be written, an input that cannot be read
+        where = f"{e.filename}: " if e.filename else ""
+        return _fail(f"{where}{e.strerror or e}")
+    except Exception as e:  # noqa: BLE001 - a log of a shape nothing here expects: one line, not a traceback
+        return _fail(f"cannot replay {', '.join(map(str, args.logs))}: {type(e).__name__}: {e}")
+
+
+def _replay(args: argparse.Namespace, rerun: Callable[..., list] | None) -> int:
     from companion.replay.loader import PLOT_FIELDS, SUMMARY_FIELDS, load_log
     from companion.replay.summary import format_comparison, format_summary, summarise
 

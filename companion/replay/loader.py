@@ -30,7 +30,7 @@ import orjson
 import zstandard
 from mcap.reader import make_reader
 
-from companion.record import SCHEMA_VERSION, TOPIC_CYCLE, FlightLog, read_log
+from companion.record import CYCLE_JSON_SCHEMA, SCHEMA_VERSION, TOPIC_CYCLE, FlightLog, read_log
 from companion.record.reader import MCAP_MAGIC
 from companion.record.writer import (
     TOPIC_CONFIG,
@@ -90,16 +90,64 @@ def load_log(path: str | Path, fields: tuple[str, ...] = SUMMARY_FIELDS) -> Repl
         schema version): the message names the file and the problem.
     """
     path = Path(path)
+    problems: list[str] = []
     try:
         fast = _read_finished(path)
+        if fast is not None:
+            log, raw = fast
+            columns, wrong = check_columns(cut_columns(raw, fields, problems), len(raw))
+            if problems or wrong or (raw and "t" not in columns):
+                raise ValueError("cycles of the wrong shape")  # the reference reader skips and says them
     except Exception:  # noqa: BLE001 - whatever is odd about the file, the reference reader judges it
         fast = None
-    if fast is not None:
-        log, raw = fast
-        return ReplayLog(log, cut_columns(raw, fields), fast=True)
-    log = read_log(path)
-    raw = [orjson.dumps(c) for c in log.cycles]
-    return ReplayLog(log, cut_columns(raw, fields), fast=False)
+    if fast is None:
+        problems = []
+        log = read_log(path)
+        raw = [orjson.dumps(c) for c in log.cycles]
+        columns = cut_columns(raw, fields, problems)
+    columns, wrong = check_columns(columns, len(raw))
+    problems += wrong
+    if problems:
+        note = "cycle fields of the wrong shape, left out: " + "; ".join(problems)
+        log.warning = f"{log.warning}; {note}" if log.warning else note
+    return ReplayLog(log, columns, fast=fast is not None)
+
+
+def expected_shape(name: str) -> tuple[int, ...] | str | None:
+    """Shape of one cycle's value of field ``name`` per the record's JSON Schema: ``()`` a number,
+    ``(k,)`` k numbers, ``"str"`` a string; None if the schema does not fix it (``diag``, unknown)."""
+    prop = CYCLE_JSON_SCHEMA["properties"].get(name)
+    if prop is None:
+        return None
+    kind = prop.get("type")
+    kinds = set(kind) if isinstance(kind, list) else {kind}
+    if "string" in kinds:
+        return "str"
+    if "array" in kinds:
+        k = prop.get("minItems")
+        return (k,) if k is not None and k == prop.get("maxItems") else None
+    return () if kinds & {"number", "integer"} else None
+
+
+def check_columns(columns: dict[str, np.ndarray], n: int) -> tuple[dict[str, np.ndarray], list[str]]:
+    """The columns whose values have the shape the record's schema gives (`expected_shape`), and one
+    phrase per column left out, e.g. ``"q: (300, 3) float64, not (300, 7) numbers"``."""
+    good: dict[str, np.ndarray] = {}
+    problems: list[str] = []
+    for name, col in columns.items():
+        want = expected_shape(name)
+        if want is None:
+            good[name] = col
+        elif want == "str":
+            if col.dtype.kind == "U" and col.shape == (n,):
+                good[name] = col
+            else:
+                problems.append(f"{name}: {col.shape} {col.dtype}, not {n} strings")
+        elif col.dtype.kind in "fiu" and col.shape == (n, *want):
+            good[name] = col
+        else:
+            problems.append(f"{name}: {col.shape} {col.dtype}, not {(n, *want)} numbers")
+    return good, problems
 
 
 # --------------------------------------------------------------------------- fast path
@@ -188,28 +236,37 @@ def _chunk_messages(f: Any, offset: int, length: int) -> list[tuple[int, int, by
 # --------------------------------------------------------------------------- cutting fields out of JSON
 
 
-def cut_columns(raw: list[bytes], fields: tuple[str, ...]) -> dict[str, np.ndarray]:
+def cut_columns(raw: list[bytes], fields: tuple[str, ...], problems: list[str] | None = None) -> dict[str, np.ndarray]:
     """Columns of ``fields`` from the cycles' JSON texts (the `ReplayLog.columns` layout).
 
     Every top-level cycle field is a number, null, a string or a flat array
     of numbers/nulls, so its text runs from ``"name":`` to the next ``,``,
     ``}``, ``"`` or ``]``. Each column is checked against orjson on the
     first, middle and last cycle; a column that disagrees (or cannot be cut)
-    is decoded with orjson over all cycles instead.
+    is decoded with orjson over all cycles instead. A column that cannot be
+    decoded either (values of the wrong shape or type) is left out, with a
+    phrase in ``problems``; raises ValueError if a cycle is not a JSON object.
     """
     out: dict[str, np.ndarray] = {}
     if not raw:
         return out
     rows = sorted({0, len(raw) // 2, len(raw) - 1})
     samples = [orjson.loads(raw[r]) for r in rows]
+    if not all(isinstance(s, dict) for s in samples):
+        raise ValueError("a cycle message is not a JSON object")
     for name in fields:
         try:
             column = _cut(raw, name)
             ok = all(_matches(column, r, s.get(name)) for r, s in zip(rows, samples, strict=True))
-        except (ValueError, IndexError):
+        except (ValueError, IndexError, TypeError):
             ok = False
         if not ok:
-            column = _decode(raw, name)
+            try:
+                column = _decode(raw, name)
+            except (ValueError, TypeError):
+                if problems is not None:
+                    problems.append(f"{name}: values of different shapes, or not numbers")
+                continue
         if column is not None:
             out[name] = column
     return out
@@ -257,8 +314,11 @@ def _matches(column: np.ndarray | None, row: int, value: Any) -> bool:
 
 
 def _decode(raw: list[bytes], name: str) -> np.ndarray | None:
-    """The slow, sure way: orjson over every cycle."""
-    values = [orjson.loads(m).get(name) for m in raw]
+    """The slow, sure way: orjson over every cycle (ValueError/TypeError for values of the wrong shape)."""
+    rows = [orjson.loads(m) for m in raw]
+    if not all(isinstance(r, dict) for r in rows):
+        raise ValueError("a cycle message is not a JSON object")
+    values = [r.get(name) for r in rows]
     present = [v for v in values if v is not None]
     if not present:
         return None
