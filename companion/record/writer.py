@@ -114,9 +114,12 @@ COMPRESSION: CompressionType = _pick_compression()
 
 BYTES_PER_CYCLE: dict[str, int] = {"lsmc": 2400, "smc": 650, "inverse_dynamics": 600, "kinematic": 400}
 """On-disk bytes of a flight log per control cycle at 100 Hz, by compensator (zstd chunks, with the
-Foxglove /tf and /scene at 20 Hz): measured on 40 s lockstep logs of the 5x lemniscate (lsmc 2368,
-smc 635, inverse_dynamics 561, kinematic 373; SITL runtime logs of lsmc: 1462 and 1951), rounded up.
-Most of lsmc's is its diagnostic (the 7 x 25 GAD array). tests/test_log_space.py measures them again."""
+Foxglove /tf and /scene at 20 Hz): the difference between 40 s and 10 s lockstep logs of the 5x
+lemniscate over the 3000 cycles between them (lsmc 2362, smc 626, inverse_dynamics 552, kinematic
+366; whole SITL runtime logs of lsmc: 1462 and 1951 a cycle), rounded up. Most of lsmc's is its
+diagnostic (the 7 x 25 GAD array). tests/test_log_space.py measures them again."""
+LOG_OVERHEAD_BYTES = 64 * 1024
+"""Bytes of a log besides its cycles (schemas, config, meta, summary): 23-37 kB measured, rounded up."""
 COMPRESSION_FACTOR: dict[str, float] = {"zstd": 1.0, "lz4": 1.9, "none": 2.7}
 """Size relative to zstd of the same chunks (measured on the lsmc log's chunks: lz4 1.87, none 2.64)."""
 
@@ -124,11 +127,12 @@ COMPRESSION_FACTOR: dict[str, float] = {"zstd": 1.0, "lz4": 1.9, "none": 2.7}
 def log_bytes(compensator: str, rate_hz: float, duration_s: float) -> int:
     """Bytes a flight log takes for ``duration_s`` [s] at ``rate_hz`` [Hz] with ``compensator``.
 
-    ``BYTES_PER_CYCLE`` (the largest for an unknown compensator) x `COMPRESSION_FACTOR` of the
-    compression this writer uses x cycles.
+    ``LOG_OVERHEAD_BYTES`` + ``BYTES_PER_CYCLE`` (the largest for an unknown compensator) x
+    `COMPRESSION_FACTOR` of the compression this writer uses x cycles.
     """
     per_cycle = BYTES_PER_CYCLE.get(compensator, max(BYTES_PER_CYCLE.values()))
-    return math.ceil(per_cycle * COMPRESSION_FACTOR.get(COMPRESSION.name.lower(), 1.0) * rate_hz * duration_s)
+    factor = COMPRESSION_FACTOR.get(COMPRESSION.name.lower(), 1.0)
+    return LOG_OVERHEAD_BYTES + math.ceil(per_cycle * factor * rate_hz * duration_s)
 
 
 _STOP = object()  # sentinel on the queue: drain and stop
