@@ -132,16 +132,25 @@ def read_log(path: str | Path) -> FlightLog:
     if head != MCAP_MAGIC[: len(head)]:
         raise LogError(f"{path} is not an MCAP file (bad magic {head!r})")
     found = scan(data)
+    del data  # the messages hold copies of their bytes
     log = _Collector(path)
     channels, assumed = _channels(found)
     for record in found.metadata:
         log.metadata[record.name] = dict(record.metadata)
-    # log-time order within each topic, as an indexed reader gives (stable: file order among equal stamps)
-    for message in sorted(found.messages, key=lambda m: m.log_time):
+    # log-time order within each topic, as an indexed reader gives (stable: file order among equal stamps);
+    # each raw message is let go once decoded
+    ids = [m.channel_id for m in found.messages]
+    order = sorted(range(len(ids)), key=lambda i: found.messages[i].log_time)
+    raw: list[Message | None] = list(found.messages)
+    found.messages = []
+    for i in order:
+        message = raw[i]
+        raw[i] = None
+        assert message is not None
         channel = channels.get(message.channel_id)
         if channel is not None:
             log.take(channel, message)
-    return log.result(found, channels, assumed)
+    return log.result(found, channels, assumed, ids)
 
 
 def _channels(found: Scan) -> tuple[dict[int, Channel], bool]:
@@ -251,8 +260,9 @@ class _Collector:
                 f"this reader understands {SCHEMA_VERSION}"
             )
 
-    def result(self, found: Scan, channels: dict[int, Channel], assumed: bool) -> FlightLog:
-        """The log, its losses and its warning; `LogError` if the file is not a companion log."""
+    def result(self, found: Scan, channels: dict[int, Channel], assumed: bool, ids: list[int]) -> FlightLog:
+        """The log, its losses and its warning; `LogError` if the file is not a companion log.
+        ``ids``: the channel id of every message the scan found, in file order."""
         log = self.log
         log.truncated = found.cut
         library = found.header.library if found.header is not None else ""
@@ -261,7 +271,7 @@ class _Collector:
             or any(t.startswith("/companion/") for t in self._topics)
             or "companion" in log.metadata
         )
-        if not ours and (found.footer or found.messages or channels):
+        if not ours and (found.footer or ids or channels):
             topics = ", ".join(sorted(self._topics or {c.topic for c in channels.values()})) or "none"
             raise LogError(f"{log.path} is an MCAP file but not a companion flight log (topics: {topics})")
         notes = []
@@ -286,7 +296,7 @@ class _Collector:
                 f"{malformed} messages of the wrong shape skipped (not a JSON object, or a cycle without a time)"
             )
         cycle_ids = {i for i, c in channels.items() if c.topic == TOPIC_CYCLE}
-        log.losses = _losses(log.cycles, found, cycle_ids)
+        log.losses = _losses(log.cycles, found, cycle_ids, ids)
         written = None
         if found.statistics is not None and cycle_ids:
             written = sum(found.statistics.channel_message_counts.get(i, 0) for i in cycle_ids)
@@ -323,11 +333,11 @@ def _cycle_field(cycle: Any, name: str) -> Any:
     return value if isinstance(value, int | float) and not isinstance(value, bool) else None
 
 
-def _losses(cycles: list[Any], found: Scan, cycle_ids: set[int]) -> list[LostSpan]:
+def _losses(cycles: list[Any], found: Scan, cycle_ids: set[int], ids: list[int]) -> list[LostSpan]:
     """One `LostSpan` per damaged stretch (the cut of an unfinished file is not one: it is `truncated`)."""
     times = np.array([t for c in cycles if (t := _cycle_field(c, "t")) is not None], dtype=float)
     period = float(np.median(np.diff(times))) if len(times) > 2 else None
-    is_cycle = [m.channel_id in cycle_ids for m in found.messages]
+    is_cycle = [i in cycle_ids for i in ids]
     before = np.concatenate([[0], np.cumsum(is_cycle)]) if is_cycle else np.zeros(1, int)
     spans = []
     for d in found.damage:
