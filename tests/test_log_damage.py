@@ -239,6 +239,28 @@ def test_writer_that_gets_enospc_says_so_at_once_and_never_blocks(tmp_path, monk
     log = read_log(path)
     assert len(log.cycles) == w.cycles_written > 0 and log.truncated
     assert log.cycles[-1]["t"] == pytest.approx(w.saved_t)
+    # what the runtime makes of it: the event (console, log) and the pilot's STATUSTEXT
+    from companion.record import EventRecord
+    from companion.runtime.app import log_failure_event
+    from companion.runtime.gcs_status import ERROR, event_text
+    from companion.status_cli import format_snapshot
+
+    reason, detail = log_failure_event(w)
+    assert reason.startswith(f"log write failed (ENOSPC), flight goes on: {w.failure} at t = {w.failed_t:.3f} s")
+    assert detail["saved_t"] == w.saved_t and detail["noticed_after_s"] >= 0
+    severity, text = event_text(EventRecord(1.0, "error", "tracking", reason, detail))
+    assert severity == ERROR and text.startswith("error: log write failed (ENOSPC), flight goes on") and len(text) <= 50
+    snap = {
+        "log": {
+            "path": str(path),
+            "size_bytes": 1,
+            "dropped": w.dropped,
+            "failed": w.failure,
+            "lost_after_failure": w.lost_after_failure,
+        }
+    }
+    lines = format_snapshot(snap)
+    assert any(ln.strip().startswith(f"FAILED: {w.failure} ({w.lost_after_failure} cycles") for ln in lines), lines
 
 
 def test_status_line_says_the_log_failed_even_when_short():

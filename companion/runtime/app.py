@@ -354,23 +354,7 @@ class App:
 
     def _log_failed(self) -> None:
         """The flight log cannot be written: an event (console, ground station) and the status line; fly on."""
-        w = self._writer
-        code = w.failure_code
-        since = time.monotonic() - (w.failed_monotonic or time.monotonic())
-        self._event(
-            "error",
-            f"log write failed{f' ({code})' if code else ''}, flight goes on: {w.failure}"
-            + (f" at t = {w.failed_t:.3f} s" if w.failed_t is not None else "")
-            + (f"; the file holds the records up to t = {w.saved_t:.3f} s" if w.saved_t is not None else "")
-            + "; further records are counted, not written",
-            {
-                "log": str(w.path),
-                "error": w.failure,
-                "failed_t": w.failed_t,
-                "saved_t": w.saved_t,
-                "noticed_after_s": since,
-            },
-        )
+        self._event("error", *log_failure_event(self._writer))
 
     async def _sitl_policy(self) -> None:
         """arm -> take off -> (hold streams) -> offboard, once; land when the mission is done."""
@@ -629,6 +613,25 @@ def _check_log_dir(directory: str) -> str:
     if not os.access(directory, os.W_OK | os.X_OK):
         return f"{directory} is not writable by this user"
     return ""
+
+
+def log_failure_event(w: FlightLogWriter) -> tuple[str, dict]:
+    """Reason and detail of the ``error`` event for a flight log that cannot be written.
+
+    The reason starts ``log write failed (ENOSPC), flight goes on`` (what the ground station's
+    50-character STATUSTEXT shows), then the writer's `FlightLogWriter.failure`, when it failed
+    (record time) and what the file holds.
+    """
+    code = w.failure_code
+    reason = (
+        f"log write failed{f' ({code})' if code else ''}, flight goes on: {w.failure}"
+        + (f" at t = {w.failed_t:.3f} s" if w.failed_t is not None else "")
+        + (f"; the file holds the records up to t = {w.saved_t:.3f} s" if w.saved_t is not None else "")
+        + "; further records are counted, not written"
+    )
+    since = time.monotonic() - (w.failed_monotonic or time.monotonic())
+    detail = {"log": str(w.path), "error": w.failure, "failed_t": w.failed_t, "saved_t": w.saved_t}
+    return reason, detail | {"noticed_after_s": since}
 
 
 def flight_seconds(cfg: Config) -> float:
