@@ -201,7 +201,8 @@ def test_writer_that_gets_enospc_says_so_at_once_and_never_blocks(tmp_path, monk
     FullDisk.limit, FullDisk.failed_at = 60_000, None
     monkeypatch.setattr(writer_module, "open", lambda p, mode: FullDisk(p, mode.replace("b", "")), raising=False)
     path = tmp_path / "full.mcap"
-    w = FlightLogWriter(path, blocking=False, flush_interval_s=0.05, fsync=False)
+    taps: list[str] = []  # the live view keeps its messages after the file failed
+    w = FlightLogWriter(path, blocking=False, flush_interval_s=0.05, fsync=False, tap=lambda t, s, d: taps.append(t))
     rng = np.random.default_rng(3)
     calls, noticed, failed_i = [], None, 0
     n = 600
@@ -228,14 +229,15 @@ def test_writer_that_gets_enospc_says_so_at_once_and_never_blocks(tmp_path, monk
             f"\nwrite_cycle {name}: p50 {np.median(part) * 1e6:.0f} us, p99 {np.percentile(part, 99) * 1e6:.0f} us, "
             f"max {part.max() * 1e3:.2f} ms"
         )
-    # the control loop never waited on the failed disk (a put_nowait; the max is the machine's scheduling)
-    assert call_s.max() < 5e-3
+    # the control loop never waits on the failed disk (before it, test_record's busy-writer test holds)
+    assert call_s[failed_i:].max() < 5e-3
     with pytest.raises(RuntimeError) as info:
         w.close()
     report = str(info.value)
     print(f"\n{report}; noticed {noticed - FullDisk.failed_at:.3f} s after the failed write")
     assert "ENOSPC" in report and f"{w.lost_after_failure} cycles" in report and "\n" not in report
     assert w.cycles_written + w.dropped == n and w.lost_after_failure > 0
+    assert taps.count(TOPIC_CYCLE) == n and w.tap_error is None
     log = read_log(path)
     assert len(log.cycles) == w.cycles_written > 0 and log.truncated
     assert log.cycles[-1]["t"] == pytest.approx(w.saved_t)
