@@ -85,12 +85,16 @@ def check_against_mcap(original: list[dict], damaged: bytes, chunks: list, chann
         assert log.warning is not None and f"recovered {len(got)} of {N_CYCLES} cycles" in log.warning
         assert f"lost {lost} cycles" in log.warning, log.warning
         assert sum(s.cycles for s in log.losses) == lost
-        for span in log.losses:
-            if span.cycles:  # where: the recovered cycles on either side of the gap
-                before = [c["t"] for c in got if span.t_from is not None and c["t"] <= span.t_from]
-                assert span.t_from is None or before[-1] == span.t_from
-                missing = [c for c in original if c["cycle"] not in got_ids]
-                assert span.t_to is None or span.t_to > max(m["t"] for m in missing) or span.t_to > span.t_from
+        missing = [c["t"] for c in original if c["cycle"] not in got_ids]
+        for span in log.losses:  # where: exactly the missing cycles lie between the recovered ones it names
+            inside = [
+                t for t in missing if (span.t_from is None or t > span.t_from) and (span.t_to is None or t < span.t_to)
+            ]
+            assert len(inside) == span.cycles, (span, inside[:3])
+            assert span.seconds == pytest.approx(span.cycles * 0.01)
+            assert (span.t_from is None or span.t_from in {c["t"] for c in got}) and (
+                span.t_to is None or span.t_to in {c["t"] for c in got}
+            )
     return lost
 
 
