@@ -182,6 +182,11 @@ def test_damaged_and_cut_logs_replay_with_what_was_lost(log_file, tmp_path, caps
     assert re.search(
         r"lost \d+ cycles in 1 damaged stretch: \d+ cycles \([\d.]+ s\) between t = [\d.]+ and [\d.]+ s", err
     )
+    assert main(["replay", "--json", str(bad)]) == 0
+    (summary,) = orjson.loads(capsys.readouterr().out)["logs"]
+    (span,) = summary["losses"]
+    assert summary["cycles_written"] == N_CYCLES and summary["cycles"] == N_CYCLES - span["cycles"] > 0
+    assert span["offset"] == mid.chunk_start_offset and span["t_from"] < span["t_to"]
 
 
 # --------------------------------------------------------------------------- a file that cannot be written

@@ -179,6 +179,8 @@ def _read_finished(path: Path) -> tuple[FlightLog, list[bytes]] | None:
         metadata = {r.name: dict(r.metadata) for r in reader.iter_metadata()}
     messages.sort(key=lambda m: m[1])  # log-time order (stable: file order among equal stamps)
     log = FlightLog(path, metadata=metadata, recovered_messages=len(messages))
+    counts = summary.statistics.channel_message_counts
+    log.cycles_written = sum(counts.get(i, 0) for i, topic in topics.items() if topic == TOPIC_CYCLE)
     cycles: list[bytes] = []
     lists = {TOPIC_EVENT: log.events, TOPIC_SERVO_HEALTH: log.servo_health}
     for channel_id, _stamp, data in messages:

@@ -9,6 +9,7 @@ cycle, so its figures are exactly the run's ``metrics["measured"]``).
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import Any
 
@@ -48,8 +49,11 @@ def summarise(rl: ReplayLog, transient_s: float = 30.0) -> dict[str, Any]:
         and ``errors`` (events), ``metrics`` (measured error) and
         ``metrics_true`` (the simulator's true error, when logged) as
         `RunMetrics` dicts or None, ``timing`` (p50/p99/max of lateness,
-        compute and io [s]) and ``dropped`` (cycles the writer dropped; None
-        if it never closed).
+        compute and io [s]), ``dropped`` (cycles the writer dropped; None
+        if it never closed), ``losses`` (the damaged stretches skipped, as
+        `companion.record.reader.LostSpan` dicts: bytes, why, cycles lost,
+        the times around them) and ``cycles_written`` (the file's own count
+        of cycles, if it has a summary).
     """
     c, log = rl.columns, rl.log
     n = rl.n
@@ -88,6 +92,8 @@ def summarise(rl: ReplayLog, transient_s: float = 30.0) -> dict[str, Any]:
     out.update(tracking_figures(rl, transient_s))
     out["timing"] = {k: _percentiles(c[k]) for k in ("lateness_s", "compute_s", "io_s") if k in c}
     out["dropped"] = log.dropped
+    out["losses"] = [dataclasses.asdict(span) for span in log.losses]
+    out["cycles_written"] = log.cycles_written
     return out
 
 
