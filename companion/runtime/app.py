@@ -24,7 +24,11 @@ style: short awaits, each with a timeout):
    offboard; at the end of the mission (``holding`` after "done") and with
    ``arming.land_at_end``, land;
 7. supervise: the status line about once a second, the loop's events on the
-   console, until SIGINT/SIGTERM (or `App.request_stop`) or a dead control thread;
+   console, until SIGINT/SIGTERM (or `App.request_stop`) or a dead control thread.
+   A flight log that cannot be written (disk full, I/O error) is noticed within
+   0.1 s of the failed write: an ``error`` event (console, STATUSTEXT to the ground
+   station; `log_failure_event`) and ``LOG FAILED (ENOSPC)`` on the status line at
+   once; the flight goes on, and the shutdown says what the file holds and what was lost;
 8. shut down. On the ground: hold, stow (at most ``SHUTDOWN_STOW_S``), torque
    off if disarmed, close the log. In the air: stream hold, request PX4 Hold
    mode and wait for its ACK, keep arm torque (Goal Velocity 0), close the log.
