@@ -271,6 +271,21 @@ class LogConfig:
     flush_interval_s: float = setting(
         1.0, gt=0, le=10, unit="s", doc="MCAP flush period (a crash loses at most this much)"
     )
+    foxglove: bool = setting(
+        True,
+        doc="Write the /tf and /scene mirror for Foxglove's 3-D panel into the log (about a quarter of the "
+        "log's CPU); `companion replay --foxglove` adds it to a log afterwards",
+    )
+    foxglove_hz: float = setting(20.0, gt=0, le=100, unit="Hz", doc="Rate of the Foxglove mirror")
+    diag_every: int = setting(
+        1, ge=0, le=100_000, unit="cycles", doc="Log the controller diagnostics every this many cycles (0: never)"
+    )
+    compression: str = setting(
+        "lz4", choices=("lz4", "zstd", "none"), doc="Chunk compression (lz4: the least CPU; zstd: fewer bytes)"
+    )
+    compression_level: int = setting(
+        1, ge=-7, le=22, unit="zstd level", doc='zstd level, with compression = "zstd" (bench/bench_log.py)'
+    )
 
 
 @section

@@ -214,11 +214,16 @@ def test_live_view_serves_the_logs_channels_on_localhost(tmp_path):
         w = FlightLogWriter(tmp_path / "a.mcap", blocking=True, tap=live.tap, config={"control": {"rate_hz": 100}})
         client = WsClient("127.0.0.1", live.port)
         want = log_channels()
-        chans = client.channels({t for t, _, _ in want})
-        for topic, schema, _ in want:  # the same channels as the log: topic, encoding, schema
-            c = chans[topic]
-            assert c["encoding"] == "json" and c["schemaName"] == schema["title"], c
-            assert c["schemaEncoding"] == "jsonschema" and json.loads(c["schema"]) == schema
+        assert {ch.message_encoding for ch in want} == {"json", "protobuf"}
+        chans = client.channels({ch.topic for ch in want})
+        for ch in want:  # the same channels as the log: topic, encoding, schema
+            c = chans[ch.topic]
+            assert c["encoding"] == ch.message_encoding and c["schemaName"] == ch.schema_name, c
+            assert c["schemaEncoding"] == ch.schema_encoding, c
+            if ch.schema_encoding == "jsonschema":
+                assert json.loads(c["schema"]) == json.loads(ch.schema_data)
+            else:  # a binary schema travels in base64
+                assert base64.b64decode(c["schema"]) == ch.schema_data
         subs = client.subscribe(chans, [TOPIC_CYCLE, TOPIC_CONFIG, "/tf"])
         time.sleep(0.5)  # the subscription reaches the server
         rng = np.random.default_rng(1)
@@ -232,7 +237,7 @@ def test_live_view_serves_the_logs_channels_on_localhost(tmp_path):
         for stamp, data in cycles:  # the bytes and the time stamps of the log
             msg = json.loads(data)
             r = by_t[msg["t"]]
-            assert data == r.to_json_bytes()
+            assert data == r.to_json_bytes(diag=False)  # the diagnostics travel on /companion/diag
             assert stamp == w.start_epoch_ns + round(r.t * 1e9)
         configs = [json.loads(d) for t, _, d in got if t == TOPIC_CONFIG]
         assert configs == [{"control": {"rate_hz": 100}}]  # sent again to the late subscriber

@@ -5,11 +5,40 @@ from __future__ import annotations
 
 import hashlib
 import json
+import struct
 from pathlib import Path
 
 import numpy as np
+import orjson
+import pytest
+from mcap.data_stream import ReadDataStream
+from mcap.reader import make_reader
+from mcap.records import Chunk
+from mcap.writer import Writer
 
-from companion.record import read_log
+from companion.config import parse_config
+from companion.model.params import ModelParams
+from companion.record import (
+    PHASES,
+    SCHEMA_VERSION,
+    STATES,
+    TOPIC_CYCLE,
+    TOPIC_DIAG,
+    TOPIC_META,
+    CycleRecord,
+    FlightLogWriter,
+    LogError,
+    read_log,
+)
+from companion.record.diag import FILE_DESCRIPTOR_SET, SCHEMA_NAME, decode_diagnostics, encode_diagnostics
+from companion.record.foxglove import (
+    TOPIC_SCENE,
+    TOPIC_TF,
+    FoxgloveEmitter,
+    FoxgloveEncoder,
+    foxglove_messages,
+)
+from companion.record.writer import log_channels, log_options
 from companion.replay.loader import PLOT_FIELDS, load_log
 from companion.replay.summary import summarise_file
 
@@ -45,3 +74,359 @@ def test_an_old_log_replays_identically_to_before():
     for key in expected:
         assert got[key] == expected[key], key
     assert log.arrays()["diag.gad"].shape == (100, 7, 25) and not log.truncated
+
+
+# ---------------------------------------------------------------------------- the binary diagnostics
+
+
+def lsmc_record(rng: np.random.Generator, k: int, **diag_extra: object) -> CycleRecord:
+    """A cycle with the LSMC's diagnostics (and NaN / inf where a sensor or a division failed)."""
+    diag = {
+        "s": rng.normal(size=7),
+        "s_dot": rng.normal(size=7),
+        "u_c": rng.normal(size=7),
+        "u_d": rng.normal(size=7),
+        "gad": rng.random((7, 25)),
+    }
+    diag["s"][k % 7] = np.nan
+    diag["u_d"][(k + 3) % 7] = -np.inf if k % 2 else np.inf
+    diag.update(diag_extra)  # type: ignore[arg-type]
+    return CycleRecord(
+        cycle=k,
+        t=k * 0.01,
+        state=STATES[k % len(STATES)],
+        phase=PHASES[k % len(PHASES)],
+        xi_d=rng.normal(size=3),
+        xi_d_dot=rng.normal(size=3),
+        xi=rng.normal(size=3),
+        xi_tilde=rng.normal(size=3),
+        q=rng.normal(size=7),
+        mu=rng.normal(size=7),
+        mu_c=rng.normal(size=7),
+        mu_ref=rng.normal(size=7),
+        diag=diag,
+        xi_true=rng.normal(size=3) if k % 3 else None,
+        xi_tilt=rng.normal(size=3),
+        lateness_s=float(rng.random() * 1e-3),
+        compute_s=float(rng.random() * 1e-3),
+        io_s=float(rng.random() * 1e-3),
+        telemetry_age_s=float(rng.random() * 0.05),
+    )
+
+
+def assert_same_record(a: CycleRecord, b: CycleRecord) -> None:
+    """Every field equal: numbers bit for bit, NaN where NaN (diag keeps +-inf too)."""
+    for name in CycleRecord.__dataclass_fields__:
+        x, y = getattr(a, name), getattr(b, name)
+        if name == "diag":
+            assert list(x) == list(y), (a.cycle, list(x), list(y))
+            for key in x:
+                np.testing.assert_array_equal(np.asarray(x[key], dtype=float), y[key], err_msg=f"{a.cycle} {key}")
+                assert np.shape(x[key]) == y[key].shape, key
+        elif x is None or y is None:
+            assert x is None and y is None, name
+        elif isinstance(x, np.ndarray):
+            np.testing.assert_array_equal(x, y, err_msg=f"{a.cycle} {name}")
+        else:
+            assert x == y, (a.cycle, name, x, y)
+
+
+@pytest.mark.parametrize("blocking", [True, False])
+def test_every_field_round_trips_with_the_binary_diagnostics(tmp_path, blocking):
+    rng = np.random.default_rng(14)
+    records = [lsmc_record(rng, k) for k in range(400)]
+    records[5].diag["k"] = 3.5  # a scalar
+    records[6].diag["empty"] = np.zeros(0)
+    records[7].diag["ints"] = np.array([[1, 2], [3, 4]])  # stored as float64
+    records[8].diag["transposed"] = np.arange(12.0).reshape(3, 4).T  # not C-contiguous
+    records[9].diag = {}  # no diagnostics: no /companion/diag message
+    path = tmp_path / "new.mcap"
+    with FlightLogWriter(path, blocking=blocking, fsync=False, queue_size=1000, chunk_size=16 << 10) as w:
+        for rec in records:
+            w.write_cycle(rec)
+    assert w.encode_errors == 0 and w.dropped == 0
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    topics = {c.topic: c for c in summary.channels.values()}
+    diag_channel = topics[TOPIC_DIAG]
+    schema = summary.schemas[diag_channel.schema_id]
+    assert (diag_channel.message_encoding, schema.encoding, schema.name) == ("protobuf", "protobuf", SCHEMA_NAME)
+    assert schema.data == FILE_DESCRIPTOR_SET
+    assert summary.statistics.channel_message_counts[diag_channel.id] == 399
+    with open(path, "rb") as f:  # the cycle's JSON no longer carries the diagnostics
+        for _, _, message in make_reader(f).iter_messages(topics=[TOPIC_CYCLE]):
+            assert b'"diag"' not in message.data and b"gad" not in message.data
+
+    log = read_log(path)
+    assert len(log.cycles) == 400 and log.recovered_messages == 400 + 399 + 2 + 1 + 2 * 80
+    back = log.cycle_records()
+    for a, b in zip(records, back, strict=True):
+        assert_same_record(a, b)
+    assert "diag" not in log.cycles[9] and back[9].diag == {}
+    assert log.arrays()["diag.gad"].shape == (400, 7, 25) and np.isnan(log.arrays()["diag.gad"][9]).all()
+
+
+def test_decimated_diagnostics_and_none(tmp_path):
+    rng = np.random.default_rng(3)
+    records = [lsmc_record(rng, k) for k in range(100)]
+    for every, expect in ((10, list(range(0, 100, 10))), (0, [])):
+        path = tmp_path / f"every{every}.mcap"
+        with FlightLogWriter(path, blocking=True, fsync=False, diag_every=every, foxglove_hz=0) as w:
+            for rec in records:
+                w.write_cycle(rec)
+        log = read_log(path)
+        assert [c["cycle"] for c in log.cycles if "diag" in c] == expect
+        for k in expect:
+            assert_same_record(records[k], log.cycle_records()[k])
+        if expect:
+            gad = log.arrays()["diag.gad"]
+            assert np.isnan(gad[1]).all() and np.array_equal(gad[10], records[10].diag["gad"])
+        else:
+            assert "diag.gad" not in log.arrays()
+
+
+def test_json_diag_encoding_writes_the_old_layout(tmp_path):
+    """``diag_encoding="json"``: the first encoding (today's, for comparisons), read back the same."""
+    rng = np.random.default_rng(5)
+    records = [lsmc_record(rng, k) for k in range(50)]
+    path = tmp_path / "json.mcap"
+    with FlightLogWriter(path, blocking=True, fsync=False, diag_encoding="json") as w:
+        for rec in records:
+            w.write_cycle(rec)
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert TOPIC_DIAG not in {c.topic for c in summary.channels.values()}
+    for a, b in zip(records, read_log(path).cycle_records(), strict=True):
+        a.diag = {k: np.where(np.isfinite(v), v, np.nan) for k, v in a.diag.items()}  # JSON: inf -> null -> NaN
+        assert_same_record(a, b)
+
+
+def test_diagnostics_message_against_the_protobuf_wire_format():
+    """Hand-checked bytes of a small message, and the decoder's refusals."""
+    data = encode_diagnostics(-2, 0.5, {"g": np.array([[1.0, 2.0]])})
+    want = (
+        b"\x09"
+        + struct.pack("<q", -2)  # cycle: field 1, sfixed64
+        + b"\x11"
+        + struct.pack("<d", 0.5)  # t: field 2, double
+        + b"\x1a\x19"  # arrays: field 3, 25 bytes
+        + b"\x0a\x01g"  # name
+        + b"\x12\x02\x01\x02"  # shape [1, 2], packed
+        + b"\x1a\x10"
+        + struct.pack("<2d", 1.0, 2.0)  # values, packed doubles
+    )
+    assert data == want
+    cycle, t, diag = decode_diagnostics(want)
+    assert (cycle, t, list(diag)) == (-2, 0.5, ["g"]) and diag["g"].shape == (1, 2)
+    # another writer's valid encoding: fields reordered, an unknown field, shape unpacked after the values
+    other = b"\x11" + struct.pack("<d", 0.5) + b"\x28\x07" + b"\x1a\x17\x1a\x10" + struct.pack("<2d", 1.0, 2.0)
+    other += b"\x0a\x01g\x10\x02"
+    cycle, t, diag = decode_diagnostics(other)
+    assert (cycle, t, diag["g"].tolist()) == (0, 0.5, [1.0, 2.0])
+    for bad in (data[:-3], data[:12], data[:20] + b"\x1a\x7f", data.replace(b"\x12\x02\x01\x02", b"\x12\x02\x01\x03")):
+        with pytest.raises(ValueError):
+            decode_diagnostics(bad)
+
+
+def _parse(data: bytes) -> list[tuple[int, object]]:
+    """A protobuf message's fields as (number, value): varints as int, LEN as bytes (a generic reader)."""
+    out, i = [], 0
+    while i < len(data):
+        key, i = _varint(data, i)
+        number, wire = key >> 3, key & 7
+        if wire == 0:
+            value, i = _varint(data, i)
+        elif wire == 2:
+            n, i = _varint(data, i)
+            value, i = data[i : i + n], i + n
+        else:
+            raise AssertionError(f"wire type {wire} in a descriptor")
+        out.append((number, value))
+    return out
+
+
+def _varint(data: bytes, i: int) -> tuple[int, int]:
+    value = shift = 0
+    while True:
+        b = data[i]
+        value, shift, i = value | (b & 0x7F) << shift, shift + 7, i + 1
+        if b < 0x80:
+            return value, i
+
+
+def test_the_schema_is_the_file_descriptor_set_of_the_documented_proto():
+    """The descriptor, read field by field (descriptor.proto's numbers), says what the module docstring says."""
+    ((file_number, file),) = _parse(FILE_DESCRIPTOR_SET)
+    assert file_number == 1
+    fields = _parse(file)  # type: ignore[arg-type]
+    assert (1, b"companion/diagnostics.proto") in fields and (2, b"companion") in fields and (12, b"proto3") in fields
+    messages = {}
+    for number, value in fields:
+        if number == 4:  # message_type
+            parsed = _parse(value)  # type: ignore[arg-type]
+            name = next(v for n, v in parsed if n == 1)
+            messages[name] = [dict(_parse(v)) for n, v in parsed if n == 2]  # type: ignore[arg-type]
+    # FieldDescriptorProto: name 1, number 3, label 4 (1 optional, 3 repeated), type 5, type_name 6
+    summary = {name: [(f[1], f[3], f[4], f[5], f.get(6, b"")) for f in flds] for name, flds in messages.items()}
+    assert summary == {
+        b"Array": [(b"name", 1, 1, 9, b""), (b"shape", 2, 3, 13, b""), (b"values", 3, 3, 1, b"")],
+        b"Diagnostics": [(b"cycle", 1, 1, 16, b""), (b"t", 2, 1, 1, b""), (b"arrays", 3, 3, 11, b".companion.Array")],
+    }
+    assert SCHEMA_NAME == "companion.Diagnostics"
+
+
+def test_protobuf_reads_the_diagnostics_where_installed():
+    """Where the protobuf package is installed: it parses the schema and the messages as we mean them."""
+    pytest.importorskip("google.protobuf", reason="protobuf not installed (the encoding needs no library)")
+    from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+
+    pool = descriptor_pool.DescriptorPool()
+    for file in descriptor_pb2.FileDescriptorSet.FromString(FILE_DESCRIPTOR_SET).file:
+        pool.Add(file)
+    cls = message_factory.GetMessageClass(pool.FindMessageTypeByName(SCHEMA_NAME))
+    diag = {"gad": np.random.default_rng(1).random((7, 25)), "s": np.array([np.nan, 1.0]), "k": 2.0}
+    data = encode_diagnostics(123, 4.5, diag)
+    msg = cls.FromString(data)
+    assert (msg.cycle, msg.t) == (123, 4.5) and msg.SerializeToString() == data  # canonical: same bytes
+    assert [(a.name, list(a.shape)) for a in msg.arrays] == [("gad", [7, 25]), ("s", [2]), ("k", [])]
+    assert list(msg.arrays[0].values) == diag["gad"].ravel().tolist()
+
+
+def test_a_damaged_diagnostics_message_is_a_log_error(tmp_path):
+    path = tmp_path / "bad.mcap"
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start()
+        for ch in log_channels(foxglove=False):
+            sid = w.register_schema(ch.schema_name, ch.schema_encoding, ch.schema_data)
+            channel = w.register_channel(ch.topic, ch.message_encoding, sid, ch.metadata)
+            if ch.topic == TOPIC_META:
+                w.add_message(channel, 0, orjson.dumps({"schema_version": SCHEMA_VERSION}), 0)
+            elif ch.topic == TOPIC_DIAG:
+                w.add_message(channel, 1, encode_diagnostics(0, 0.0, {"g": np.ones(3)})[:-5], 1)
+        w.finish()
+    with pytest.raises(LogError, match=r"bad\.mcap: a message on /companion/diag is not a companion\.Diagnostics"):
+        read_log(path)
+
+
+def test_a_new_log_replays_through_the_fast_path(tmp_path):
+    rng = np.random.default_rng(9)
+    records = [lsmc_record(rng, k) for k in range(300)]
+    path = tmp_path / "new.mcap"
+    with FlightLogWriter(path, blocking=True, fsync=False, config={"control": {"rate_hz": 100.0}}) as w:
+        for rec in records:
+            w.write_cycle(rec)
+    replay = load_log(path, PLOT_FIELDS)
+    assert replay.fast and replay.n == 300
+    arrays = read_log(path).arrays()
+    for name, column in replay.columns.items():
+        np.testing.assert_array_equal(column, arrays[name], err_msg=name)
+    assert summarise_file(path)["cycles"] == 300
+
+
+# ---------------------------------------------------------------------------- options: mirror, compression
+
+
+def test_foxglove_off_writes_no_mirror_channel(tmp_path):
+    """``[log] foxglove = false``: no /tf, no /scene, not even registered; on: both at foxglove_hz."""
+    rng = np.random.default_rng(2)
+    records = [lsmc_record(rng, k) for k in range(100)]
+    counts = {}
+    for on in (False, True):
+        cfg = parse_config(
+            {"flight_controller": {"url": "udp://127.0.0.1:9"}, "log": {"foxglove": on, "foxglove_hz": 10.0}}
+        )
+        path = tmp_path / f"fox_{on}.mcap"
+        with FlightLogWriter(path, blocking=True, fsync=False, **log_options(cfg.log)) as w:
+            for rec in records:
+                w.write_cycle(rec)
+        with open(path, "rb") as f:
+            reader = make_reader(f)
+            summary = reader.get_summary()
+            topics = [c.topic for _, c, _ in reader.iter_messages()]
+        registered = {c.topic for c in summary.channels.values()}
+        counts[on] = (topics.count(TOPIC_TF), topics.count(TOPIC_SCENE), bool({TOPIC_TF, TOPIC_SCENE} & registered))
+        assert topics.count(TOPIC_CYCLE) == 100 and topics.count(TOPIC_DIAG) == 100
+    assert counts == {False: (0, 0, False), True: (10, 10, True)}
+
+
+def test_the_fast_foxglove_encoder_writes_the_reference_bytes():
+    rng = np.random.default_rng(7)
+    params = ModelParams()
+    encoder = FoxgloveEncoder(params)
+    odd = 0
+    for k in range(600):
+        rec = lsmc_record(rng, k)
+        if k % 7 == 0:
+            rec.q[3] = np.nan  # no /tf
+        if k % 5 == 0:
+            rec.xi_d = np.full(3, np.inf)  # no xi_d sphere
+        if k % 11 == 0:
+            rec.xi = None  # no xi sphere
+        if k % 3 == 0:  # a record read back from a log: lists with None
+            rec = {"t": rec.t, "q": rec.q.tolist(), "xi_d": [None, 1.0, 2.0], "xi": rec.xi_d.tolist()}
+            odd += 1
+        stamp = int(rng.integers(0, 2**62))
+        assert encoder.messages(rec, stamp) == foxglove_messages(rec, stamp, params), k
+    assert odd > 100
+    fast = FoxgloveEmitter(10**18, rate_hz=20.0)
+    reference = FoxgloveEmitter(10**18, rate_hz=20.0, reference=True)
+    for k in range(100):
+        rec = lsmc_record(rng, k)
+        assert fast.messages(rec) == reference.messages(rec)
+
+
+@pytest.mark.parametrize("level", [-3, 1, 9])
+def test_zstd_chunks_are_compressed_at_the_level_asked_for(tmp_path, level):
+    """The level reaches the chunks (recompressing a chunk's content at that level gives its bytes), and
+    any other mcap writer in the process keeps zstandard's default."""
+    import zstandard
+    from mcap.writer import Writer as PlainWriter
+
+    rng = np.random.default_rng(level + 10)
+    path = tmp_path / "z.mcap"
+    with FlightLogWriter(
+        path, blocking=True, fsync=False, compression="zstd", compression_level=level, chunk_size=64 << 10
+    ) as w:
+        for k in range(300):
+            w.write_cycle(lsmc_record(rng, k))
+            if k == 100:  # a plain mcap writer between two chunks of ours
+                plain = tmp_path / "plain.mcap"
+                with open(plain, "wb") as f:
+                    pw = PlainWriter(f)
+                    pw.start()
+                    channel = pw.register_channel("/x", "json", pw.register_schema("x", "jsonschema", b"{}"))
+                    pw.add_message(channel, 0, rng.random(20_000).tobytes(), 0)
+                    pw.finish()
+    assert log_meta(path)["compression"] == f"zstd (level {level})"
+    for file, want in ((path, level), (plain, None)):
+        chunks = list(_chunks(file))
+        assert chunks and all(c.compression == "zstd" for c in chunks)
+        for c in chunks:
+            raw = zstandard.ZstdDecompressor().decompress(c.data, max_output_size=c.uncompressed_size)
+            again = zstandard.compress(raw) if want is None else zstandard.compress(raw, want)
+            assert again == c.data, (file.name, want)
+
+
+def log_meta(path: Path) -> dict:
+    return read_log(path).meta or {}
+
+
+def _chunks(path: Path):
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+        for ci in summary.chunk_indexes:
+            f.seek(ci.chunk_start_offset + 1 + 8)
+            yield Chunk.read(ReadDataStream(f))
+
+
+def test_the_default_writer_writes_lz4_chunks_of_256_kib(tmp_path):
+    rng = np.random.default_rng(4)
+    path = tmp_path / "d.mcap"
+    with FlightLogWriter(path, blocking=True, fsync=False, flush_interval_s=1e3) as w:
+        for k in range(1000):
+            w.write_cycle(lsmc_record(rng, k))
+    chunks = list(_chunks(path))
+    assert {c.compression for c in chunks} == {"lz4"} and len(chunks) >= 10
+    assert max(c.uncompressed_size for c in chunks) < (256 << 10) + 8 << 10  # closed after the message that fills one
+    assert log_meta(path)["compression"] == "lz4"

@@ -194,7 +194,7 @@ def test_blocking_round_trip(tmp_path):
     assert [e["reason"] for e in log.events][0] == "links healthy"
     assert log.events[-1]["detail"]["dropped"] == 0 and log.dropped == 0
     assert len(log.servo_health) == 1
-    assert log.recovered_messages == 1000 + 2 + 1 + 2  # cycles, events, health, config + meta
+    assert log.recovered_messages == 2 * 1000 + 2 + 1 + 2  # cycles and their diag, events, health, config + meta
 
     cols = log.arrays()
     assert cols["t"].shape == (1000,) and cols["cycle"].dtype == np.int64
@@ -215,9 +215,10 @@ def test_blocking_round_trip(tmp_path):
         "/companion/servo_health",
         "/companion/config",
         "/companion/meta",
+        "/companion/diag",
     }
-    assert {s.encoding for s in summary.schemas.values()} == {"jsonschema"}
-    assert {ci.compression for ci in summary.chunk_indexes} == {"zstd"}
+    assert {s.encoding for s in summary.schemas.values()} == {"jsonschema", "protobuf"}  # protobuf: the diag
+    assert {ci.compression for ci in summary.chunk_indexes} == {"lz4"}  # the default (bench/bench_log.py)
 
 
 def test_writer_refuses_to_overwrite_and_to_write_after_close(tmp_path):

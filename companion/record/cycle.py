@@ -1,7 +1,8 @@
 """The records of a flight log: one per control cycle, events, servo health.
 
 Every record is a dataclass that serialises itself to JSON with orjson
-(``to_json_bytes``) and is rebuilt from the decoded dict (``from_dict``). The
+(``to_json_bytes``) and is rebuilt from the decoded dict (``from_dict``); a
+cycle's bulky ``diag`` goes into the log as binary (``companion.record.diag``). The
 JSON Schemas (draft 2020-12) next to them are what the MCAP file carries, so
 Foxglove can plot any field (e.g. ``/companion/cycle.xi_tilde[0]``).
 
@@ -18,6 +19,7 @@ meaning, shape or unit; adding an optional field does not need a bump.
 
 from __future__ import annotations
 
+import operator
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -144,9 +146,17 @@ class CycleRecord:
     io_s: float = 0.0
     telemetry_age_s: float = 0.0
 
-    def to_json_bytes(self) -> bytes:
-        """The record as compact JSON (UTF-8 bytes), ~10 us with a (7, 25) diag."""
-        return orjson.dumps(self, default=_numpy_default, option=_JSON_OPT)
+    def to_json_bytes(self, *, diag: bool = True) -> bytes:
+        """The record as compact JSON (UTF-8 bytes), ~10 us with a (7, 25) diag.
+
+        ``diag=False``: without the ``diag`` key (the flight log writes the diagnostics as binary
+        on their own channel, ``companion.record.diag``), ~2 us.
+        """
+        if diag:
+            return orjson.dumps(self, default=_numpy_default, option=_JSON_OPT)
+        return orjson.dumps(
+            dict(zip(_FLAT_FIELDS, _flat_values(self), strict=True)), default=_numpy_default, option=_JSON_OPT
+        )
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> CycleRecord:
@@ -186,6 +196,10 @@ class CycleRecord:
         for name in ("xi_true", "xi_tilt"):
             if getattr(self, name) is not None:
                 _check_shape(self, name, (3,))
+
+
+_FLAT_FIELDS = tuple(name for name in CycleRecord.__dataclass_fields__ if name != "diag")
+_flat_values = operator.attrgetter(*_FLAT_FIELDS)
 
 
 def _check_shape(rec: CycleRecord, name: str, shape: tuple[int, ...]) -> None:
@@ -330,7 +344,8 @@ CYCLE_JSON_SCHEMA: dict[str, Any] = _schema(
         "mu_ref": _vec(7, "saturated velocity reference " + _MU),
         "diag": {
             "type": "object",
-            "description": "controller diagnostics, e.g. s, s_dot (7,), gad (7, 25)",
+            "description": "controller diagnostics, e.g. s, s_dot (7,), gad (7, 25); since the binary "
+            "/companion/diag channel (companion.Diagnostics, protobuf) only in logs written before it",
             "additionalProperties": {"type": ["number", "array", "null"]},
         },
         "xi_true": _vec(3, "simulator's true end-effector position [m], null on the airframe", optional=True),

@@ -27,7 +27,11 @@ along +x. ``link3``: ``l2`` along link 2, pitched by ``-q3``; link 3 along +x.
 ``companion.model.forward_kinematics`` exactly.
 
 Use `FoxgloveEmitter` per cycle (decimated to ``rate_hz``) in a writer, or
-`foxglove_messages` for one record.
+`foxglove_messages` for one record. `frame_transforms`, `scene_update` and
+`foxglove_messages` are the readable reference that builds each message as a
+dict; `FoxgloveEncoder` (what the emitter uses) writes the same bytes from
+templates cut out of the reference once, ~5x cheaper (``tests/test_log_encoding.py``
+holds it to the reference byte for byte).
 """
 
 from __future__ import annotations
@@ -36,6 +40,7 @@ import functools
 import math
 from typing import Any
 
+import numpy as np
 import orjson
 
 from companion.model.params import ModelParams
@@ -126,7 +131,10 @@ def _floats(a: Any, n: int) -> list[float] | None:
     """``a`` (array, list with None, or None) as n floats; None if absent or not all finite."""
     if a is None or len(a) != n:
         return None
-    out = [float("nan") if x is None else float(x) for x in a]
+    if type(a) is np.ndarray and a.dtype.kind == "f":  # the writer's records: one C call
+        out = a.tolist()
+    else:
+        out = [float("nan") if x is None else float(x) for x in a]
     return out if all(map(math.isfinite, out)) else None
 
 
@@ -261,6 +269,129 @@ def foxglove_messages(record: Any, stamp_ns: int, params: ModelParams | None = N
     return out
 
 
+def _skeleton(message: dict[str, Any]) -> tuple[bytes, int]:
+    """The JSON of ``message`` with ``%s`` for each number (a bytes %-template), and how many.
+
+    The numbers come in the order orjson writes them (dict insertion order, depth first).
+    """
+    count = 0
+
+    def mark(x: Any) -> Any:
+        nonlocal count
+        if isinstance(x, dict):
+            return {k: mark(v) for k, v in x.items()}
+        if isinstance(x, list):
+            return [mark(v) for v in x]
+        if isinstance(x, (int, float)) and not isinstance(x, bool):
+            count += 1
+            return "\x00"
+        return x
+
+    pieces = orjson.dumps(mark(message)).replace(b"%", b"%%").split(b'"\\u0000"')
+    return b"%s".join(pieces), count
+
+
+def _numbers(x: Any) -> Any:
+    """The numbers of a message, in the order orjson writes them (as `_skeleton` counts them)."""
+    if isinstance(x, dict):
+        for v in x.values():
+            yield from _numbers(v)
+    elif isinstance(x, list):
+        for v in x:
+            yield from _numbers(v)
+    elif isinstance(x, (int, float)) and not isinstance(x, bool):
+        yield x
+
+
+def _fill(template: bytes, numbers: list[Any]) -> bytes:
+    """Put ``numbers``, as orjson writes them, into ``template`` (from `_skeleton`)."""
+    return template % tuple(orjson.dumps(numbers)[1:-1].split(b","))
+
+
+def _partial(template: bytes, numbers: list[Any]) -> bytes:
+    """`_fill` with the numbers that are not None; a None keeps its hole (``%s``) for later."""
+    texts = iter(orjson.dumps([x for x in numbers if x is not None])[1:-1].split(b","))
+    return template % tuple(b"%s" if x is None else next(texts) for x in numbers)
+
+
+class FoxgloveEncoder:
+    """`foxglove_messages` from byte templates: the same bytes, several times cheaper.
+
+    The templates are cut once (per geometry) out of the reference's own messages: ``/tf`` is
+    its JSON with a hole at each number (filled with orjson's text of the 45 numbers, one
+    ``orjson.dumps`` call), ``/scene`` the fixed entities' JSON up to their time stamp and the
+    ``targets`` entity up to its spheres.
+
+    Parameters
+    ----------
+    params : ModelParams, optional
+        Geometry; default ``ModelParams()``.
+    """
+
+    def __init__(self, params: ModelParams | None = None) -> None:
+        self.params = p = params if params is not None else _default_params()
+        tf = frame_transforms(np.zeros(7), 0, p)
+        # holes for what changes (time stamp, vehicle pose, joint angles); the rest is the template's
+        keep = [None, None, None, None, None, 0.0, 0.0, None, None]
+        keep += [None, None, 0, 0, -p.r, 0.0, 0.0, None, None]
+        keep += [None, None, 0, 0, -p.l1, 0.0, None, 0.0, None]
+        keep += [None, None, p.l2, 0, 0, 0.0, None, 0.0, None]
+        keep += [None, None, p.l3, 0, 0, 0.0, 0.0, 0.0, 1.0]
+        template, n = _skeleton(tf)
+        if n != len(keep) or [a for a, b in zip(_numbers(tf), keep, strict=True) if b is not None] != [
+            b for b in keep if b is not None
+        ]:
+            raise AssertionError("the /tf template does not match frame_transforms")
+        self._tf = _partial(template, keep)
+        sphere = _sphere([0.0, 0.0, 0.0], 0.06, _GREEN)
+        template, n = _skeleton(sphere)
+        # holes for the position only: the size and the colour are the template's
+        self._spheres = [
+            _partial(template, [None] * 3 + list(_numbers(_sphere([0.0] * 3, 0.06, c)))[3:]) for c in (_GREEN, _ORANGE)
+        ]
+        fixed = [orjson.dumps(e) for e in _arm_entities(p.l1, p.l2, p.l3)]
+        self._fixed = [f[:-1] + b',"timestamp":' for f in fixed]  # the reference adds it last
+        targets = orjson.dumps(_entity("world", "targets", spheres=[]))
+        head, tail = targets[:-1].split(b'"spheres":[]')
+        self._targets = (head + b'"spheres":[', b"]" + tail + b',"timestamp":')
+
+    def frame_transforms(self, q: Any, stamp_ns: int) -> bytes:
+        """``orjson.dumps(frame_transforms(q, stamp_ns, params))``."""
+        x, y, z, psi, q1, q2, q3 = _floats(q, 7) or _finite(q, 7)
+        sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
+        sin, cos = math.sin, math.cos
+        v = orjson.dumps(
+            [x, y, z, sin(psi / 2), cos(psi / 2), sin(q1 / 2), cos(q1 / 2), sin(-q2 / 2), cos(-q2 / 2)]
+            + [sin(-q3 / 2), cos(-q3 / 2)]
+        )[1:-1].split(b",")
+        t = b"%d" % sec, b"%d" % nsec
+        # the holes per transform: stamp, translation, rotation (see __init__)
+        return self._tf % (*t, v[0], v[1], v[2], v[3], v[4], *t, v[5], v[6], *t, v[7], v[8], *t, v[9], v[10], *t)
+
+    def scene_update(self, xi_d: Any, xi: Any, stamp_ns: int) -> bytes:
+        """``orjson.dumps(scene_update(xi_d, xi, stamp_ns, params))``."""
+        sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
+        stamp = b'{"sec":%d,"nsec":%d}}' % (sec, nsec)
+        spheres = b",".join(
+            template % tuple(orjson.dumps(v)[1:-1].split(b","))
+            for v, template in zip((_floats(xi_d, 3), _floats(xi, 3)), self._spheres, strict=True)
+            if v
+        )
+        head, tail = self._targets
+        entities = [f + stamp for f in self._fixed] + [head + spheres + tail + stamp]
+        return b'{"deletions":[],"entities":[' + b",".join(entities) + b"]}"
+
+    def messages(self, record: Any, stamp_ns: int) -> list[tuple[str, bytes]]:
+        """`foxglove_messages` (``record`` an object or a dict), byte for byte."""
+        get = record.get if isinstance(record, dict) else (lambda k: getattr(record, k))
+        q = get("q")
+        out = []
+        if _floats(q, 7) is not None:
+            out.append((TOPIC_TF, self.frame_transforms(q, stamp_ns)))
+        out.append((TOPIC_SCENE, self.scene_update(get("xi_d"), get("xi"), stamp_ns)))
+        return out
+
+
 class FoxgloveEmitter:
     """Decimate cycles to ``rate_hz`` and turn them into Foxglove messages.
 
@@ -272,6 +403,9 @@ class FoxgloveEmitter:
         Output rate [Hz]; one message pair per ``1 / rate_hz`` of record time.
     params : ModelParams, optional
         Geometry of the arm drawn; default ``ModelParams()``.
+    reference : bool
+        Build the messages with the readable reference `foxglove_messages` instead of
+        `FoxgloveEncoder` (same bytes; for comparisons).
 
     Examples
     --------
@@ -286,12 +420,15 @@ class FoxgloveEmitter:
             self._add(topic, record.t, data)
     """
 
-    def __init__(self, start_epoch_ns: int, rate_hz: float = 20.0, params: ModelParams | None = None) -> None:
+    def __init__(
+        self, start_epoch_ns: int, rate_hz: float = 20.0, params: ModelParams | None = None, reference: bool = False
+    ) -> None:
         if not rate_hz > 0:
             raise ValueError(f"rate_hz: must be > 0, got {rate_hz}")
         self.start_epoch_ns = int(start_epoch_ns)
         self.rate_hz = float(rate_hz)
         self.params = params if params is not None else _default_params()
+        self._encoder = None if reference else _encoder(self.params)
         self._slot = -1
 
     @staticmethod
@@ -309,4 +446,12 @@ class FoxgloveEmitter:
         if not self.due(t):
             return []
         self._slot = math.floor(t * self.rate_hz + 1e-6)
-        return foxglove_messages(record, self.start_epoch_ns + round(t * 1e9), self.params)
+        stamp = self.start_epoch_ns + round(t * 1e9)
+        if self._encoder is None:
+            return foxglove_messages(record, stamp, self.params)
+        return self._encoder.messages(record, stamp)
+
+
+@functools.lru_cache(maxsize=8)
+def _encoder(params: ModelParams) -> FoxgloveEncoder:
+    return FoxgloveEncoder(params)

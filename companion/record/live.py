@@ -6,7 +6,8 @@ the extra absent, ``import companion`` and every command work and nothing import
 
 What it serves: the channels of ``companion.record.writer.log_channels`` (``/companion/cycle``,
 ``/companion/event``, ``/companion/servo_health``, ``/companion/config``, ``/companion/meta``,
-``/tf``, ``/scene``), same schemas, same JSON messages, same time stamps as the MCAP file: the
+``/tf``, ``/scene``, and the binary ``/companion/diag``), same schemas, same messages (JSON, and
+protobuf on ``/companion/diag``), same time stamps as the MCAP file: the
 writer hands every message it writes to `LiveView.tap` (``FlightLogWriter(tap=...)``), in its
 own thread (never the control thread). The one-off ``/companion/config`` and
 ``/companion/meta`` messages are kept and sent again to each client that subscribes later.
@@ -68,12 +69,14 @@ class LiveView:
 
         self._context = foxglove.Context()  # its own: nothing else logs to these channels
         self.channels: dict[str, Any] = {}
-        for topic, schema, meta in log_channels():
-            fox_schema = foxglove.Schema(
-                name=schema["title"], encoding="jsonschema", data=_dumps(schema).encode("utf-8")
-            )
-            self.channels[topic] = foxglove.Channel(
-                topic, schema=fox_schema, message_encoding="json", context=self._context, metadata=meta
+        for ch in log_channels():
+            fox_schema = foxglove.Schema(name=ch.schema_name, encoding=ch.schema_encoding, data=ch.schema_data)
+            self.channels[ch.topic] = foxglove.Channel(
+                ch.topic,
+                schema=fox_schema,
+                message_encoding=ch.message_encoding,
+                context=self._context,
+                metadata=ch.metadata,
             )
         self._latched: dict[str, tuple[int, bytes]] = {}
         self._resend = threading.Event()
@@ -126,9 +129,3 @@ class _Listener:
 
     def on_unsubscribe(self, client: Any, channel: Any) -> None:
         return None
-
-
-def _dumps(obj: Any) -> str:
-    import json
-
-    return json.dumps(obj, separators=(",", ":"))

@@ -8,6 +8,11 @@ out of the same single pass) up to the cut: every chunk that is complete
 before the cut is kept, the partial one is dropped (its length or CRC does not
 check out), and `FlightLog.warning` says so.
 
+Messages: JSON everywhere but on ``/companion/diag`` (protobuf,
+``companion.record.diag``), whose diagnostics go back into the cycle dict of
+the same cycle number as ``"diag"``: a log of either encoding (diagnostics
+inside each cycle's JSON, as before that channel, or beside it) reads the same.
+
 The input file is opened read-only and never written.
 """
 
@@ -27,7 +32,8 @@ from mcap.records import Channel, Message, Metadata
 from mcap.stream_reader import StreamReader
 
 from .cycle import SCHEMA_VERSION, CycleRecord
-from .writer import TOPIC_CONFIG, TOPIC_CYCLE, TOPIC_EVENT, TOPIC_META, TOPIC_SERVO_HEALTH
+from .diag import decode_diagnostics
+from .writer import TOPIC_CONFIG, TOPIC_CYCLE, TOPIC_DIAG, TOPIC_EVENT, TOPIC_META, TOPIC_SERVO_HEALTH
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 
@@ -47,7 +53,11 @@ class FlightLog:
     cycles, events, servo_health : list of dict
         Decoded JSON messages of ``/companion/cycle``, ``/companion/event``,
         ``/companion/servo_health``, in log-time order (see `CycleRecord` etc.
-        for fields, units and frames).
+        for fields, units and frames). A cycle's ``"diag"`` (nested lists of
+        floats) comes from its JSON in a log of the first encoding, from
+        ``/companion/diag`` in a later one (where NaN stays NaN instead of
+        JSON's null; a cycle without diagnostics there, see ``diag_every``, has
+        no ``"diag"``).
     config, meta : dict or None
         The ``/companion/config`` and ``/companion/meta`` messages.
     metadata : dict of str -> dict of str -> str
@@ -190,10 +200,21 @@ class _Collector:
             TOPIC_SERVO_HEALTH: self.log.servo_health,
         }
         self._topics: set[str] = set()
+        self._diags: dict[int, dict[str, Any]] = {}
 
     def take(self, channel: Channel, message: Message) -> None:
         if channel.id not in self._checked:
             self._check(channel)
+        if channel.topic == TOPIC_DIAG:
+            try:
+                cycle, _t, diag = decode_diagnostics(message.data)
+            except ValueError as exc:
+                raise LogError(
+                    f"{self.log.path}: a message on {channel.topic} is not a companion.Diagnostics message ({exc})"
+                ) from None
+            self._diags[cycle] = {name: value.tolist() for name, value in diag.items()}  # as JSON would
+            self.log.recovered_messages += 1
+            return
         try:
             value = orjson.loads(message.data)
         except orjson.JSONDecodeError as exc:
@@ -226,6 +247,12 @@ class _Collector:
     def result(self, *, truncated: bool, problem: Exception | None = None) -> FlightLog:
         log = self.log
         log.truncated = truncated
+        if self._diags:  # the binary diagnostics back into their cycles (by cycle number)
+            diags = self._diags
+            for cycle in log.cycles:
+                diag = diags.get(cycle.get("cycle", -1))
+                if diag is not None:
+                    cycle["diag"] = diag
         if not truncated and problem is None and log.meta is None:
             topics = ", ".join(sorted(self._topics)) or "none"
             raise LogError(f"{log.path} is an MCAP file but not a companion flight log (topics: {topics})")

@@ -1,19 +1,27 @@
 """The MCAP flight-log writer.
 
 One MCAP file per run, chunked and compressed, JSON messages with JSON-Schema
-("jsonschema") schemas so Foxglove can plot them:
+("jsonschema") schemas so Foxglove can plot them, and the bulky controller
+diagnostics as binary (protobuf) messages on their own channel:
 
 ==========================  ======================  ==================================
 topic                       schema                  messages
 ==========================  ======================  ==================================
-``/companion/cycle``        ``companion.Cycle``     one `CycleRecord` per control cycle
+``/companion/cycle``        ``companion.Cycle``     one `CycleRecord` per control cycle,
+                                                    without its ``diag``
+``/companion/diag``         ``companion.Diagnostics`` (protobuf, ``companion.record.diag``)
+                                                    the ``diag`` of a cycle (every
+                                                    ``diag_every``-th), same time stamp
 ``/companion/event``        ``companion.Event``     `EventRecord` (state changes, ...)
 ``/companion/servo_health`` ``companion.ServoHealth`` `ServoHealth` samples
 ``/companion/config``       ``companion.Config``    one: the configuration used
 ``/companion/meta``         ``companion.Meta``      one: versions, start wall time, FC time sync
 ==========================  ======================  ==================================
 
-Every channel carries ``{"schema_version": "<SCHEMA_VERSION>"}`` as channel
+Logs written before ``/companion/diag`` existed carry ``diag`` inside each cycle's JSON
+(``diag_encoding="json"`` still writes that layout); `read_log` reads both.
+
+Every ``/companion/`` channel carries ``{"schema_version": "<SCHEMA_VERSION>"}`` as channel
 metadata, and the meta message is also written as an MCAP metadata record named
 ``"companion"`` (string values; non-strings JSON-encoded).
 
@@ -22,9 +30,15 @@ Time stamps: ``log_time = publish_time = start_epoch_ns + round(t * 1e9)``, wher
 ``start_epoch_ns`` the wall time of ``t = 0`` (so the log aligns with wall time
 and with the autopilot's ULog through the TIMESYNC offset in the metadata).
 
-Compression: ``COMPRESSION`` is zstd when the mcap writer can import
-``zstandard``, else lz4 when it can import ``lz4``, else none. mcap 1.6 declares
-both as dependencies, so a normal install writes zstd.
+Compression: ``COMPRESSION`` is lz4 when the mcap writer can import ``lz4``,
+else zstd when it can import ``zstandard``, else none. mcap 1.6 declares both
+as dependencies, so a normal install writes lz4: ``bench/bench_log.py`` measured
+it the cheapest in CPU (the scarce resource onboard) for ~17 % more bytes than
+zstd at level 1 (still within ~10 % of the bytes of the all-JSON logs at zstd 3).
+``compression="zstd"`` writes zstd at ``ZSTD_LEVEL`` or ``compression_level``
+(mcap's own writer has no level option and compresses at zstandard's default
+3, see `_LeveledZstd`). ``CHUNK_SIZE``: 256 KiB, as cheap as 1 MiB or 4 MiB
+and close to what the runtime's 1 s flushes close anyway (~250 kB at 100 Hz).
 
 A crash leaves a readable file: the first chunk (schemas, channels, config,
 meta) is flushed at once, and then the writer flushes (closes the chunk in
@@ -35,13 +49,15 @@ recovers everything up to the last flush of a file that was never closed.
 from __future__ import annotations
 
 import collections
+import contextlib
 import math
 import os
 import platform
 import queue
 import threading
 import time
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any, cast
@@ -63,6 +79,7 @@ from .cycle import (
     ServoHealth,
     dumps,
 )
+from .diag import FILE_DESCRIPTOR_SET, MESSAGE_ENCODING, SCHEMA_ENCODING, SCHEMA_NAME, encode_diagnostics
 from .foxglove import FoxgloveEmitter
 
 TOPIC_CYCLE = "/companion/cycle"
@@ -70,6 +87,7 @@ TOPIC_EVENT = "/companion/event"
 TOPIC_SERVO_HEALTH = "/companion/servo_health"
 TOPIC_CONFIG = "/companion/config"
 TOPIC_META = "/companion/meta"
+TOPIC_DIAG = "/companion/diag"
 
 _SCHEMAS = {
     TOPIC_CYCLE: CYCLE_JSON_SCHEMA,
@@ -81,30 +99,127 @@ _SCHEMAS = {
 _TOPIC_OF_TYPE = {CycleRecord: TOPIC_CYCLE, EventRecord: TOPIC_EVENT, ServoHealth: TOPIC_SERVO_HEALTH}
 
 
-def log_channels(foxglove: bool = True) -> list[tuple[str, dict[str, Any], dict[str, str]]]:
-    """The log's channels in registration order: ``[(topic, JSON Schema, channel metadata)]``.
+@dataclass(frozen=True)
+class LogChannel:
+    """One channel of the log: its topic, schema and encodings, as registered in the MCAP file.
 
-    The schema name is ``schema["title"]``, the encoding ``"jsonschema"``, messages ``"json"``;
-    ``foxglove``: with ``/tf`` and ``/scene``. The live view (``companion.record.live``) serves the same.
+    Attributes
+    ----------
+    topic : str
+        e.g. ``"/companion/cycle"``.
+    schema_name : str
+        e.g. ``"companion.Cycle"`` (a JSON Schema's ``title``, a protobuf message's full name).
+    schema_encoding : str
+        ``"jsonschema"`` or ``"protobuf"``.
+    schema_data : bytes
+        The JSON Schema as JSON, or a serialised protobuf ``FileDescriptorSet``.
+    message_encoding : str
+        ``"json"`` or ``"protobuf"``.
+    metadata : dict of str -> str
+        Channel metadata (``schema_version`` on the ``/companion/`` channels).
     """
-    out = [(topic, schema, {"schema_version": str(SCHEMA_VERSION)}) for topic, schema in _SCHEMAS.items()]
+
+    topic: str
+    schema_name: str
+    schema_encoding: str
+    schema_data: bytes
+    message_encoding: str
+    metadata: dict[str, str]
+
+
+def _json_channel(topic: str, schema: dict[str, Any], metadata: dict[str, str]) -> LogChannel:
+    return LogChannel(topic, schema["title"], "jsonschema", dumps(schema), "json", metadata)
+
+
+def log_channels(foxglove: bool = True, diag: bool = True) -> list[LogChannel]:
+    """The log's channels in registration order.
+
+    ``diag``: with ``/companion/diag`` (protobuf); ``foxglove``: with ``/tf`` and ``/scene``. The
+    live view (``companion.record.live``) serves the same.
+    """
+    version = {"schema_version": str(SCHEMA_VERSION)}
+    out = [_json_channel(topic, schema, version) for topic, schema in _SCHEMAS.items()]
+    if diag:
+        out.append(LogChannel(TOPIC_DIAG, SCHEMA_NAME, SCHEMA_ENCODING, FILE_DESCRIPTOR_SET, MESSAGE_ENCODING, version))
     if foxglove:
-        out += [(topic, schema, {}) for topic, schema in FoxgloveEmitter.channels()]
+        out += [_json_channel(topic, schema, {}) for topic, schema in FoxgloveEmitter.channels()]
     return out
 
 
 def _pick_compression() -> CompressionType:
-    """The best chunk compression the installed mcap writer supports without extra packages."""
-    if getattr(_mcap_writer, "zstandard", None) is not None:
-        return CompressionType.ZSTD
+    """The cheapest chunk compression the installed mcap writer supports (lz4, else zstd)."""
     if getattr(_mcap_writer, "lz4", None) is not None:
         return CompressionType.LZ4
+    if getattr(_mcap_writer, "zstandard", None) is not None:
+        return CompressionType.ZSTD
     return CompressionType.NONE
 
 
 COMPRESSION: CompressionType = _pick_compression()
 
+ZSTD_LEVEL = 1
+"""The zstd level of the log's chunks with ``compression="zstd"``. Chosen by ``bench/bench_log.py`` on
+the 2-vCPU development VM: with the binary diagnostics level 1 costs about half the compression time
+of zstandard's default 3 for a file 2 % larger; levels above 3 cost several times more for a few
+per cent on float data."""
+
+CHUNK_SIZE = 256 << 10
+"""Uncompressed bytes after which the writer closes a chunk (see the module docstring)."""
+
+
+class _LeveledZstd:
+    """Stands in for the ``zstandard`` module inside ``mcap.writer``, which compresses each chunk with
+    ``zstandard.compress(data)`` (level 3) and has no option for the level.
+
+    ``compress`` uses the level that the calling thread set (`set_level`: each `FlightLogWriter` sets
+    its own around every call into its mcap writer, and None after it; a chunk is compressed inside
+    those calls, in the thread that makes them), and zstandard's default for every other user of
+    ``mcap.writer``.
+    Everything else is the real module's.
+    """
+
+    def __init__(self, module: Any) -> None:
+        self._module = module
+        self._local = threading.local()
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._module, name)
+
+    def set_level(self, level: int | None) -> None:
+        self._local.level = level
+
+    def compress(self, data: bytes, level: int | None = None) -> bytes:
+        level = getattr(self._local, "level", None) if level is None else level
+        if level is None:
+            return cast(bytes, self._module.compress(data))
+        return cast(bytes, self._module.compress(data, level))
+
+
+_zstd: _LeveledZstd | None = None
+if getattr(_mcap_writer, "zstandard", None) is not None:
+    if not isinstance(_mcap_writer.zstandard, _LeveledZstd):
+        setattr(_mcap_writer, "zstandard", _LeveledZstd(_mcap_writer.zstandard))  # noqa: B010 - typed as a module
+    _zstd = cast(_LeveledZstd, getattr(_mcap_writer, "zstandard"))  # noqa: B009
+
+_COMPRESSIONS = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
+
 _STOP = object()  # sentinel on the queue: drain and stop
+
+
+def log_options(log: Any) -> dict[str, Any]:
+    """`FlightLogWriter` keyword arguments from the ``[log]`` section (``companion.config.LogConfig``).
+
+    The encoding keys only: ``foxglove`` / ``foxglove_hz``, ``diag_every``, ``compression``,
+    ``compression_level`` (and ``queue_size``, ``flush_interval_s``).
+    """
+    return {
+        "queue_size": log.queue_size,
+        "flush_interval_s": log.flush_interval_s,
+        "foxglove_hz": log.foxglove_hz if log.foxglove else 0.0,
+        "diag_every": log.diag_every,
+        "compression": log.compression,
+        "compression_level": log.compression_level,
+    }
 
 
 class FlightLogWriter:
@@ -142,6 +257,19 @@ class FlightLogWriter:
         ``os.fsync`` after each flush (survives power loss, not only a crash).
     overwrite : bool
         Replace an existing file; by default an existing file is an error.
+    foxglove_hz : float
+        Rate [Hz] of the ``/tf`` and ``/scene`` mirror for Foxglove's 3-D panel; 0: no mirror
+        (and no such channels).
+    diag_every : int
+        Write a cycle's ``diag`` on ``/companion/diag`` every this many cycles (``cycle % diag_every
+        == 0``); 1: every cycle, 0: never (the channel is still registered).
+    diag_encoding : str
+        ``"protobuf"`` (``/companion/diag``) or ``"json"``: inside each cycle's JSON, as logs were
+        written before (no ``/companion/diag`` channel; for comparisons and tests).
+    compression : str, optional
+        Chunk compression, ``"zstd"``, ``"lz4"`` or ``"none"``; default `COMPRESSION`.
+    compression_level : int, optional
+        zstd level; default `ZSTD_LEVEL`.
     tap : callable, optional
         Called as ``tap(topic, log_time_ns, data)`` with every message written, in the thread
         that writes it (the writer thread in non-blocking mode); the live view. An exception
@@ -170,16 +298,29 @@ class FlightLogWriter:
         metadata: Mapping[str, Any] | None = None,
         config: Any = None,
         start_epoch_ns: int | None = None,
-        chunk_size: int = 1 << 20,
+        chunk_size: int = CHUNK_SIZE,
         fsync: bool = True,
         overwrite: bool = False,
         foxglove_hz: float = 20.0,
         tap: Any = None,
+        diag_every: int = 1,
+        diag_encoding: str = "protobuf",
+        compression: str | None = None,
+        compression_level: int | None = None,
     ) -> None:
+        if diag_encoding not in ("protobuf", "json"):
+            raise ValueError(f'diag_encoding: "protobuf" or "json", not {diag_encoding!r}')
+        if int(diag_every) != diag_every or diag_every < 0:
+            raise ValueError(f"diag_every: an integer >= 0, not {diag_every!r}")
+        chunk_compression = COMPRESSION if compression is None else _COMPRESSIONS[compression]
         self.path = Path(path)
         self.blocking = blocking
         self.start_epoch_ns = time.time_ns() if start_epoch_ns is None else int(start_epoch_ns)
-        self.compression = COMPRESSION.name.lower()
+        self.compression = chunk_compression.name.lower()
+        self._zstd_level = ZSTD_LEVEL if compression_level is None else int(compression_level)
+        self._leveled = _zstd if chunk_compression is CompressionType.ZSTD else None
+        self._diag_json = diag_encoding == "json"
+        self._diag_every = int(diag_every)
         self.dropped = 0
         """Cycle records lost because the queue was full (non-blocking mode)."""
         self.cycles_written = 0
@@ -201,14 +342,16 @@ class FlightLogWriter:
 
         self._file = open(self.path, "wb" if overwrite else "xb")
         try:
-            self._mcap = Writer(self._file, chunk_size=chunk_size, compression=COMPRESSION)
+            self._mcap = Writer(self._file, chunk_size=chunk_size, compression=chunk_compression)
             self._mcap.start(library=f"aerial-companion/{__version__} {_mcap_writer.LIBRARY_IDENTIFIER}")
             self._channel: dict[str, int] = {}
             # Foxglove's 3-D panel: /tf and /scene from the cycle records at a reduced rate
             self._fox = FoxgloveEmitter(self.start_epoch_ns, rate_hz=foxglove_hz) if foxglove_hz > 0 else None
-            for topic, schema, channel_meta in log_channels(foxglove=self._fox is not None):
-                schema_id = self._mcap.register_schema(schema["title"], "jsonschema", dumps(schema))
-                self._channel[topic] = self._mcap.register_channel(topic, "json", schema_id, channel_meta)
+            for ch in log_channels(foxglove=self._fox is not None, diag=not self._diag_json):
+                schema_id = self._mcap.register_schema(ch.schema_name, ch.schema_encoding, ch.schema_data)
+                self._channel[ch.topic] = self._mcap.register_channel(
+                    ch.topic, ch.message_encoding, schema_id, ch.metadata
+                )
             self._add(TOPIC_CONFIG, 0.0, dumps({} if config is None else config, lenient=True))
             self._add(TOPIC_META, 0.0, dumps(meta, lenient=True))
             self._mcap.add_metadata(
@@ -276,7 +419,8 @@ class FlightLogWriter:
                 while not self.blocking and self._overflow:
                     self._write_record(self._overflow.popleft())
                 self._write_record(self._summary_event())
-                self._mcap.finish()
+                with self._at_level():
+                    self._mcap.finish()
                 self._flush()
         except Exception as exc:  # noqa: BLE001 - reported below
             self.error = exc
@@ -304,7 +448,8 @@ class FlightLogWriter:
             "host": platform.node(),
             "python": platform.python_version(),
             "mcap_library": _mcap_writer.LIBRARY_IDENTIFIER,
-            "compression": self.compression,
+            "compression": self.compression + (f" (level {self._zstd_level})" if self.compression == "zstd" else ""),
+            "diag": "in the cycle JSON" if self._diag_json else f"{TOPIC_DIAG} (protobuf), every {self._diag_every}",
             "writer_mode": "blocking" if self.blocking else f"queued ({queue_size})",
             "flush_interval_s": self._flush_interval_s,
         }
@@ -330,19 +475,39 @@ class FlightLogWriter:
             if time.monotonic() >= self._next_flush:
                 self._flush()
 
+    def _encode(self, record: CycleRecord | EventRecord | ServoHealth) -> list[tuple[str, bytes]]:
+        """The messages of one record: ``[(topic, data)]``; a cycle's diagnostics on their own channel."""
+        if type(record) is not CycleRecord:
+            return [(_TOPIC_OF_TYPE[type(record)], record.to_json_bytes())]
+        if self._diag_json:
+            return [(TOPIC_CYCLE, record.to_json_bytes())]
+        cycle = (TOPIC_CYCLE, record.to_json_bytes(diag=False))
+        if record.diag and self._diag_every and record.cycle % self._diag_every == 0:
+            # first: a chunk closes after a message, so a cycle in a complete chunk has its diagnostics too
+            return [(TOPIC_DIAG, encode_diagnostics(record.cycle, record.t, record.diag)), cycle]
+        return [cycle]
+
     def _write_record(self, record: CycleRecord | EventRecord | ServoHealth) -> None:
-        topic = _TOPIC_OF_TYPE[type(record)]
-        self._add(topic, record.t, record.to_json_bytes())
-        if topic is TOPIC_CYCLE:
+        for topic, data in self._encode(record):
+            self._add(topic, record.t, data)
+        if type(record) is CycleRecord:
             self.cycles_written += 1
-            self._foxglove(cast(CycleRecord, record))  # the cycle topic carries CycleRecords only
+            self._foxglove(record)
 
     def _add(self, topic: str, t: float, data: bytes) -> None:
         channel_id = self._channel[topic]
         stamp = max(0, self.start_epoch_ns + round(t * 1e9)) if math.isfinite(t) else self.start_epoch_ns
         sequence = self._sequence[channel_id]
         self._sequence[channel_id] = sequence + 1
-        self._mcap.add_message(channel_id, stamp, data, stamp, sequence)
+        leveled = self._leveled
+        if leveled is None:
+            self._mcap.add_message(channel_id, stamp, data, stamp, sequence)
+        else:  # a full chunk is compressed inside add_message: at our level, and only ours
+            leveled.set_level(self._zstd_level)
+            try:
+                self._mcap.add_message(channel_id, stamp, data, stamp, sequence)
+            finally:
+                leveled.set_level(None)
         if self.tap is not None:
             try:
                 self.tap(topic, stamp, data)
@@ -352,11 +517,25 @@ class FlightLogWriter:
         if t > self._t_end:
             self._t_end = t
 
+    @contextlib.contextmanager
+    def _at_level(self) -> Iterator[None]:
+        """Chunks that the mcap writer closes inside this block are compressed at our zstd level."""
+        leveled = self._leveled
+        if leveled is None:
+            yield
+            return
+        leveled.set_level(self._zstd_level)
+        try:
+            yield
+        finally:
+            leveled.set_level(None)
+
     def _flush(self) -> None:
         self._next_flush = time.monotonic() + self._flush_interval_s
         if not self._dirty:
             return
-        self._mcap.flush()
+        with self._at_level():
+            self._mcap.flush()
         if self._fsync:
             os.fsync(self._file.fileno())
         self._dirty = False
@@ -394,14 +573,14 @@ class FlightLogWriter:
 
     def _write_queued(self, record: Any) -> None:
         try:
-            data = record.to_json_bytes()
+            messages = self._encode(record)
         except (TypeError, ValueError) as exc:  # a record orjson cannot serialise: count, keep logging
             self.encode_errors += 1
             self._first_encode_error = self._first_encode_error or f"{type(record).__name__}: {exc}"
             return
-        topic = _TOPIC_OF_TYPE[type(record)]
-        self._add(topic, record.t, data)
-        if topic is TOPIC_CYCLE:
+        for topic, data in messages:
+            self._add(topic, record.t, data)
+        if type(record) is CycleRecord:
             self.cycles_written += 1
             self._foxglove(record)
 

@@ -58,6 +58,7 @@ from companion.links.base import ArmLink, ArmLinkError, FlightLink, VehicleSampl
 from companion.logging_setup import WIDTH, fit, wrap
 from companion.notify import Notifier
 from companion.record import EventRecord, FlightLogWriter
+from companion.record.writer import log_options
 from companion.runtime.loop import ControlLoop, LoopOptions, LoopStatus
 from companion.states import ExitCode, LandedState, OpState
 
@@ -254,11 +255,10 @@ class App:
             self.log_path,
             tap=self._live.tap if self._live is not None else None,
             blocking=False,
-            queue_size=cfg.log.queue_size,
-            flush_interval_s=cfg.log.flush_interval_s,
             metadata=meta,
             config=cfg.to_dict(),
             start_epoch_ns=t0_wall_ns,
+            **log_options(cfg.log),
         )
         self.loop = ControlLoop(cfg, self.flight, self.arm, self.log, t0_ns=t0_ns, options=self.loop_options)
         self.loop.notifier = self.notifier

@@ -1,0 +1,114 @@
+"""Cost of writing the flight log: bytes and CPU per cycle, today's encoding against the new one.
+
+Builds realistic LSMC cycle records once (the 7 x 25 GAD array and four (7,) diagnostics, as
+``bench/bench_replay.py`` does), then writes them with ``FlightLogWriter(blocking=True)`` under
+several options and prints, for each, the file's bytes per cycle and the writing thread's CPU time
+per cycle (``time.thread_time``: serialising, the mcap writer, chunk compression; not the disk).
+Every option is written ``--repeats`` times, interleaved, and the least CPU kept (the machine is
+shared). The first row is the encoding of logs before issue 14: diagnostics inside each cycle's
+JSON, the Foxglove mirror built by the reference dicts, zstd at mcap's level 3, 1 MiB chunks.
+
+Usage: python bench/bench_log.py [--cycles N] [--repeats R] [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from companion.record import CycleRecord, FlightLogWriter
+from companion.record import writer as log_writer
+from companion.record.foxglove import FoxgloveEmitter
+
+sys.path.insert(0, str(Path(__file__).parent))
+from bench_replay import lsmc_cycle  # beside this file
+
+TODAY = "today: JSON diag, reference mirror, zstd 3, 1 MiB"
+
+
+def lsmc_records(n: int, rate_hz: float = 100.0, seed: int = 0) -> list[CycleRecord]:
+    """``n`` tracking cycles with the LSMC's diagnostics (those of ``bench_replay.py``)."""
+    rng = np.random.default_rng(seed)
+    return [lsmc_cycle(rng, k, k / rate_hz) for k in range(n)]
+
+
+def options(quick: bool) -> dict[str, dict[str, Any]]:
+    """Label -> FlightLogWriter keyword arguments (``"reference_mirror"``: the old Foxglove path)."""
+    compression = log_writer.COMPRESSION.name.lower()
+    chunk_kib = log_writer.CHUNK_SIZE >> 10
+    today = {"diag_encoding": "json", "compression": "zstd", "compression_level": 3, "chunk_size": 1 << 20}
+    out: dict[str, dict[str, Any]] = {
+        TODAY: today | {"reference_mirror": True},
+        f"new (defaults: {compression}, {chunk_kib} KiB)": {},
+        "new, no Foxglove mirror": {"foxglove_hz": 0},
+        "new, diag every 10th cycle": {"diag_every": 10},
+        "new, no mirror, diag every 10th": {"foxglove_hz": 0, "diag_every": 10},
+    }
+    if quick:
+        return out
+    for level in (-3, 1, 3, 6):
+        out[f"new, zstd {level}"] = {"compression": "zstd", "compression_level": level}
+    out["new, zstd 1, no Foxglove mirror"] = {"compression": "zstd", "compression_level": 1, "foxglove_hz": 0}
+    out["new, lz4"] = {"compression": "lz4"}
+    out["new, no compression"] = {"compression": "none"}
+    for size in (64, 1024, 4096):
+        out[f"new, {size} KiB chunks"] = {"chunk_size": size << 10}
+    out["today's, fast mirror"] = today
+    out["today's, fast mirror, zstd 1"] = today | {"compression_level": 1}
+    out["today's, fast mirror, lz4"] = today | {"compression": "lz4"}
+    return out
+
+
+def write(path: Path, records: list[CycleRecord], kwargs: dict[str, Any]) -> float:
+    """CPU seconds of this thread writing ``records`` to ``path``."""
+    kwargs = dict(kwargs)
+    reference = kwargs.pop("reference_mirror", False)
+    t0 = time.thread_time()
+    w = FlightLogWriter(path, blocking=True, fsync=False, overwrite=True, start_epoch_ns=0, **kwargs)
+    if reference and w._fox is not None:  # the Foxglove messages of the readable reference (today's)
+        w._fox = FoxgloveEmitter(w.start_epoch_ns, rate_hz=w._fox.rate_hz, reference=True)
+    with w:
+        for rec in records:
+            w.write_cycle(rec)
+    return time.thread_time() - t0
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--cycles", type=int, default=6000, help="cycles per log (default: 60 s at 100 Hz)")
+    ap.add_argument("--repeats", type=int, default=3, help="writes of each option; the least CPU is kept")
+    ap.add_argument("--quick", action="store_true", help="only today's, the new defaults and two options")
+    args = ap.parse_args()
+    records = lsmc_records(args.cycles)
+    opts = options(args.quick)
+    cpu = dict.fromkeys(opts, np.inf)
+    size = dict.fromkeys(opts, 0)
+    with tempfile.TemporaryDirectory() as tmp:
+        for _ in range(args.repeats):
+            for i, (label, kwargs) in enumerate(opts.items()):
+                path = Path(tmp) / f"{i}.mcap"
+                cpu[label] = min(cpu[label], write(path, records, kwargs))
+                size[label] = path.stat().st_size
+    n = args.cycles
+    base_cpu, base_size = cpu[TODAY], size[TODAY]
+    print(f"flight log, {n} LSMC cycles, best of {args.repeats}; CPU = the writing thread's time")
+    print(f"{'option':52s} {'B/cycle':>8s} {'CPU us/cycle':>13s} {'bytes':>7s} {'CPU':>7s}")
+    for label in opts:
+        print(
+            f"{label:52s} {size[label] / n:8.0f} {cpu[label] / n * 1e6:13.1f} "
+            f"{size[label] / base_size:6.2f}x {cpu[label] / base_cpu:6.2f}x"
+        )
+    new = next(label for label in opts if label.startswith("new (defaults"))
+    print(
+        f"new defaults / today's: CPU {cpu[new] / base_cpu:.2f}x (target <= 0.33), bytes {size[new] / base_size:.2f}x"
+    )
+
+
+if __name__ == "__main__":
+    main()
