@@ -14,6 +14,7 @@ Usage: python bench/bench_log.py [--cycles N] [--repeats R] [--quick]
 from __future__ import annotations
 
 import argparse
+import io
 import sys
 import tempfile
 import time
@@ -21,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from mcap.writer import CompressionType, Writer
 
 from companion.record import CycleRecord, FlightLogWriter
 from companion.record import writer as log_writer
@@ -79,6 +81,18 @@ def write(path: Path, records: list[CycleRecord], kwargs: dict[str, Any]) -> flo
     return time.thread_time() - t0
 
 
+def mcap_add_message_us(n: int = 20_000) -> float:
+    """CPU time [us] of one ``mcap.writer.Writer.add_message`` of 1.2 kB, uncompressed, chunks never closed."""
+    w = Writer(io.BytesIO(), chunk_size=1 << 40, compression=CompressionType.NONE)
+    w.start()
+    channel = w.register_channel("/x", "json", w.register_schema("x", "jsonschema", b"{}"))
+    data = bytes(1200)
+    t0 = time.thread_time()
+    for k in range(n):
+        w.add_message(channel, k, data, k, k)
+    return (time.thread_time() - t0) / n * 1e6
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--cycles", type=int, default=6000, help="cycles per log (default: 60 s at 100 Hz)")
@@ -104,6 +118,7 @@ def main() -> None:
             f"{label:52s} {size[label] / n:8.0f} {cpu[label] / n * 1e6:13.1f} "
             f"{size[label] / base_size:6.2f}x {cpu[label] / base_cpu:6.2f}x"
         )
+    print(f"of which the mcap writer's add_message alone: {mcap_add_message_us():.1f} us per message (2.2-2.4 a cycle)")
     new = next(label for label in opts if label.startswith("new (defaults"))
     print(
         f"new defaults / today's: CPU {cpu[new] / base_cpu:.2f}x (target <= 0.33), bytes {size[new] / base_size:.2f}x"

@@ -430,3 +430,18 @@ def test_the_default_writer_writes_lz4_chunks_of_256_kib(tmp_path):
     assert {c.compression for c in chunks} == {"lz4"} and len(chunks) >= 10
     assert max(c.uncompressed_size for c in chunks) < (256 << 10) + 8 << 10  # closed after the message that fills one
     assert log_meta(path)["compression"] == "lz4"
+
+
+def test_a_diagnostic_that_is_no_number_is_counted_and_logging_goes_on(tmp_path):
+    """The writer thread: a cycle whose diag cannot be stored as float64 is an encode error, not a stop."""
+    rng = np.random.default_rng(11)
+    records = [lsmc_record(rng, k) for k in range(50)]
+    records[20].diag["note"] = "not a number"  # type: ignore[assignment]
+    path = tmp_path / "odd.mcap"
+    with FlightLogWriter(path, blocking=False, fsync=False) as w:
+        for rec in records:
+            w.write_cycle(rec)
+    assert w.encode_errors == 1 and w.error is None
+    log = read_log(path)
+    assert [c["cycle"] for c in log.cycles] == [k for k in range(50) if k != 20]
+    assert "1 could not be serialised (CycleRecord: could not convert string to float" in log.events[-1]["reason"]
