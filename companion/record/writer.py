@@ -159,9 +159,9 @@ COMPRESSION: CompressionType = _pick_compression()
 
 ZSTD_LEVEL = 1
 """The zstd level of the log's chunks with ``compression="zstd"``. Chosen by ``bench/bench_log.py`` on
-the 2-vCPU development VM: with the binary diagnostics level 1 costs about half the compression time
-of zstandard's default 3 for a file 2 % larger; levels above 3 cost several times more for a few
-per cent on float data."""
+the 2-vCPU development VM: with the binary diagnostics level 1 takes ~60 % of the compression time
+of zstandard's default 3 for a file 2 % larger; level 6 takes twice level 3's for 1.4 % fewer bytes
+(the float mantissas do not compress)."""
 
 CHUNK_SIZE = 256 << 10
 """Uncompressed bytes after which the writer closes a chunk (see the module docstring)."""
@@ -174,8 +174,7 @@ class _LeveledZstd:
     ``compress`` uses the level that the calling thread set (`set_level`: each `FlightLogWriter` sets
     its own around every call into its mcap writer, and None after it; a chunk is compressed inside
     those calls, in the thread that makes them), and zstandard's default for every other user of
-    ``mcap.writer``.
-    Everything else is the real module's.
+    ``mcap.writer``. Everything else is the real module's.
     """
 
     def __init__(self, module: Any) -> None:
