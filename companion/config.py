@@ -349,8 +349,8 @@ class LogConfig:
         unit="1",
         doc="`companion run` refuses to start (exit 2) unless log.dir has this many times the bytes the configured "
         "flight writes: (approach bound + trajectory duration + station_time + log.margin_s) x control.rate_hz x "
-        "bytes per cycle (measured per compensator at 100 Hz, companion.record.writer.BYTES_PER_CYCLE, times the "
-        "compression's factor); the approach bound is the geofence diagonal at approach_speed (minimum-jerk peak "
+        "bytes per cycle (measured per compression and compensator at 100 Hz, companion.record.writer.BYTES_PER_CYCLE"
+        "); the approach bound is the geofence diagonal at approach_speed (minimum-jerk peak "
         "1.875), an endless trajectory counts as log.endless_mission_s",
     )
     margin_s: float = setting(
@@ -367,6 +367,21 @@ class LogConfig:
         le=86400,
         unit="s",
         doc="How long an endless trajectory (kind station without duration) counts for the free-space check",
+    )
+    foxglove: bool = setting(
+        True,
+        doc="Write the /tf and /scene mirror for Foxglove's 3-D panel into the log (about a quarter of the "
+        "log's CPU); `companion replay --foxglove` adds it to a log afterwards",
+    )
+    foxglove_hz: float = setting(20.0, gt=0, le=100, unit="Hz", doc="Rate of the Foxglove mirror")
+    diag_every: int = setting(
+        1, ge=0, le=100_000, unit="cycles", doc="Log the controller diagnostics every this many cycles (0: never)"
+    )
+    compression: str = setting(
+        "lz4", choices=("lz4", "zstd", "none"), doc="Chunk compression (lz4: the least CPU; zstd: fewer bytes)"
+    )
+    compression_level: int = setting(
+        1, ge=-7, le=22, unit="zstd level", doc='zstd level, with compression = "zstd" (bench/bench_log.py)'
     )
 
 

@@ -66,6 +66,10 @@ def mcap_chunk_cycles(data: bytes, offset: int, channel: int) -> tuple[bool, lis
     return intact, cycles
 
 
+def _without_diag(cycle: dict) -> dict:
+    return {k: v for k, v in cycle.items() if k != "diag"}
+
+
 def check_against_mcap(original: list[dict], damaged: bytes, chunks: list, channel: int, log) -> int:
     """Every cycle of every chunk the mcap library reads intact is recovered; nothing recovered that the
     writer did not write; the warning counts the cycles lost. Returns the cycles lost."""
@@ -78,7 +82,10 @@ def check_against_mcap(original: list[dict], damaged: bytes, chunks: list, chann
     got_ids = {c["cycle"] for c in got}
     assert {c["cycle"] for c in expected} <= got_ids  # every intact chunk's cycles
     by_id = {c["cycle"]: c for c in original}
-    assert all(by_id[c["cycle"]] == c for c in got)  # and only what was written, unchanged
+    # and only what was written, unchanged; a cycle's diagnostics travel in their own message (/companion/diag,
+    # written just before it), which can lie in a damaged chunk when the cycle does not: then it has none
+    assert all(_without_diag(by_id[c["cycle"]]) == _without_diag(c) for c in got)
+    assert all(by_id[c["cycle"]]["diag"] == c["diag"] for c in got if "diag" in c)
     assert [c["cycle"] for c in got] == sorted(got_ids)
     lost = N_CYCLES - len(got)
     if lost:

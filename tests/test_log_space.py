@@ -23,7 +23,7 @@ from hil.sitl import dump_toml
 ROOT = Path(__file__).resolve().parents[1]
 
 
-@pytest.mark.parametrize("compensator", sorted(BYTES_PER_CYCLE))
+@pytest.mark.parametrize("compensator", sorted(BYTES_PER_CYCLE["lz4"]))
 def test_log_bytes_cover_a_measured_log(tmp_path, compensator):
     """A 10 s lockstep log at 100 Hz: the estimate covers it, and is not more than 25 % above it."""
     path = tmp_path / f"{compensator}.mcap"
@@ -49,7 +49,7 @@ Usage = namedtuple("Usage", "total used free")
 
 def test_check_log_space_says_what_is_needed(tmp_path, monkeypatch):
     cfg = load_config(example_path("sitl"))
-    needed = cfg.log.min_free_factor * log_bytes("lsmc", 100.0, flight_seconds(cfg))
+    needed = cfg.log.min_free_factor * log_bytes("lsmc", 100.0, flight_seconds(cfg), cfg.log.compression)
     monkeypatch.setattr(shutil, "disk_usage", lambda p: Usage(10**12, 0, 2_000_000))
     problem = check_log_space(cfg)
     assert problem.startswith(f"{cfg.log.dir} has 2.0 MB free, the configured flight needs {needed / 1e6:.1f} MB")
@@ -97,7 +97,7 @@ def test_companion_run_refuses_to_start_on_a_3_mb_tmpfs(tmp_path):
         subprocess.run(["umount", "-l", str(mnt)], capture_output=True)
     assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
     cfg = load_config(example_path("sitl"))
-    needed = cfg.log.min_free_factor * log_bytes("lsmc", 100.0, flight_seconds(cfg))
+    needed = cfg.log.min_free_factor * log_bytes("lsmc", 100.0, flight_seconds(cfg), cfg.log.compression)
     assert (
         f"companion run: log.dir: {mnt} has 3.1 MB free, the configured flight needs {needed / 1e6:.1f} MB" in r.stderr
     )

@@ -7,6 +7,11 @@ cut of an unfinished file (crash, power loss, a copy taken mid-flight) costs the
 in progress. `FlightLog.losses` lists the stretches skipped with the cycles and times
 lost there, and `FlightLog.warning` says it in one line.
 
+Messages: JSON everywhere but on ``/companion/diag`` (protobuf,
+``companion.record.diag``), whose diagnostics go back into the cycle dict of
+the same cycle number as ``"diag"``: a log of either encoding (diagnostics
+inside each cycle's JSON, as before that channel, or beside it) reads the same.
+
 The input file is opened read-only and never written.
 """
 
@@ -22,8 +27,17 @@ import orjson
 from mcap.records import Channel, Message
 
 from .cycle import SCHEMA_VERSION, CycleRecord
+from .diag import decode_diagnostics
 from .scan import Scan, scan
-from .writer import TOPIC_CONFIG, TOPIC_CYCLE, TOPIC_EVENT, TOPIC_META, TOPIC_SERVO_HEALTH, log_channels
+from .writer import (
+    TOPIC_CONFIG,
+    TOPIC_CYCLE,
+    TOPIC_DIAG,
+    TOPIC_EVENT,
+    TOPIC_META,
+    TOPIC_SERVO_HEALTH,
+    log_channels,
+)
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 
@@ -43,7 +57,11 @@ class FlightLog:
     cycles, events, servo_health : list of dict
         Decoded JSON messages of ``/companion/cycle``, ``/companion/event``,
         ``/companion/servo_health``, in log-time order (see `CycleRecord` etc.
-        for fields, units and frames).
+        for fields, units and frames). A cycle's ``"diag"`` (nested lists of
+        floats) comes from its JSON in a log of the first encoding, from
+        ``/companion/diag`` in a later one (where NaN stays NaN instead of
+        JSON's null; a cycle without diagnostics there, see ``diag_every``, has
+        no ``"diag"``).
     config, meta : dict or None
         The ``/companion/config`` and ``/companion/meta`` messages.
     metadata : dict of str -> dict of str -> str
@@ -165,9 +183,11 @@ def _channels(found: Scan) -> tuple[dict[int, Channel], bool]:
     library = found.header.library if found.header is not None else ""
     if not unknown or not (library.startswith("aerial-companion/") or "companion" in {m.name for m in found.metadata}):
         return channels, False
-    for i, (topic, _schema, meta) in enumerate(log_channels(foxglove=True), start=1):
+    for i, ch in enumerate(log_channels(foxglove=True), start=1):
         if i in unknown:
-            channels[i] = Channel(id=i, topic=topic, message_encoding="json", schema_id=0, metadata=meta)
+            channels[i] = Channel(
+                id=i, topic=ch.topic, message_encoding=ch.message_encoding, schema_id=0, metadata=ch.metadata
+            )
     return channels, True
 
 
@@ -227,10 +247,21 @@ class _Collector:
             TOPIC_SERVO_HEALTH: self.log.servo_health,
         }
         self._topics: set[str] = set()
+        self._diags: dict[int, dict[str, Any]] = {}
 
     def take(self, channel: Channel, message: Message) -> None:
         if channel.id not in self._checked:
             self._check(channel)
+        if channel.topic == TOPIC_DIAG:
+            try:
+                cycle, _t, diag = decode_diagnostics(message.data)
+            except ValueError as exc:
+                raise LogError(
+                    f"{self.log.path}: a message on {channel.topic} is not a companion.Diagnostics message ({exc})"
+                ) from None
+            self._diags[cycle] = {name: value.tolist() for name, value in diag.items()}  # as JSON would
+            self.log.recovered_messages += 1
+            return
         try:
             value = orjson.loads(message.data)
         except orjson.JSONDecodeError as exc:
@@ -265,6 +296,12 @@ class _Collector:
         ``ids``: the channel id of every message the scan found, in file order."""
         log = self.log
         log.truncated = found.cut
+        if self._diags:  # the binary diagnostics back into their cycles (by cycle number)
+            diags = self._diags
+            for cycle in log.cycles:
+                diag = diags.get(cycle.get("cycle", -1))
+                if diag is not None:
+                    cycle["diag"] = diag
         library = found.header.library if found.header is not None else ""
         ours = (
             library.startswith("aerial-companion/")

@@ -70,7 +70,7 @@ from companion.links.base import ArmLink, ArmLinkError, FlightLink, VehicleSampl
 from companion.logging_setup import WIDTH, fit, wrap
 from companion.notify import Notifier
 from companion.record import EventRecord, FlightLogWriter
-from companion.record.writer import log_bytes
+from companion.record.writer import log_bytes, log_options
 from companion.runtime.loop import ControlLoop, LoopOptions, LoopStatus
 from companion.states import ExitCode, LandedState, OpState
 
@@ -271,11 +271,10 @@ class App:
             self.log_path,
             tap=self._live.tap if self._live is not None else None,
             blocking=False,
-            queue_size=cfg.log.queue_size,
-            flush_interval_s=cfg.log.flush_interval_s,
             metadata=meta,
             config=cfg.to_dict(),
             start_epoch_ns=t0_wall_ns,
+            **log_options(cfg.log),
         )
         self.loop = ControlLoop(cfg, self.flight, self.arm, self.log, t0_ns=t0_ns, options=self.loop_options)
         self.loop.notifier = self.notifier
@@ -700,7 +699,7 @@ def flight_seconds(cfg: Config) -> float:
 def check_log_space(cfg: Config) -> str:
     """'' if ``log.dir`` has room for the configured flight (``log.min_free_factor``), else the problem."""
     seconds = flight_seconds(cfg)
-    per_flight = log_bytes(cfg.control.compensator, cfg.control.rate_hz, seconds)
+    per_flight = log_bytes(cfg.control.compensator, cfg.control.rate_hz, seconds, cfg.log.compression)
     needed = cfg.log.min_free_factor * per_flight
     try:
         free = shutil.disk_usage(cfg.log.dir).free
