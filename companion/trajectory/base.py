@@ -60,6 +60,55 @@ class Reference:
             raise ValueError(f"phase: unknown {self.phase!r}, allowed: {', '.join(PHASES)}")
 
 
+@dataclass(frozen=True)
+class ReferenceTable:
+    """References at many instants, one row per instant (``Trajectory.sample_many``).
+
+    Attributes
+    ----------
+    t : ndarray, shape (N,)
+        Sample times [s].
+    xi_d, xi_d_dot, xi_d_ddot : ndarray, shape (N, 3)
+        Desired position [m], velocity [m/s], acceleration [m/s^2], ENU; read-only.
+    phase : tuple of str, length N
+        One of ``PHASES`` per row.
+    """
+
+    t: FloatArray
+    xi_d: FloatArray
+    xi_d_dot: FloatArray
+    xi_d_ddot: FloatArray
+    phase: tuple[str, ...]
+
+    def __post_init__(self) -> None:
+        n = len(self.t)
+        for name in ("t", "xi_d", "xi_d_dot", "xi_d_ddot"):
+            a = np.array(getattr(self, name), dtype=float)
+            if a.shape != ((n,) if name == "t" else (n, 3)):
+                raise ValueError(f"{name}: must have shape ({n}, 3), got {a.shape}")
+            a.flags.writeable = False
+            object.__setattr__(self, name, a)
+        object.__setattr__(self, "phase", tuple(self.phase))
+        if len(self.phase) != n or not set(self.phase) <= set(PHASES):
+            raise ValueError(f"phase: must be {n} of {', '.join(PHASES)}")
+
+    @classmethod
+    def from_references(cls, t: FloatArray, refs: list[Reference]) -> ReferenceTable:
+        """Stack single samples (``refs[k]`` taken at ``t[k]``) into a table."""
+
+        def stack(name: str) -> FloatArray:
+            return np.array([getattr(r, name) for r in refs]).reshape(len(refs), 3)
+
+        return cls(t, stack("xi_d"), stack("xi_d_dot"), stack("xi_d_ddot"), tuple(r.phase for r in refs))
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+    def __getitem__(self, k: int) -> Reference:
+        """Row ``k`` as a :class:`Reference`."""
+        return Reference(self.xi_d[k], self.xi_d_dot[k], self.xi_d_ddot[k], self.phase[k])
+
+
 class Trajectory(ABC):
     """A reference defined on ``0 <= t <= duration``.
 
@@ -87,6 +136,25 @@ class Trajectory(ABC):
         Reference
             Position [m], velocity [m/s], acceleration [m/s^2], shape (3,) each.
         """
+
+    def sample_many(self, t: FloatArray) -> ReferenceTable:
+        """``sample`` at every time of ``t``, as one table (e.g. a whole run's reference ahead of it).
+
+        Row ``k`` equals ``sample(t[k])`` (to rounding, 1e-12; the trajectories here give the same
+        bits). This generic version loops over ``sample``; trajectories with a closed form evaluate
+        it vectorised.
+
+        Parameters
+        ----------
+        t : array_like, shape (N,)
+            Times since the start [s].
+
+        Returns
+        -------
+        ReferenceTable
+        """
+        tt = np.asarray(t, dtype=float).reshape(-1)
+        return ReferenceTable.from_references(tt, [self.sample(float(x)) for x in tt])
 
 
 # ----------------------------------------------------------------- value checks

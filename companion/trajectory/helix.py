@@ -7,7 +7,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.trajectory.base import Reference, Trajectory, duration, finite, non_negative, validate, vec3
+from companion.arrays import FloatArray
+from companion.trajectory.base import (
+    Reference,
+    ReferenceTable,
+    Trajectory,
+    duration,
+    finite,
+    non_negative,
+    validate,
+    vec3,
+)
 
 
 @dataclass(frozen=True)
@@ -48,3 +58,14 @@ class Helix(Trajectory):
         vel = np.array([-r * w * s, r * w * c, self.climb_rate])
         acc = np.array([-r * w * w * c, -r * w * w * s, 0.0])
         return Reference(pos, vel, acc, "track")
+
+    def sample_many(self, t: FloatArray) -> ReferenceTable:
+        """``sample`` at every time of ``t`` (N,), vectorised (the same operations per row)."""
+        tt = np.asarray(t, dtype=float).reshape(-1)
+        r, w = self.radius, self.omega
+        c, s = np.cos(w * tt + self.phase), np.sin(w * tt + self.phase)
+        zero, climb = np.zeros_like(tt), np.full_like(tt, self.climb_rate)
+        pos = np.asarray(self.centre) + np.stack([r * c, r * s, self.climb_rate * tt], axis=1)
+        vel = np.stack([-r * w * s, r * w * c, climb], axis=1)
+        acc = np.stack([-r * w * w * c, -r * w * w * s, zero], axis=1)
+        return ReferenceTable(tt, pos, vel, acc, ("track",) * len(tt))

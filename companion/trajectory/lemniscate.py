@@ -7,7 +7,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.trajectory.base import Reference, Trajectory, duration, finite, positive, validate, vec3
+from companion.arrays import FloatArray
+from companion.trajectory.base import Reference, ReferenceTable, Trajectory, duration, finite, positive, validate, vec3
+
+_COS_X = np.array([True, False, False])
+"""Axes whose position is a cosine (x); y and z are sines."""
 
 
 @dataclass(frozen=True)
@@ -57,14 +61,25 @@ class Lemniscate(Trajectory):
         validate(self, duration=duration)
 
     def sample(self, t: float) -> Reference:
+        pos, vel, acc = self._eval(t)
+        return Reference(pos, vel, acc, "track")
+
+    def sample_many(self, t: FloatArray) -> ReferenceTable:
+        """``sample`` at every time of ``t`` (N,), vectorised; the same bits as ``sample`` per row."""
+        tt = np.asarray(t, dtype=float).reshape(-1)
+        pos, vel, acc = self._eval(tt[:, None])
+        return ReferenceTable(tt, pos, vel, acc, ("track",) * len(tt))
+
+    def _eval(self, t: float | FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Position, velocity, acceleration at ``t``: a float (shape (3,) each) or a column (N, 1) ((N, 3))."""
         k = self.time_scale
         amp = np.array([self.amplitude_x, self.amplitude_y, self.amplitude_z])
         w = np.array([self.omega_x, self.omega_y, self.omega_z])
         c, s = np.cos(w * k * t), np.sin(w * k * t)
         # Section 4; its printed derivatives are misprinted (DESIGN.md errata): these are the
-        # analytic derivatives of the stated positions.
-        pos = amp * np.array([c[0], s[1], s[2]])
-        vel = amp * w * k * np.array([-s[0], c[1], c[2]])
+        # analytic derivatives of the stated positions. x is a cosine, y and z are sines.
+        pos = amp * np.where(_COS_X, c, s)
+        vel = amp * w * k * np.where(_COS_X, -s, c)
         acc = -((w * k) ** 2) * pos
         pos = pos + np.asarray(self.origin) + [0.0, 0.0, self.z_offset]
-        return Reference(pos, vel, acc, "track")
+        return pos, vel, acc

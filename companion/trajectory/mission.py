@@ -22,7 +22,7 @@ import math
 import numpy as np
 
 from companion.arrays import FloatArray
-from companion.trajectory.base import Reference, Trajectory, finite, non_negative, positive, vec3
+from companion.trajectory.base import Reference, ReferenceTable, Trajectory, finite, non_negative, positive, vec3
 
 _MIN_DISTANCE = 1e-6
 """Below this distance [m] the approach segment has zero length."""
@@ -118,6 +118,43 @@ class Mission:
         zero = np.zeros(3)
         assert self._last is not None  # only an endless trajectory has none, and it never ends
         return Reference(self._last, zero, zero, "station" if t < t_end else "done")
+
+    def sample_many(self, t: FloatArray) -> ReferenceTable:
+        """``sample`` at every absolute time of ``t`` (N,), as one table; row ``k`` equals ``sample(t[k])``.
+
+        The tracking rows come from the trajectory's own ``sample_many`` (vectorised where it
+        has a closed form), the approach rows from ``sample``, the station rows are the last point.
+
+        Parameters
+        ----------
+        t : array_like, shape (N,)
+            Absolute times, on the clock of ``start(t0, ...)`` [s].
+
+        Returns
+        -------
+        ReferenceTable
+        """
+        t_track, t_station, t_end = self.phase_times
+        assert self._t0 is not None  # phase_times raises before start()
+        tt = np.asarray(t, dtype=float).reshape(-1)
+        tc = np.maximum(tt, self._t0)
+        pos, vel, acc = np.zeros((len(tt), 3)), np.zeros((len(tt), 3)), np.zeros((len(tt), 3))
+        phase = np.full(len(tt), "track", dtype=object)
+        approach = tc < t_track
+        track = ~approach & (tc < t_station)
+        after = ~approach & ~track
+        for k in np.flatnonzero(approach):
+            ref = self._approach_sample(float(tc[k]))
+            pos[k], vel[k], acc[k] = ref.xi_d, ref.xi_d_dot, ref.xi_d_ddot
+        phase[approach] = "approach"
+        if track.any():
+            tab = self.trajectory.sample_many(tc[track] - t_track)
+            pos[track], vel[track], acc[track] = tab.xi_d, tab.xi_d_dot, tab.xi_d_ddot
+        if after.any():
+            assert self._last is not None  # only an endless trajectory has none, and it never ends
+            pos[after] = self._last
+            phase[after] = np.where(tc[after] < t_end, "station", "done")
+        return ReferenceTable(tt, pos, vel, acc, tuple(phase))
 
     def _approach_sample(self, t: float) -> Reference:
         # Minimum jerk: s = 10 tau^3 - 15 tau^4 + 6 tau^5, s' = 30 tau^2 (1 - tau)^2 (peak 1.875).

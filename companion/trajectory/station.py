@@ -7,7 +7,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.trajectory.base import Reference, Trajectory, duration, validate, vec3
+from companion.arrays import FloatArray
+from companion.trajectory.base import Reference, ReferenceTable, Trajectory, duration, validate, vec3
 
 _ZERO = np.zeros(3)
 
@@ -39,3 +40,9 @@ class Station(Trajectory):
             Time since the start [s] (unused: the point does not move).
         """
         return Reference(np.asarray(self.point), _ZERO, _ZERO, "track")
+
+    def sample_many(self, t: FloatArray) -> ReferenceTable:
+        """``sample`` at every time of ``t`` (N,): ``point`` on every row, zero derivatives."""
+        tt = np.asarray(t, dtype=float).reshape(-1)
+        zero = np.zeros((len(tt), 3))
+        return ReferenceTable(tt, np.broadcast_to(self.point, (len(tt), 3)), zero, zero, ("track",) * len(tt))
