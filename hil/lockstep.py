@@ -26,12 +26,12 @@ from typing import Any
 import numpy as np
 
 from companion.control import State, make_controller
-from companion.control.estimate import predict_q
 from companion.metrics import RunMetrics, compute_metrics
 from companion.model import forward_kinematics
 from companion.record import CycleRecord, EventRecord, FlightLogWriter
 from companion.trajectory import Lemniscate, Mission, Trajectory, make_trajectory
 from hil.plant import Mismatch, Plant, PlantConfig, nominal_params
+from hil.plant.cycle import FusedCycle
 from hil.sensors import SensorConfig
 from hil.wind import WindConfig
 
@@ -244,11 +244,6 @@ def run_experiment(
     plant.reset(q0, mu0, t0=0.0, seed=exp.seed)
     ctl.reset()
 
-    arr: dict[str, np.ndarray] = {k: np.empty((n, 3)) for k in ("xi_d", "xi", "xi_true", "xi_tilde", "xi_tilde_true")}
-    arr.update({k: np.empty((n, 7)) for k in ("q", "mu", "mu_c", "mu_ref")})
-    arr["t"] = np.empty(n)
-    arr["position_age_s"] = np.empty(n)
-    arr["attitude_age_s"] = np.empty(n)
     writer = None
     if log_path is not None:
         log_path = Path(log_path)
@@ -262,52 +257,44 @@ def run_experiment(
             config=config_for_log if config_for_log is not None else _experiment_dict(exp),
         )
         writer.write_event(EventRecord(0.0, "state", "tracking", "lockstep run starts tracking", {}))
-    true_geom = cfg.true_params
     every = max(1, n // 50)
     t_wall0 = time.perf_counter()
+    # Everything but the controller in compiled code, once a cycle (hil.plant.cycle): the plant
+    # period, the sensors, the latency prediction, the true tip and the row stores; the reference
+    # of the whole run evaluated ahead, vectorised.
+    t_cycles = np.arange(n) * dt  # cycle k at k * dt, as k * dt
+    ref_table = mission.sample_many(t_cycles)
+    xi_d, xi_d_dot = ref_table.xi_d, ref_table.xi_d_dot
+    fused = FusedCycle(plant, n, dt, exp.predict)
+    q_now, mu, t_sample = fused.q_now, fused.mu, fused.t_sample
+    finish, step = fused.finish, ctl.step
     try:
+        if n > 0:
+            fused.first()
         for k in range(n):
-            t = k * dt
-            m = plant.measure(t)
-            q_now = predict_q(m.q, m.mu, t - m.t_position, t - m.t_attitude) if exp.predict else m.q
-            state = State(q_now, m.mu, m.t_position)
-            ref = mission.sample(t)
-            out = ctl.step(state, ref, dt)
-            q_true, _ = plant.true_state()
-            xi_true = forward_kinematics(true_geom, q_true)
-            arr["t"][k] = t
-            arr["position_age_s"][k] = t - m.t_position
-            arr["attitude_age_s"][k] = t - m.t_attitude
-            arr["xi_d"][k] = ref.xi_d
-            arr["xi"][k] = out.xi
-            arr["xi_true"][k] = xi_true
-            arr["xi_tilde"][k] = out.xi_tilde
-            arr["xi_tilde_true"][k] = ref.xi_d - xi_true
-            arr["q"][k] = m.q
-            arr["mu"][k] = m.mu
-            arr["mu_c"][k] = out.mu_c
-            arr["mu_ref"][k] = out.mu_ref
+            out = step(State(q_now[k], mu[k], float(t_sample[k, 0])), _Ref(xi_d[k], xi_d_dot[k]), dt)
+            finish(k, out.mu_ref, out.mu_c, out.xi, out.xi_tilde)
             if writer is not None:
+                t = k * dt
                 writer.write_cycle(
                     CycleRecord(
                         cycle=k,
                         t=t,
                         state="tracking",
-                        phase=ref.phase,
-                        xi_d=ref.xi_d,
-                        xi_d_dot=ref.xi_d_dot,
+                        phase=ref_table.phase[k],
+                        xi_d=xi_d[k],
+                        xi_d_dot=xi_d_dot[k],
                         xi=out.xi,
                         xi_tilde=out.xi_tilde,
-                        q=m.q,
-                        mu=m.mu,
+                        q=fused.q[k],
+                        mu=mu[k],
                         mu_c=out.mu_c,
                         mu_ref=out.mu_ref,
                         diag=out.diagnostics,
-                        xi_true=xi_true,
-                        telemetry_age_s=t - m.t_position,
+                        xi_true=fused.xi_true[k],
+                        telemetry_age_s=t - float(t_sample[k, 0]),
                     )
                 )
-            plant.step(out.mu_ref, t, dt)
             if progress is not None and k % every == 0:
                 progress(k / n)
     finally:
@@ -317,11 +304,35 @@ def run_experiment(
             writer.close()
     if progress is not None:
         progress(1.0)
+    arr: dict[str, np.ndarray] = {
+        "xi_d": np.array(xi_d),
+        "xi": fused.xi,
+        "xi_true": fused.xi_true,
+        "xi_tilde": fused.xi_tilde,
+        "xi_tilde_true": xi_d - fused.xi_true,
+        "q": fused.q,
+        "mu": mu,
+        "mu_c": fused.mu_c,
+        "mu_ref": fused.mu_ref,
+        "t": t_cycles,
+        "position_age_s": t_cycles - t_sample[:, 0],
+        "attitude_age_s": t_cycles - t_sample[:, 1],
+    }
     metrics = {
         "measured": compute_metrics(arr["t"], arr["xi_tilde"], arr["mu_ref"], exp.transient_s),
         "true": compute_metrics(arr["t"], arr["xi_tilde_true"], arr["mu_ref"], exp.transient_s),
     }
     return RunResult(exp, arr, metrics, wall, log_path)
+
+
+class _Ref:
+    """The reference of one cycle as the controller reads it (``ReferenceLike``): rows of the run's table."""
+
+    __slots__ = ("xi_d", "xi_d_dot")
+
+    def __init__(self, xi_d: np.ndarray, xi_d_dot: np.ndarray) -> None:
+        self.xi_d = xi_d
+        self.xi_d_dot = xi_d_dot
 
 
 def _experiment_dict(exp: Experiment) -> dict:

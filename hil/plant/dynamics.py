@@ -727,6 +727,75 @@ def advance(
         ref_out[i] = ref[i]
 
 
+@njit(cache=True, error_model="numpy")
+def push_and_advance(
+    cmd,
+    t0,
+    hstep,
+    n_sub,
+    cmd_t,
+    cmd_v,
+    cmd_ring,
+    delays,
+    gains,
+    vlim,
+    qmin,
+    qmax,
+    wind,
+    par,
+    aero,
+    scheme,
+    x,
+    hist_t,
+    hist_x,
+    hist_ptr,
+    ref_out,
+):
+    """One control period of ``Plant.step`` in one call: record the command, then :func:`advance`.
+
+    Parameters
+    ----------
+    cmd : ndarray, shape (7,)
+        Command sent at ``t0`` (the plant time) [m/s, rad/s].
+    cmd_ring : ndarray of int64, shape (2,)
+        ``[head, count]`` of the command ring ``cmd_t, cmd_v``, updated.
+    t0, hstep, n_sub, cmd_t, cmd_v, delays, gains, vlim, qmin, qmax, wind, par, aero, scheme, x, hist_t,
+    hist_x, hist_ptr, ref_out
+        As :func:`advance`.
+    """
+    n = cmd_t.shape[0]
+    head = (cmd_ring[0] + 1) % n
+    cmd_ring[0] = head
+    cmd_t[head] = t0
+    for i in range(7):
+        cmd_v[head, i] = cmd[i]
+    if cmd_ring[1] < n:
+        cmd_ring[1] += 1
+    advance(
+        x,
+        t0,
+        hstep,
+        n_sub,
+        cmd_t,
+        cmd_v,
+        head,
+        cmd_ring[1],
+        delays,
+        gains,
+        vlim,
+        qmin,
+        qmax,
+        wind,
+        par,
+        aero,
+        scheme,
+        hist_t,
+        hist_x,
+        hist_ptr,
+        ref_out,
+    )
+
+
 def warm_up() -> None:
     """Compile (or load from the cache) every kernel once."""
     from companion.model.params import ModelParams as _MP
@@ -762,6 +831,29 @@ def warm_up() -> None:
             par,
             aero,
             scheme,
+            hist_t,
+            hist_x,
+            ptr,
+            ref,
+        )
+        push_and_advance(
+            z7,
+            0.0,
+            1e-3,
+            1,
+            cmd_t,
+            cmd_v,
+            np.array([0, 1], dtype=np.int64),
+            z7,
+            ones,
+            lim,
+            -lim,
+            lim,
+            np.zeros(3),
+            par,
+            aero,
+            scheme,
+            x,
             hist_t,
             hist_x,
             ptr,

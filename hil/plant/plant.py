@@ -115,8 +115,7 @@ class Plant:
         self._hist_ptr = np.zeros(2, dtype=np.int64)
         self._cmd_t = np.zeros(_CMD_HISTORY)
         self._cmd_v = np.zeros((_CMD_HISTORY, 7))
-        self._cmd_head = 0
-        self._cmd_count = 0
+        self._cmd_ring = np.zeros(2, dtype=np.int64)  # [head, count] of the command history
         self._x = np.zeros(14)
         self._ref = np.zeros(7)
         self.reset(np.zeros(7), np.zeros(7))
@@ -156,8 +155,7 @@ class Plant:
             cmd0[:4] /= self._gains[:4]
         self._cmd_t[:] = -math.inf
         self._cmd_v[:] = np.asarray(cmd0, dtype=float)
-        self._cmd_head = 0
-        self._cmd_count = 1
+        self._cmd_ring[:] = (0, 1)
         self._hist_ptr[:] = (0, 1)
         self._hist_t[0] = self._t
         self._hist_x[0] = self._x
@@ -203,24 +201,18 @@ class Plant:
         cmd = np.asarray(mu_ref_cmd, dtype=float)
         if cmd.shape != (7,) or not np.isfinite(cmd).all():
             raise ValueError("Plant.step: mu_ref_cmd must be 7 finite numbers")
-        self._cmd_head = (self._cmd_head + 1) % _CMD_HISTORY
-        self._cmd_t[self._cmd_head] = self._t
-        self._cmd_v[self._cmd_head] = cmd
-        if self._cmd_count < _CMD_HISTORY:
-            self._cmd_count += 1
         n_sub = max(1, int(math.ceil(dt * self.cfg.rate_hz - 1e-9)))
         h = dt / n_sub
         wind = self.wind.velocity
         if self._model is None:
-            dyn.advance(
-                self._x,
+            dyn.push_and_advance(
+                cmd,
                 self._t,
                 h,
                 n_sub,
                 self._cmd_t,
                 self._cmd_v,
-                self._cmd_head,
-                self._cmd_count,
+                self._cmd_ring,
                 self._delays,
                 self._gains,
                 self._vlim,
@@ -230,12 +222,14 @@ class Plant:
                 self._par,
                 self._aero,
                 self._scheme_id,
+                self._x,
                 self._hist_t,
                 self._hist_x,
                 self._hist_ptr,
                 self._ref,
             )
         else:
+            self._push_command(cmd)
             self._advance_numpy(h, n_sub, wind)
         self._t = t_control + dt
         self.wind.step(dt)
@@ -259,6 +253,14 @@ class Plant:
         return self.sensors.measure(t, self._hist_t, self._hist_x, self._hist_ptr)
 
     # ------------------------------------------------------------------ numpy backend
+    def _push_command(self, cmd: np.ndarray) -> None:
+        """Record ``cmd`` at the plant time in the command history (as ``dynamics.push_and_advance``)."""
+        head = (int(self._cmd_ring[0]) + 1) % _CMD_HISTORY
+        self._cmd_ring[0] = head
+        self._cmd_t[head] = self._t
+        self._cmd_v[head] = cmd
+        self._cmd_ring[1] = min(int(self._cmd_ring[1]) + 1, _CMD_HISTORY)
+
     def _f_numpy(self, x: np.ndarray, ref: np.ndarray, wind: np.ndarray):
         """(x_dot, M, s) with companion's model: M mu_dot = s (velocity-reference units)."""
         q, mu = x[:7], x[7:]
@@ -279,7 +281,8 @@ class Plant:
         x = self._x
         for k in range(n_sub):
             t = self._t + k * h
-            dyn.delayed_command(self._cmd_t, self._cmd_v, self._cmd_head, self._cmd_count, t, self._delays, raw)
+            head, count = int(self._cmd_ring[0]), int(self._cmd_ring[1])
+            dyn.delayed_command(self._cmd_t, self._cmd_v, head, count, t, self._delays, raw)
             ref = self._gains * raw
             ref[4:] = np.clip(ref[4:], -self._vlim, self._vlim)
             qj = x[4:7]
