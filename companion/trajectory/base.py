@@ -19,6 +19,7 @@ from numbers import Real
 from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from companion.arrays import FloatArray
 
@@ -137,7 +138,7 @@ class Trajectory(ABC):
             Position [m], velocity [m/s], acceleration [m/s^2], shape (3,) each.
         """
 
-    def sample_many(self, t: FloatArray) -> ReferenceTable:
+    def sample_many(self, t: ArrayLike) -> ReferenceTable:
         """``sample`` at every time of ``t``, as one table (e.g. a whole run's reference ahead of it).
 
         Row ``k`` equals ``sample(t[k])`` (to rounding, 1e-12; the trajectories here give the same

@@ -6,8 +6,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
-from companion.arrays import FloatArray
 from companion.trajectory.base import (
     Reference,
     ReferenceTable,
@@ -59,7 +59,7 @@ class Helix(Trajectory):
         acc = np.array([-r * w * w * c, -r * w * w * s, 0.0])
         return Reference(pos, vel, acc, "track")
 
-    def sample_many(self, t: FloatArray) -> ReferenceTable:
+    def sample_many(self, t: ArrayLike) -> ReferenceTable:
         """``sample`` at every time of ``t`` (N,), vectorised (the same operations per row)."""
         tt = np.asarray(t, dtype=float).reshape(-1)
         r, w = self.radius, self.omega

@@ -6,6 +6,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from companion.arrays import FloatArray
 from companion.trajectory.base import Reference, ReferenceTable, Trajectory, duration, finite, positive, validate, vec3
@@ -64,7 +65,7 @@ class Lemniscate(Trajectory):
         pos, vel, acc = self._eval(t)
         return Reference(pos, vel, acc, "track")
 
-    def sample_many(self, t: FloatArray) -> ReferenceTable:
+    def sample_many(self, t: ArrayLike) -> ReferenceTable:
         """``sample`` at every time of ``t`` (N,), vectorised; the same bits as ``sample`` per row."""
         tt = np.asarray(t, dtype=float).reshape(-1)
         pos, vel, acc = self._eval(tt[:, None])

@@ -20,6 +20,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from companion.arrays import FloatArray
 from companion.trajectory.base import Reference, ReferenceTable, Trajectory, finite, non_negative, positive, vec3
@@ -119,7 +120,7 @@ class Mission:
         assert self._last is not None  # only an endless trajectory has none, and it never ends
         return Reference(self._last, zero, zero, "station" if t < t_end else "done")
 
-    def sample_many(self, t: FloatArray) -> ReferenceTable:
+    def sample_many(self, t: ArrayLike) -> ReferenceTable:
         """``sample`` at every absolute time of ``t`` (N,), as one table; row ``k`` equals ``sample(t[k])``.
 
         The tracking rows come from the trajectory's own ``sample_many`` (vectorised where it

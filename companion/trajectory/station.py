@@ -6,8 +6,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
-from companion.arrays import FloatArray
 from companion.trajectory.base import Reference, ReferenceTable, Trajectory, duration, validate, vec3
 
 _ZERO = np.zeros(3)
@@ -41,7 +41,7 @@ class Station(Trajectory):
         """
         return Reference(np.asarray(self.point), _ZERO, _ZERO, "track")
 
-    def sample_many(self, t: FloatArray) -> ReferenceTable:
+    def sample_many(self, t: ArrayLike) -> ReferenceTable:
         """``sample`` at every time of ``t`` (N,): ``point`` on every row, zero derivatives."""
         tt = np.asarray(t, dtype=float).reshape(-1)
         zero = np.zeros((len(tt), 3))
