@@ -1,26 +1,141 @@
 """Lockstep speed: simulated seconds per wall second, 100 Hz control, 1 kHz plant.
 
-One run per compensator of the paper's lemniscate (default conditions:
-wind, mismatch, sensors), without and with the MCAP log, side by side in
-one run, plus the split between plant and controller for one of them.
+One run per compensator of the paper's lemniscate (default conditions: wind,
+mismatch, sensors), without and with the MCAP log, side by side in one run;
+then the per-cycle split of a run without the log (controller ``step``, the
+compiled plant cycle ``FusedCycle.finish``, and the loop's own overhead: the
+Python loop, ``State`` and reference rows, the reference table, the
+progress/bookkeeping), the same loop with a trivial controller (a constant
+output: what loop + plant alone reach, the ceiling once the controller is
+compiled), and the plant alone (``Plant.step`` + ``Plant.measure`` per control
+period as the runtime's simulated links call it, and the fused kernel).
 
-Usage: python bench/bench_lockstep.py [--duration S]
+Every figure is the best of ``--repeats`` runs (the machine is shared); the
+targets of issue 14 are ratios to real time measured in this same run.
+
+Usage: python bench/bench_lockstep.py [--duration S] [--repeats R]
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
-from companion.control import COMPENSATORS, State, make_controller
-from companion.trajectory import Lemniscate
-from hil.lockstep import Experiment, run_experiment
+import hil.lockstep as lockstep
+from companion.control import COMPENSATORS, ControlOutput
+from hil.lockstep import Experiment, initial_state, run_experiment
 from hil.plant import Plant
+from hil.plant.cycle import FusedCycle
 from hil.plant.dynamics import warm_up
+
+DT = 0.01
+
+
+class _Timed:
+    """Accumulates the wall time of ``fn`` calls [s]."""
+
+    def __init__(self, fn) -> None:
+        self.fn, self.total, self.calls = fn, 0.0, 0
+
+    def __call__(self, *args):
+        t0 = time.perf_counter()
+        r = self.fn(*args)
+        self.total += time.perf_counter() - t0
+        self.calls += 1
+        return r
+
+
+class _Constant:
+    """A controller that returns the same output every cycle: the loop and the plant, nothing else."""
+
+    def __init__(self) -> None:
+        z7, z3 = np.zeros(7), np.zeros(3)
+        self._out = ControlOutput(np.array([0.1, 0.0, 0.0, 0.05, 0.1, -0.1, 0.1]), z7, z3, z3)
+
+    def reset(self) -> None:
+        pass
+
+    def step(self, state, ref, dt) -> ControlOutput:
+        return self._out
+
+
+def _best_speed(exp: Experiment, repeats: int, log_dir: Path | None = None) -> float:
+    best = 0.0
+    for i in range(repeats):
+        log = None if log_dir is None else log_dir / f"{exp.compensator}-{i}.mcap"
+        best = max(best, run_experiment(exp, log_path=log).speed)
+    return best
+
+
+def _split(exp: Experiment, controller=None) -> tuple[float, float, float, float]:
+    """Per-cycle wall time of a run without the log [us]: (controller, plant cycle, loop overhead, total)."""
+    make, fused_cls = lockstep.make_controller, lockstep.FusedCycle
+    timers: dict[str, _Timed] = {}
+
+    def make_timed(*args, **kwargs):
+        ctl = controller if controller is not None else make(*args, **kwargs)
+        timers["ctl"] = _Timed(ctl.step)
+        ctl.step = timers["ctl"]  # instance attribute: shadows the method for this run only
+        return ctl
+
+    class TimedCycle(FusedCycle):
+        def __init__(self, *args) -> None:
+            super().__init__(*args)
+            timers["plant"] = _Timed(self.finish)
+            self.finish = timers["plant"]  # type: ignore[method-assign]
+
+    lockstep.make_controller, lockstep.FusedCycle = make_timed, TimedCycle  # type: ignore[assignment,misc]
+    try:
+        res = run_experiment(exp)
+    finally:
+        lockstep.make_controller, lockstep.FusedCycle = make, fused_cls  # type: ignore[misc]
+        if controller is not None:
+            del controller.step
+    n = timers["ctl"].calls
+    ctl, plant = timers["ctl"].total / n * 1e6, timers["plant"].total / n * 1e6
+    total = res.wall_s / n * 1e6
+    return ctl, plant, total - ctl - plant, total
+
+
+def _trivial_speed(exp: Experiment, repeats: int) -> float:
+    make = lockstep.make_controller
+    ctl = _Constant()
+    lockstep.make_controller = lambda *a, **k: ctl  # type: ignore[assignment]
+    try:
+        return _best_speed(exp, repeats)
+    finally:
+        lockstep.make_controller = make
+
+
+def _plant_alone(exp: Experiment, repeats: int) -> tuple[float, float]:
+    """(Plant.step + Plant.measure, FusedCycle.finish) speeds, constant command, best of ``repeats``."""
+    cfg = exp.plant_config()
+    plant = Plant(cfg)
+    q0 = initial_state(exp, cfg.true_params)
+    n = int(round(exp.duration() / DT))
+    cmd = np.array([0.1, 0.0, 0.0, 0.05, 0.1, -0.1, 0.1])
+    z3 = np.zeros(3)
+    best_step = best_fused = math.inf
+    for _ in range(repeats):
+        plant.reset(q0, np.zeros(7), seed=exp.seed)
+        t0 = time.perf_counter()
+        for k in range(n):
+            plant.measure(k * DT)
+            plant.step(cmd, k * DT, DT)
+        best_step = min(best_step, time.perf_counter() - t0)
+        plant.reset(q0, np.zeros(7), seed=exp.seed)
+        t0 = time.perf_counter()
+        fused = FusedCycle(plant, n, DT, predict=True)
+        fused.first()
+        for k in range(n):
+            fused.finish(k, cmd, cmd, z3, z3)
+        best_fused = min(best_fused, time.perf_counter() - t0)
+    return n * DT / best_step, n * DT / best_fused
 
 
 def main() -> None:
@@ -28,41 +143,43 @@ def main() -> None:
     ap.add_argument(
         "--duration", type=float, default=62.8, help="simulated seconds per run (default 62.8: the 5x figure)"
     )
+    ap.add_argument("--repeats", type=int, default=2, help="runs per figure, the best counts (default 2)")
     args = ap.parse_args()
     warm_up()
     run_experiment(Experiment(compensator="kinematic", duration_s=1.0))  # JIT and caches
-    print(f"lockstep, {args.duration:g} s simulated per run, 100 Hz control, 1 kHz plant (RK4, numba)")
-    print(f"{'compensator':18s} {'no log':>10s} {'with log':>10s}")
-    with tempfile.TemporaryDirectory() as tmp:
-        for name in COMPENSATORS:
-            exp = Experiment(compensator=name, time_scale=5.0, duration_s=args.duration)
-            a = run_experiment(exp)
-            b = run_experiment(exp, log_path=Path(tmp) / f"{name}.mcap")
-            print(f"{name:18s} {a.speed:9.0f}x {b.speed:9.0f}x")
-    # where the time goes, for one LSMC cycle
-    n = 3000
-    plant = Plant()
-    plant.reset(np.zeros(7), np.zeros(7))
-    ctl = make_controller("lsmc")
-    traj = Lemniscate(time_scale=5.0)
-    t_plant = t_ctl = 0.0
-    for k in range(n):
-        t = k * 0.01
-        t0 = time.perf_counter()
-        m = plant.measure(t)
-        t1 = time.perf_counter()
-        out = ctl.step(State(m.q, m.mu, m.t_position), traj.sample(t), 0.01)
-        t2 = time.perf_counter()
-        plant.step(out.mu_ref, t, 0.01)
-        t3 = time.perf_counter()
-        t_plant += (t1 - t0) + (t3 - t2)
-        t_ctl += t2 - t1
+    exps = {name: Experiment(compensator=name, time_scale=5.0, duration_s=args.duration) for name in COMPENSATORS}
     print(
-        f"per cycle (lsmc): plant + sensors {t_plant / n * 1e6:.0f} us, "
-        f"reference + controller {t_ctl / n * 1e6:.0f} us "
-        f"-> ceiling {0.01 / ((t_plant + t_ctl) / n):.0f}x real time without the per-cycle bookkeeping"
+        f"lockstep, {args.duration:g} s simulated per run, 100 Hz control, 1 kHz plant (RK4, numba), "
+        f"best of {args.repeats}"
     )
-    print("targets: >= 50x (first), 200x (goal)")
+    print(
+        f"{'compensator':18s} {'no log':>8s} {'with log':>9s}   per cycle, no log [us]: "
+        f"{'controller':>10s} {'plant':>6s} {'loop':>5s} {'total':>6s}  controller share"
+    )
+    with tempfile.TemporaryDirectory() as tmp:
+        for name, exp in exps.items():
+            a = _best_speed(exp, args.repeats)
+            b = _best_speed(exp, args.repeats, Path(tmp))
+            ctl, plant, loop, total = _split(exp)
+            print(
+                f"{name:18s} {a:7.0f}x {b:8.0f}x   {'':23s}{ctl:10.1f} {plant:6.1f} {loop:5.1f} {total:6.1f}  "
+                f"{100 * ctl / total:5.0f} %"
+            )
+    exp = exps["lsmc"]
+    triv = _trivial_speed(exp, args.repeats)
+    ctl, plant, loop, total = _split(exp, controller=_Constant())
+    print(
+        f"{'trivial controller':18s} {triv:7.0f}x {'':>9s}   {'':23s}{ctl:10.1f} {plant:6.1f} {loop:5.1f} {total:6.1f}"
+        "  (a constant output: loop + plant alone)"
+    )
+    step_speed, fused_speed = _plant_alone(exp, args.repeats)
+    print(f"plant alone: Plant.step + Plant.measure {step_speed:.0f}x, the fused cycle kernel {fused_speed:.0f}x")
+    budget = 1e6 * DT / 200.0
+    print(
+        f"targets (issue 14): LSMC >= 200x without the log ({budget:.0f} us a cycle), >= 80x with it; inverse "
+        f"dynamics and SMC >= 150x. With this loop and plant, 200x leaves {budget - plant - loop:.0f} us a cycle "
+        "for the controller."
+    )
 
 
 if __name__ == "__main__":

@@ -130,10 +130,12 @@ def pack_params(p: ModelParams) -> np.ndarray:
 
 # ---------------------------------------------------------------- rigid-body terms
 # Work arrays of one derivative evaluation: tr (8,) trig values, P (3, 7) partial velocities.
-# Kernels whose names start with "_" take them from the caller, so the integrator allocates nothing.
+# Kernels whose names start with "_" take them from the caller, so the integrator allocates nothing,
+# and are inlined into their callers (``inline="always"``, numba's IR inlining): the same operations,
+# without the reference counting of every array argument of every call (half the time of an RK4 step).
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _trig(q, tr):
     """``tr = [cos psi, sin psi, cos q1, sin q1, cos a, sin a, cos b, sin b]`` (a = q2, b = q2 + q3)."""
     tr[0] = math.cos(q[3])
@@ -147,7 +149,7 @@ def _trig(q, tr):
     tr[7] = math.sin(b)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _point_partials(tr, s2, s3, P):
     """Partial velocities dv/dmu (3, 7), body frame, of the arm point (s2 on link 2, s3 on link 3).
 
@@ -181,7 +183,7 @@ def _point_partials(tr, s2, s3, P):
     P[2, 6] = s3 * cb
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _add_point(m, s2, s3, tr, mu, g, M, h, P):
     """Add the point mass ``m`` (s2 along link 2, s3 along link 3) to ``M`` (7, 7) and ``h`` (7,)."""
     _point_partials(tr, s2, s3, P)
@@ -223,7 +225,7 @@ def _add_point(m, s2, s3, tr, mu, g, M, h, P):
                 M[k, j] += v
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _rigid(q, mu, tr, par, M, h, P):
     """``Mmu(q)`` into M (7, 7) and ``Cmu mu + Gmu - f_hover`` into h (7,), overwritten."""
     for i in range(7):
@@ -295,7 +297,7 @@ def rigid_terms(q, mu, par, M, h):
 
 
 # ---------------------------------------------------------------- linear algebra
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _factor(A, L4, dinv):
     """Factor ``A`` (7, 7), SPD with a diagonal translation block ``A[0:3, 0:3]``.
 
@@ -321,7 +323,7 @@ def _factor(A, L4, dinv):
             L4[i, j] = 0.0
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _fsolve(A, L4, dinv, b, x):
     """Solve ``A x = b`` with the factors of :func:`_factor` (``A`` supplies the coupling block).
 
@@ -384,7 +386,7 @@ def mu_dot(q, mu, mu_ref_eff, f_ext, par):
 
 
 # ---------------------------------------------------------------- aerodynamics
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _link_drag(coef, ex, ey, ez, P, wx, wy, wz, mu, Q):
     """Cross-flow drag of a cylinder along (ex, ey, ez): ``F = coef |v_n| v_n``, ``Q += P^T F``."""
     vx = 0.0
@@ -403,7 +405,7 @@ def _link_drag(coef, ex, ey, ez, P, wx, wy, wz, mu, Q):
         Q[j] += P[0, j] * fx + P[1, j] * fy + P[2, j] * fz
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _wind(mu, tr, wind_enu, par, aero, Q, P):
     """Generalised drag force into Q (7,), overwritten (see :func:`wind_force`)."""
     cpsi, spsi, c1, s1, ca, sa, cb, sb = tr[0], tr[1], tr[2], tr[3], tr[4], tr[5], tr[6], tr[7]
@@ -465,7 +467,7 @@ def wind_force(q, mu, wind_enu, par, aero, Q):
 
 
 # ---------------------------------------------------------------- integrator
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _deriv(x, ref, wind, par, aero, tr, P, M, h, Q, xd):
     """q_dot into xd[:7] and the force residual ``r`` into xd[7:]; Mmu(q) left in M.
 
@@ -485,7 +487,7 @@ def _deriv(x, ref, wind, par, aero, tr, P, M, h, Q, xd):
         xd[7 + i] = par[P_KV + i] * (ref[i] - mu[i]) + Q[i] - h[i]
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _f_full(x, ref, wind, par, aero, tr, P, M, h, Q, L4, dinv, r, out):
     """Full state derivative x_dot (14,) into ``out``."""
     _deriv(x, ref, wind, par, aero, tr, P, M, h, Q, out)
@@ -497,18 +499,29 @@ def _f_full(x, ref, wind, par, aero, tr, P, M, h, Q, L4, dinv, r, out):
 
 @njit(cache=True, error_model="numpy")
 def _rk4_step(x, ref, wind, hs, par, aero, ws, k1, k2, k3, k4, xt):
-    """One classic RK4 step of length ``hs`` on x (14,), in place."""
+    """One classic RK4 step of length ``hs`` on x (14,), in place.
+
+    The four stages share one call site of the (inlined) derivative, so it is compiled once.
+    """
     tr, P, M, A, Mn, h, Q, L4, dinv, r, f2 = ws
-    _f_full(x, ref, wind, par, aero, tr, P, M, h, Q, L4, dinv, r, k1)
-    for i in range(14):
-        xt[i] = x[i] + 0.5 * hs * k1[i]
-    _f_full(xt, ref, wind, par, aero, tr, P, M, h, Q, L4, dinv, r, k2)
-    for i in range(14):
-        xt[i] = x[i] + 0.5 * hs * k2[i]
-    _f_full(xt, ref, wind, par, aero, tr, P, M, h, Q, L4, dinv, r, k3)
-    for i in range(14):
-        xt[i] = x[i] + hs * k3[i]
-    _f_full(xt, ref, wind, par, aero, tr, P, M, h, Q, L4, dinv, r, k4)
+    for stage in range(4):
+        if stage == 0:
+            for i in range(14):
+                xt[i] = x[i]
+            ks = k1
+        elif stage == 1:
+            for i in range(14):
+                xt[i] = x[i] + 0.5 * hs * k1[i]
+            ks = k2
+        elif stage == 2:
+            for i in range(14):
+                xt[i] = x[i] + 0.5 * hs * k2[i]
+            ks = k3
+        else:
+            for i in range(14):
+                xt[i] = x[i] + hs * k3[i]
+            ks = k4
+        _f_full(xt, ref, wind, par, aero, tr, P, M, h, Q, L4, dinv, r, ks)
     for i in range(14):
         x[i] += hs / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
 
