@@ -64,12 +64,14 @@ class _Constant:
         return self._out
 
 
-def _best_speed(exp: Experiment, repeats: int, log_dir: Path | None = None) -> float:
-    best = 0.0
+def _best_speed(exp: Experiment, repeats: int, log_dir: Path | None = None) -> tuple[float, float]:
+    """Best (wall, CPU) speed of ``repeats`` runs [simulated s per s]."""
+    wall = cpu = 0.0
     for i in range(repeats):
         log = None if log_dir is None else log_dir / f"{exp.compensator}-{i}.mcap"
-        best = max(best, run_experiment(exp, log_path=log).speed)
-    return best
+        res = run_experiment(exp, log_path=log)
+        wall, cpu = max(wall, res.speed), max(cpu, res.cpu_speed)
+    return wall, cpu
 
 
 def _split(exp: Experiment, controller=None) -> tuple[float, float, float, float]:
@@ -102,7 +104,7 @@ def _split(exp: Experiment, controller=None) -> tuple[float, float, float, float
     return ctl, plant, total - ctl - plant, total
 
 
-def _trivial_speed(exp: Experiment, repeats: int) -> float:
+def _trivial_speed(exp: Experiment, repeats: int) -> tuple[float, float]:
     make = lockstep.make_controller
     ctl = _Constant()
     lockstep.make_controller = lambda *a, **k: ctl  # type: ignore[assignment]
@@ -113,7 +115,7 @@ def _trivial_speed(exp: Experiment, repeats: int) -> float:
 
 
 def _plant_alone(exp: Experiment, repeats: int) -> tuple[float, float]:
-    """(Plant.step + Plant.measure, FusedCycle.finish) speeds, constant command, best of ``repeats``."""
+    """(Plant.step + Plant.measure, FusedCycle.finish) speeds (CPU time), constant command, best of ``repeats``."""
     cfg = exp.plant_config()
     plant = Plant(cfg)
     q0 = initial_state(exp, cfg.true_params)
@@ -123,18 +125,18 @@ def _plant_alone(exp: Experiment, repeats: int) -> tuple[float, float]:
     best_step = best_fused = math.inf
     for _ in range(repeats):
         plant.reset(q0, np.zeros(7), seed=exp.seed)
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         for k in range(n):
             plant.measure(k * DT)
             plant.step(cmd, k * DT, DT)
-        best_step = min(best_step, time.perf_counter() - t0)
+        best_step = min(best_step, time.process_time() - t0)
         plant.reset(q0, np.zeros(7), seed=exp.seed)
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         fused = FusedCycle(plant, n, DT, predict=True)
         fused.first()
         for k in range(n):
             fused.finish(k, cmd, cmd, z3, z3)
-        best_fused = min(best_fused, time.perf_counter() - t0)
+        best_fused = min(best_fused, time.process_time() - t0)
     return n * DT / best_step, n * DT / best_fused
 
 
@@ -153,7 +155,11 @@ def main() -> None:
         f"best of {args.repeats}"
     )
     print(
-        f"{'compensator':18s} {'no log':>8s} {'with log':>9s}   per cycle, no log [us]: "
+        "speed = simulated s per wall s (per CPU s of the process: steadier on a shared machine); "
+        "split of a run without the log, per cycle, wall [us]"
+    )
+    print(
+        f"{'compensator':18s} {'no log':>15s} {'with log':>15s}  "
         f"{'controller':>10s} {'plant':>6s} {'loop':>5s} {'total':>6s}  controller share"
     )
     with tempfile.TemporaryDirectory() as tmp:
@@ -162,23 +168,23 @@ def main() -> None:
             b = _best_speed(exp, args.repeats, Path(tmp))
             ctl, plant, loop, total = _split(exp)
             print(
-                f"{name:18s} {a:7.0f}x {b:8.0f}x   {'':23s}{ctl:10.1f} {plant:6.1f} {loop:5.1f} {total:6.1f}  "
-                f"{100 * ctl / total:5.0f} %"
+                f"{name:18s} {a[0]:5.0f}x ({a[1]:4.0f}x) {b[0]:5.0f}x ({b[1]:4.0f}x)  "
+                f"{ctl:10.1f} {plant:6.1f} {loop:5.1f} {total:6.1f}  {100 * ctl / total:5.0f} %"
             )
     exp = exps["lsmc"]
     triv = _trivial_speed(exp, args.repeats)
     ctl, plant, loop, total = _split(exp, controller=_Constant())
     print(
-        f"{'trivial controller':18s} {triv:7.0f}x {'':>9s}   {'':23s}{ctl:10.1f} {plant:6.1f} {loop:5.1f} {total:6.1f}"
-        "  (a constant output: loop + plant alone)"
+        f"{'trivial controller':18s} {triv[0]:5.0f}x ({triv[1]:4.0f}x) {'':15s}  "
+        f"{ctl:10.1f} {plant:6.1f} {loop:5.1f} {total:6.1f}  (a constant output: loop + plant alone)"
     )
     step_speed, fused_speed = _plant_alone(exp, args.repeats)
-    print(f"plant alone: Plant.step + Plant.measure {step_speed:.0f}x, the fused cycle kernel {fused_speed:.0f}x")
+    print(f"plant alone (CPU): Plant.step + Plant.measure {step_speed:.0f}x, the fused cycle kernel {fused_speed:.0f}x")
     budget = 1e6 * DT / 200.0
     print(
         f"targets (issue 14): LSMC >= 200x without the log ({budget:.0f} us a cycle), >= 80x with it; inverse "
-        f"dynamics and SMC >= 150x. With this loop and plant, 200x leaves {budget - plant - loop:.0f} us a cycle "
-        "for the controller."
+        f"dynamics and SMC >= 150x. With this loop and plant (wall), 200x leaves {budget - plant - loop:.0f} us "
+        "a cycle for the controller."
     )
 
 

@@ -167,6 +167,9 @@ class RunResult:
     wall_s : float
         Wall time of the loop [s].
     log_path : Path or None
+    cpu_s : float
+        CPU time of the process during the loop [s] (every thread: the log writer's too); on a
+        shared machine a steadier measure of the work than ``wall_s``.
     """
 
     experiment: Experiment
@@ -174,11 +177,17 @@ class RunResult:
     metrics: dict[str, RunMetrics]
     wall_s: float
     log_path: Path | None = None
+    cpu_s: float = math.nan
 
     @property
     def speed(self) -> float:
         """Simulated seconds per wall second."""
         return self.metrics["measured"].duration_s / self.wall_s if self.wall_s > 0 else math.inf
+
+    @property
+    def cpu_speed(self) -> float:
+        """Simulated seconds per CPU second of the process (``cpu_s``)."""
+        return self.metrics["measured"].duration_s / self.cpu_s if self.cpu_s > 0 else math.inf
 
 
 def initial_state(exp: Experiment, params) -> np.ndarray:
@@ -258,7 +267,7 @@ def run_experiment(
         )
         writer.write_event(EventRecord(0.0, "state", "tracking", "lockstep run starts tracking", {}))
     every = max(1, n // 50)
-    t_wall0 = time.perf_counter()
+    t_wall0, t_cpu0 = time.perf_counter(), time.process_time()
     # Everything but the controller in compiled code, once a cycle (hil.plant.cycle): the plant
     # period, the sensors, the latency prediction, the true tip and the row stores; the reference
     # of the whole run evaluated ahead, vectorised.
@@ -298,7 +307,7 @@ def run_experiment(
             if progress is not None and k % every == 0:
                 progress(k / n)
     finally:
-        wall = time.perf_counter() - t_wall0
+        wall, cpu = time.perf_counter() - t_wall0, time.process_time() - t_cpu0
         if writer is not None:
             writer.write_event(EventRecord(n * dt, "state", "holding", "lockstep run ends", {}))
             writer.close()
@@ -322,7 +331,7 @@ def run_experiment(
         "measured": compute_metrics(arr["t"], arr["xi_tilde"], arr["mu_ref"], exp.transient_s),
         "true": compute_metrics(arr["t"], arr["xi_tilde_true"], arr["mu_ref"], exp.transient_s),
     }
-    return RunResult(exp, arr, metrics, wall, log_path)
+    return RunResult(exp, arr, metrics, wall, log_path, cpu)
 
 
 class _Ref:
