@@ -313,20 +313,21 @@ def run_experiment(
             writer.close()
     if progress is not None:
         progress(1.0)
-    arr: dict[str, np.ndarray] = {
-        "xi_d": np.array(xi_d),
+    rows = {
         "xi": fused.xi,
         "xi_true": fused.xi_true,
         "xi_tilde": fused.xi_tilde,
-        "xi_tilde_true": xi_d - fused.xi_true,
         "q": fused.q,
         "mu": mu,
         "mu_c": fused.mu_c,
         "mu_ref": fused.mu_ref,
-        "t": t_cycles,
-        "position_age_s": t_cycles - t_sample[:, 0],
-        "attitude_age_s": t_cycles - t_sample[:, 1],
     }
+    arr: dict[str, np.ndarray] = {"xi_d": np.array(xi_d)}
+    arr.update({key: np.ascontiguousarray(v) for key, v in rows.items()})
+    arr["xi_tilde_true"] = xi_d - arr["xi_true"]
+    arr["t"] = t_cycles
+    arr["position_age_s"] = t_cycles - t_sample[:, 0]
+    arr["attitude_age_s"] = t_cycles - t_sample[:, 1]
     metrics = {
         "measured": compute_metrics(arr["t"], arr["xi_tilde"], arr["mu_ref"], exp.transient_s),
         "true": compute_metrics(arr["t"], arr["xi_tilde_true"], arr["mu_ref"], exp.transient_s),

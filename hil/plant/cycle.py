@@ -22,7 +22,7 @@ import math
 import numpy as np
 
 from hil.jit import njit  # numba if installed (sim extra), else plain Python
-from hil.plant.dynamics import push_and_advance
+from hil.plant.dynamics import N_AERO, N_PAR, push_and_advance
 from hil.sensors import _sense
 
 BAD_COMMAND = -1
@@ -66,9 +66,25 @@ def predict_into(q, mu, age_position, age_attitude, out):
     out[3] += mu[3] * aa
 
 
+# Layout of the run's constant vector ``cst`` (FusedCycle packs it: one argument instead of eleven).
+C_DELAYS, C_GAINS, C_VLIM, C_QMIN, C_QMAX = 0, 7, 14, 17, 20
+C_PAR = 23
+C_AERO = C_PAR + N_PAR
+C_TIMING = C_AERO + N_AERO  # (3, 3), row-major
+C_SIG = C_TIMING + 9
+C_QUANT = C_SIG + 4
+C_GEOM = C_QUANT + 2  # l2, l3, r + l1
+N_CST = C_GEOM + 3
+
+# Columns of the per-cycle output rows (N, N_ROW).
+R_MU_REF, R_MU_C, R_XI, R_XI_TILDE, R_XI_TRUE = 0, 7, 14, 17, 20
+R_Q, R_MU, R_Q_NOW, R_T = 23, 30, 37, 44  # R_T: sample times of position and attitude
+N_ROW = 46
+
+
 @njit(cache=True, error_model="numpy")
-def sense(k, t, sens, hist_t, hist_x, hist_ptr, predict, q_out, mu_out, q_now_out, t_out):
-    """Read the sensors at ``t`` for cycle ``k`` and store what the controller gets.
+def sense(k, t, predict, cst, k_first, k_last, z_pos, z_att, z_base, need, sq, smu, ts, hist_t, hist_x, hist_ptr, rows):
+    """Read the sensors at ``t`` for cycle ``k`` and store what the controller gets in ``rows[k]``.
 
     Parameters
     ----------
@@ -76,17 +92,18 @@ def sense(k, t, sens, hist_t, hist_x, hist_ptr, predict, q_out, mu_out, q_now_ou
         Cycle index (the row written).
     t : float
         Read time [s].
-    sens : tuple
-        ``Sensors``' state: ``(timing, k_first, k_last, sig, quant, z_pos, z_att, z_base, need, q, mu, ts)``
-        (see ``hil.sensors._sense``); updated.
+    predict : bool
+        Store ``predict_into`` of the measurement as the ``q`` handed to the controller (else the
+        measurement itself).
+    cst : ndarray, shape (N_CST,)
+        The run's constants (``C_*`` layout).
+    k_first, k_last, z_pos, z_att, z_base, need, sq, smu, ts
+        ``Sensors``' state (see ``hil.sensors._sense``; ``sq``, ``smu`` its outputs ``q``, ``mu``), updated.
     hist_t, hist_x, hist_ptr
         The plant's history of true states.
-    predict : bool
-        Store ``predict_into`` of the measurement in ``q_now_out[k]`` (else the measurement itself).
-    q_out, mu_out, q_now_out : ndarray, shape (N, 7)
-        Measured ``q``, ``mu`` and the ``q`` handed to the controller, row ``k`` written.
-    t_out : ndarray, shape (N, 2)
-        Sample times of the position and attitude streams [s], row ``k`` written.
+    rows : ndarray, shape (N, N_ROW)
+        Row ``k`` written: measured ``q`` and ``mu``, the ``q`` for the controller, the position and
+        attitude sample times (``R_*`` layout).
 
     Returns
     -------
@@ -94,31 +111,66 @@ def sense(k, t, sens, hist_t, hist_x, hist_ptr, predict, q_out, mu_out, q_now_ou
         0 when done; 1 or 2 when a noise block of that stream must be drawn first (``Sensors._advance_block``,
         then call again: nothing of that stream has changed).
     """
-    timing, k_first, k_last, sig, quant, z_pos, z_att, z_base, need, sq, smu, ts = sens
+    timing = cst[C_TIMING : C_TIMING + 9].reshape((3, 3))
+    sig = cst[C_SIG : C_SIG + 4]
+    quant = cst[C_QUANT : C_QUANT + 2]
     code = _sense(
         t, timing, k_first, k_last, sig, quant, z_pos, z_att, z_base, need, hist_t, hist_x, hist_ptr, sq, smu, ts
     )
     if code != 0:
         return code
     for i in range(7):
-        q_out[k, i] = sq[i]
-        mu_out[k, i] = smu[i]
-    t_out[k, 0] = ts[0]
-    t_out[k, 1] = ts[1]
+        rows[k, R_Q + i] = sq[i]
+        rows[k, R_MU + i] = smu[i]
+    rows[k, R_T] = ts[0]
+    rows[k, R_T + 1] = ts[1]
+    q_now = rows[k, R_Q_NOW : R_Q_NOW + 7]
     if predict:
-        predict_into(sq, smu, t - ts[0], t - ts[1], q_now_out[k])
+        predict_into(sq, smu, t - ts[0], t - ts[1], q_now)
     else:
         for i in range(7):
-            q_now_out[k, i] = sq[i]
+            q_now[i] = sq[i]
     return 0
 
 
 @njit(cache=True, error_model="numpy")
-def cycle(k, t_plant, dt, hstep, n_sub, wind, mu_ref, mu_c, xi, xi_tilde, plant, geom, sens, predict, rows):
+def cycle(
+    k,
+    t_plant,
+    dt,
+    hstep,
+    n_sub,
+    scheme,
+    predict,
+    wind,
+    mu_ref,
+    mu_c,
+    xi,
+    xi_tilde,
+    cst,
+    cmd_t,
+    cmd_v,
+    cmd_ring,
+    x,
+    hist_t,
+    hist_x,
+    hist_ptr,
+    ref_eff,
+    k_first,
+    k_last,
+    z_pos,
+    z_att,
+    z_base,
+    need,
+    sq,
+    smu,
+    ts,
+    rows,
+):
     """Finish cycle ``k`` and prepare cycle ``k + 1``, in one call.
 
     1. Store the controller's outputs of cycle ``k`` and the true end-effector position
-       ``tip_position(q_true)`` before the plant moves (rows ``k``);
+       ``tip_position(q_true)`` before the plant moves (row ``k``);
     2. advance the plant by one control period with ``mu_ref`` sent at ``t_plant``
        (``push_and_advance``, the work of ``Plant.step``);
     3. read the sensors at ``(k + 1) dt`` (:func:`sense`, row ``k + 1``) unless ``k`` is the last cycle.
@@ -130,22 +182,23 @@ def cycle(k, t_plant, dt, hstep, n_sub, wind, mu_ref, mu_c, xi, xi_tilde, plant,
         Plant time [s] (the caller's ``Plant.t``; it becomes ``k dt + dt``).
     dt, hstep : float
         Control period and plant step [s]; ``n_sub`` plant steps per period.
+    scheme : int
+        ``SCHEME_RK4`` or ``SCHEME_ROS2``.
+    predict : bool
+        As :func:`sense`.
     wind : ndarray, shape (3,)
         ENU air velocity held over the period [m/s].
     mu_ref, mu_c : ndarray, shape (7,)
     xi, xi_tilde : ndarray, shape (3,)
         The controller's output of cycle ``k``.
-    plant : tuple
-        ``(cmd_t, cmd_v, cmd_ring, delays, gains, vlim, qmin, qmax, par, aero, scheme, x, hist_t, hist_x,
-        hist_ptr, ref_eff)``: the ``Plant``'s arrays, updated.
-    geom : tuple of float
-        ``(l2, l3, r + l1)`` of the true geometry [m].
-    sens : tuple
-        As :func:`sense`.
-    predict : bool
-    rows : tuple of ndarray
-        ``(mu_ref, mu_c, xi, xi_tilde, xi_true, q, mu, q_now, t_sample)`` per-cycle outputs, shapes (N, 7),
-        (N, 7), (N, 3), (N, 3), (N, 3), (N, 7), (N, 7), (N, 7), (N, 2).
+    cst : ndarray, shape (N_CST,)
+        The run's constants (``C_*`` layout).
+    cmd_t, cmd_v, cmd_ring, x, hist_t, hist_x, hist_ptr, ref_eff
+        The ``Plant``'s state (as ``push_and_advance``), updated.
+    k_first, k_last, z_pos, z_att, z_base, need, sq, smu, ts
+        The ``Sensors``' state (as :func:`sense`), updated.
+    rows : ndarray, shape (N, N_ROW)
+        Per-cycle outputs (``R_*`` layout).
 
     Returns
     -------
@@ -158,32 +211,13 @@ def cycle(k, t_plant, dt, hstep, n_sub, wind, mu_ref, mu_c, xi, xi_tilde, plant,
     for i in range(7):
         if not math.isfinite(mu_ref[i]):
             return BAD_COMMAND
-    (
-        cmd_t,
-        cmd_v,
-        cmd_ring,
-        delays,
-        gains,
-        vlim,
-        qmin,
-        qmax,
-        par,
-        aero,
-        scheme,
-        x,
-        hist_t,
-        hist_x,
-        hist_ptr,
-        ref_eff,
-    ) = plant
-    mu_ref_o, mu_c_o, xi_o, xi_tilde_o, xi_true_o, q_o, mu_o, q_now_o, t_o = rows
     for i in range(7):
-        mu_ref_o[k, i] = mu_ref[i]
-        mu_c_o[k, i] = mu_c[i]
+        rows[k, R_MU_REF + i] = mu_ref[i]
+        rows[k, R_MU_C + i] = mu_c[i]
     for i in range(3):
-        xi_o[k, i] = xi[i]
-        xi_tilde_o[k, i] = xi_tilde[i]
-    tip_position(x[:7], geom[0], geom[1], geom[2], xi_true_o[k])
+        rows[k, R_XI + i] = xi[i]
+        rows[k, R_XI_TILDE + i] = xi_tilde[i]
+    tip_position(x[:7], cst[C_GEOM], cst[C_GEOM + 1], cst[C_GEOM + 2], rows[k, R_XI_TRUE : R_XI_TRUE + 3])
     push_and_advance(
         mu_ref,
         t_plant,
@@ -192,14 +226,14 @@ def cycle(k, t_plant, dt, hstep, n_sub, wind, mu_ref, mu_c, xi, xi_tilde, plant,
         cmd_t,
         cmd_v,
         cmd_ring,
-        delays,
-        gains,
-        vlim,
-        qmin,
-        qmax,
+        cst[C_DELAYS : C_DELAYS + 7],
+        cst[C_GAINS : C_GAINS + 7],
+        cst[C_VLIM : C_VLIM + 3],
+        cst[C_QMIN : C_QMIN + 3],
+        cst[C_QMAX : C_QMAX + 3],
         wind,
-        par,
-        aero,
+        cst[C_PAR : C_PAR + N_PAR],
+        cst[C_AERO : C_AERO + N_AERO],
         scheme,
         x,
         hist_t,
@@ -207,18 +241,36 @@ def cycle(k, t_plant, dt, hstep, n_sub, wind, mu_ref, mu_c, xi, xi_tilde, plant,
         hist_ptr,
         ref_eff,
     )
-    if k + 1 >= q_o.shape[0]:
+    if k + 1 >= rows.shape[0]:
         return 0
-    return sense(k + 1, (k + 1) * dt, sens, hist_t, hist_x, hist_ptr, predict, q_o, mu_o, q_now_o, t_o)
+    return sense(
+        k + 1,
+        (k + 1) * dt,
+        predict,
+        cst,
+        k_first,
+        k_last,
+        z_pos,
+        z_att,
+        z_base,
+        need,
+        sq,
+        smu,
+        ts,
+        hist_t,
+        hist_x,
+        hist_ptr,
+        rows,
+    )
 
 
 class FusedCycle:
     """The lockstep loop's per-cycle plant work on a :class:`~hil.plant.plant.Plant`, one compiled call a cycle.
 
-    Owns the per-cycle output rows of a run of ``n`` cycles of ``dt`` (attributes below, shape (n, .)).
-    Use: :meth:`first` once (sensors at t = 0), then for every cycle ``k`` the controller on
-    ``State(q_now[k], mu[k], t_sample[k, 0])`` and :meth:`finish` with its output. The plant ends
-    where ``Plant.step`` / ``Plant.measure`` called cycle by cycle would have left it (same bits).
+    Owns the per-cycle output rows of a run of ``n`` cycles of ``dt`` (attributes below, shape (n, .):
+    views into one buffer). Use: :meth:`first` once (sensors at t = 0), then for every cycle ``k`` the
+    controller on ``State(q_now[k], mu[k], t_sample[k, 0])`` and :meth:`finish` with its output. The
+    plant ends where ``Plant.step`` / ``Plant.measure`` called cycle by cycle would have left it (same bits).
 
     Parameters
     ----------
@@ -248,73 +300,61 @@ class FusedCycle:
         self.n, self.dt, self.predict = int(n), float(dt), bool(predict)
         self.n_sub = max(1, int(math.ceil(dt * plant.cfg.rate_hz - 1e-9)))
         self.hstep = dt / self.n_sub
-        p = plant.cfg.true_params
-        self._geom = (float(p.l2), float(p.l3), p.r + p.l1)
-        self._plant = (
+        p, s = plant.cfg.true_params, plant.sensors
+        cst = np.empty(N_CST)
+        for off, a in (
+            (C_DELAYS, plant._delays),
+            (C_GAINS, plant._gains),
+            (C_VLIM, plant._vlim),
+            (C_QMIN, plant._qmin),
+            (C_QMAX, plant._qmax),
+            (C_PAR, plant._par),
+            (C_AERO, plant._aero),
+            (C_TIMING, s._timing.reshape(-1)),
+            (C_SIG, s._sig),
+            (C_QUANT, s._quant),
+            (C_GEOM, np.array([p.l2, p.l3, p.r + p.l1])),
+        ):
+            cst[off : off + len(a)] = a
+        self._cst = cst
+        self._rows = np.empty((self.n, N_ROW))
+        r = self._rows
+        self.mu_ref, self.mu_c, self.q, self.mu, self.q_now = (
+            r[:, c : c + 7] for c in (R_MU_REF, R_MU_C, R_Q, R_MU, R_Q_NOW)
+        )
+        self.xi, self.xi_tilde, self.xi_true = (r[:, c : c + 3] for c in (R_XI, R_XI_TILDE, R_XI_TRUE))
+        self.t_sample = r[:, R_T : R_T + 2]
+        self._plant_args = (
             plant._cmd_t,
             plant._cmd_v,
             plant._cmd_ring,
-            plant._delays,
-            plant._gains,
-            plant._vlim,
-            plant._qmin,
-            plant._qmax,
-            plant._par,
-            plant._aero,
-            plant._scheme_id,
             plant._x,
             plant._hist_t,
             plant._hist_x,
             plant._hist_ptr,
             plant._ref,
         )
-        self.mu_ref, self.mu_c, self.q, self.mu, self.q_now = (np.empty((n, 7)) for _ in range(5))
-        self.xi, self.xi_tilde, self.xi_true = (np.empty((n, 3)) for _ in range(3))
-        self.t_sample = np.empty((n, 2))
-        self._rows = (
-            self.mu_ref,
-            self.mu_c,
-            self.xi,
-            self.xi_tilde,
-            self.xi_true,
-            self.q,
-            self.mu,
-            self.q_now,
-            self.t_sample,
-        )
         self._sens_args()
 
     def _sens_args(self) -> None:
         s = self.plant.sensors
-        self._sens = (
-            s._timing,
-            s._k_first,
-            s._k_last,
-            s._sig,
-            s._quant,
-            s._z_pos,
-            s._z_att,
-            s._z_base,
-            s._need,
-            s._q,
-            s._mu,
-            s._ts,
-        )
+        self._sens = (s._k_first, s._k_last, s._z_pos, s._z_att, s._z_base, s._need, s._q, s._mu, s._ts)
 
-    def _sense_until_done(self, k: int, code: int) -> None:
-        """Draw the noise blocks the sensors ask for (as ``Sensors.measure``) and read row ``k``."""
-        s = self.plant.sensors
-        p = self.plant
-        while code != 0:
+    def _sense(self, k: int) -> None:
+        """Read row ``k``, drawing the noise blocks the sensors ask for (as ``Sensors.measure``)."""
+        s, p = self.plant.sensors, self.plant
+        while True:
+            code = sense(
+                k, k * self.dt, self.predict, self._cst, *self._sens, p._hist_t, p._hist_x, p._hist_ptr, self._rows
+            )
+            if code == 0:
+                return
             s._advance_block(code - 1, int(s._need[code - 1]))
             self._sens_args()
-            code = sense(k, k * self.dt, self._sens, p._hist_t, p._hist_x, p._hist_ptr, self.predict, *self._rows[5:])
 
     def first(self) -> None:
         """Read the sensors at t = 0 into row 0."""
-        p = self.plant
-        code = sense(0, 0.0, self._sens, p._hist_t, p._hist_x, p._hist_ptr, self.predict, *self._rows[5:])
-        self._sense_until_done(0, code)
+        self._sense(0)
 
     def finish(self, k: int, mu_ref, mu_c, xi, xi_tilde) -> None:
         """Record cycle ``k``'s controller output, step the plant with ``mu_ref``, read row ``k + 1``.
@@ -332,15 +372,16 @@ class FusedCycle:
             self.dt,
             self.hstep,
             self.n_sub,
+            p._scheme_id,
+            self.predict,
             p.wind.velocity,
             mu_ref,
             mu_c,
             xi,
             xi_tilde,
-            self._plant,
-            self._geom,
-            self._sens,
-            self.predict,
+            self._cst,
+            *self._plant_args,
+            *self._sens,
             self._rows,
         )
         if code == BAD_COMMAND:
@@ -348,4 +389,6 @@ class FusedCycle:
         p._t = k * self.dt + self.dt
         p.wind.step(self.dt)
         if code != 0:
-            self._sense_until_done(k + 1, code)
+            self.plant.sensors._advance_block(code - 1, int(self.plant.sensors._need[code - 1]))
+            self._sens_args()
+            self._sense(k + 1)
