@@ -95,7 +95,19 @@ class ReferenceTable:
 
     @classmethod
     def from_references(cls, t: FloatArray, refs: list[Reference]) -> ReferenceTable:
-        """Stack single samples (``refs[k]`` taken at ``t[k]``) into a table."""
+        """Stack single samples into a table.
+
+        Parameters
+        ----------
+        t : ndarray, shape (N,)
+            Sample times [s].
+        refs : list of Reference, length N
+            ``refs[k]`` taken at ``t[k]``.
+
+        Returns
+        -------
+        ReferenceTable
+        """
 
         def stack(name: str) -> FloatArray:
             return np.array([getattr(r, name) for r in refs]).reshape(len(refs), 3)

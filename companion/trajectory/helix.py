@@ -60,7 +60,17 @@ class Helix(Trajectory):
         return Reference(pos, vel, acc, "track")
 
     def sample_many(self, t: ArrayLike) -> ReferenceTable:
-        """``sample`` at every time of ``t`` (N,), vectorised (the same operations per row)."""
+        """``sample`` at every time of ``t`` (N,), vectorised (the same operations per row).
+
+        Parameters
+        ----------
+        t : array_like, shape (N,)
+            Times since the start [s].
+
+        Returns
+        -------
+        ReferenceTable
+        """
         tt = np.asarray(t, dtype=float).reshape(-1)
         r, w = self.radius, self.omega
         c, s = np.cos(w * tt + self.phase), np.sin(w * tt + self.phase)

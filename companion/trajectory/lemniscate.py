@@ -66,7 +66,17 @@ class Lemniscate(Trajectory):
         return Reference(pos, vel, acc, "track")
 
     def sample_many(self, t: ArrayLike) -> ReferenceTable:
-        """``sample`` at every time of ``t`` (N,), vectorised; the same bits as ``sample`` per row."""
+        """``sample`` at every time of ``t`` (N,), vectorised; the same bits as ``sample`` per row.
+
+        Parameters
+        ----------
+        t : array_like, shape (N,)
+            Times since the start [s].
+
+        Returns
+        -------
+        ReferenceTable
+        """
         tt = np.asarray(t, dtype=float).reshape(-1)
         pos, vel, acc = self._eval(tt[:, None])
         return ReferenceTable(tt, pos, vel, acc, ("track",) * len(tt))

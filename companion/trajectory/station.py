@@ -42,7 +42,17 @@ class Station(Trajectory):
         return Reference(np.asarray(self.point), _ZERO, _ZERO, "track")
 
     def sample_many(self, t: ArrayLike) -> ReferenceTable:
-        """``sample`` at every time of ``t`` (N,): ``point`` on every row, zero derivatives."""
+        """``sample`` at every time of ``t`` (N,): ``point`` on every row, zero derivatives.
+
+        Parameters
+        ----------
+        t : array_like, shape (N,)
+            Times since the start [s].
+
+        Returns
+        -------
+        ReferenceTable
+        """
         tt = np.asarray(t, dtype=float).reshape(-1)
         zero = np.zeros((len(tt), 3))
         return ReferenceTable(tt, np.broadcast_to(self.point, (len(tt), 3)), zero, zero, ("track",) * len(tt))
