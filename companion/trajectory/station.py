@@ -6,8 +6,9 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
-from companion.trajectory.base import Reference, Trajectory, duration, validate, vec3
+from companion.trajectory.base import Reference, ReferenceTable, Trajectory, duration, validate, vec3
 
 _ZERO = np.zeros(3)
 
@@ -39,3 +40,19 @@ class Station(Trajectory):
             Time since the start [s] (unused: the point does not move).
         """
         return Reference(np.asarray(self.point), _ZERO, _ZERO, "track")
+
+    def sample_many(self, t: ArrayLike) -> ReferenceTable:
+        """``sample`` at every time of ``t`` (N,): ``point`` on every row, zero derivatives.
+
+        Parameters
+        ----------
+        t : array_like, shape (N,)
+            Times since the start [s].
+
+        Returns
+        -------
+        ReferenceTable
+        """
+        tt = np.asarray(t, dtype=float).reshape(-1)
+        zero = np.zeros((len(tt), 3))
+        return ReferenceTable(tt, np.broadcast_to(self.point, (len(tt), 3)), zero, zero, ("track",) * len(tt))

@@ -1,0 +1,394 @@
+"""Compiled per-cycle work of the lockstep loop (``hil.lockstep.run_experiment``), outside the controller.
+
+Between two controller steps the lockstep loop records the cycle, advances the plant by one
+control period and reads the sensors for the next cycle. Called one by one from Python that is a
+dozen small calls (``Plant.step``, ``Plant.measure``, ``predict_q``, ``forward_kinematics``, row
+stores), each a few microseconds of interpreter and numpy overhead; here it is one compiled call,
+:func:`cycle`, with the same floating-point operations in the same order, so a run gives the same
+bits as the step-by-step loop (``tests/test_lockstep_fused.py``).
+
+Kernels compiled from references elsewhere (the reference stays the readable definition):
+
+- :func:`tip_position`: ``companion.model.kinematics.forward_kinematics`` (eq. 2);
+- :func:`predict_into`: ``companion.control.estimate.predict_q``;
+- the plant period: ``hil.plant.dynamics.push_and_advance`` (what ``Plant.step`` calls);
+- the sensors: ``hil.sensors._sense`` (what ``Sensors.measure`` calls).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from hil.jit import njit  # numba if installed (sim extra), else plain Python
+from hil.plant.dynamics import N_AERO, N_PAR, push_and_advance
+from hil.sensors import _sense
+
+BAD_COMMAND = -1
+"""Return code of :func:`cycle`: the command is not 7 finite numbers (nothing was changed)."""
+
+
+@njit(cache=True, error_model="numpy")
+def tip_position(q, l2, l3, r_l1, out):
+    """End-effector position ``xi(q)`` [m] into ``out`` (3,): ``forward_kinematics`` of eq. 2, bit for bit.
+
+    Parameters
+    ----------
+    q : ndarray, shape (7,)
+    l2, l3 : float
+        Link lengths [m].
+    r_l1 : float
+        ``r + l1`` [m] (computed by the caller as ``p.r + p.l1``).
+    out : ndarray, shape (3,)
+    """
+    phi = q[3] + q[4]
+    a = q[5]
+    b = q[5] + q[6]
+    rho = l2 * math.cos(a) + l3 * math.cos(b)
+    out[0] = q[0] + rho * math.cos(phi)
+    out[1] = q[1] + rho * math.sin(phi)
+    out[2] = q[2] - r_l1 + l2 * math.sin(a) + l3 * math.sin(b)
+
+
+@njit(cache=True, error_model="numpy")
+def predict_into(q, mu, age_position, age_attitude, out):
+    """``companion.control.estimate.predict_q`` into ``out`` (7,), bit for bit (``q`` carried forward by its ages)."""
+    for i in range(7):
+        out[i] = q[i]
+    ap = max(age_position, 0.0)
+    aa = max(age_attitude, 0.0)
+    c, s = math.cos(q[3]), math.sin(q[3])
+    east, north = c * mu[0] - s * mu[1], s * mu[0] + c * mu[1]
+    out[0] += east * ap
+    out[1] += north * ap
+    out[2] += mu[2] * ap
+    out[3] += mu[3] * aa
+
+
+# Layout of the run's constant vector ``cst`` (FusedCycle packs it: one argument instead of eleven).
+C_DELAYS, C_GAINS, C_VLIM, C_QMIN, C_QMAX = 0, 7, 14, 17, 20
+C_PAR = 23
+C_AERO = C_PAR + N_PAR
+C_TIMING = C_AERO + N_AERO  # (3, 3), row-major
+C_SIG = C_TIMING + 9
+C_QUANT = C_SIG + 4
+C_GEOM = C_QUANT + 2  # l2, l3, r + l1
+N_CST = C_GEOM + 3
+
+# Columns of the per-cycle output rows (N, N_ROW).
+R_MU_REF, R_MU_C, R_XI, R_XI_TILDE, R_XI_TRUE = 0, 7, 14, 17, 20
+R_Q, R_MU, R_Q_NOW, R_T = 23, 30, 37, 44  # R_T: sample times of position and attitude
+N_ROW = 46
+
+
+@njit(cache=True, error_model="numpy")
+def sense(k, t, predict, cst, k_first, k_last, z_pos, z_att, z_base, need, sq, smu, ts, hist_t, hist_x, hist_ptr, rows):
+    """Read the sensors at ``t`` for cycle ``k`` and store what the controller gets in ``rows[k]``.
+
+    Parameters
+    ----------
+    k : int
+        Cycle index (the row written).
+    t : float
+        Read time [s].
+    predict : bool
+        Store ``predict_into`` of the measurement as the ``q`` handed to the controller (else the
+        measurement itself).
+    cst : ndarray, shape (N_CST,)
+        The run's constants (``C_*`` layout).
+    k_first, k_last, z_pos, z_att, z_base, need, sq, smu, ts
+        ``Sensors``' state (see ``hil.sensors._sense``; ``sq``, ``smu`` its outputs ``q``, ``mu``), updated.
+    hist_t, hist_x, hist_ptr
+        The plant's history of true states.
+    rows : ndarray, shape (N, N_ROW)
+        Row ``k`` written: measured ``q`` and ``mu``, the ``q`` for the controller, the position and
+        attitude sample times (``R_*`` layout).
+
+    Returns
+    -------
+    int
+        0 when done; 1 or 2 when a noise block of that stream must be drawn first (``Sensors._advance_block``,
+        then call again: nothing of that stream has changed).
+    """
+    timing = cst[C_TIMING : C_TIMING + 9].reshape((3, 3))
+    sig = cst[C_SIG : C_SIG + 4]
+    quant = cst[C_QUANT : C_QUANT + 2]
+    code = _sense(
+        t, timing, k_first, k_last, sig, quant, z_pos, z_att, z_base, need, hist_t, hist_x, hist_ptr, sq, smu, ts
+    )
+    if code != 0:
+        return code
+    for i in range(7):
+        rows[k, R_Q + i] = sq[i]
+        rows[k, R_MU + i] = smu[i]
+    rows[k, R_T] = ts[0]
+    rows[k, R_T + 1] = ts[1]
+    q_now = rows[k, R_Q_NOW : R_Q_NOW + 7]
+    if predict:
+        predict_into(sq, smu, t - ts[0], t - ts[1], q_now)
+    else:
+        for i in range(7):
+            q_now[i] = sq[i]
+    return 0
+
+
+@njit(cache=True, error_model="numpy")
+def cycle(
+    k,
+    t_plant,
+    dt,
+    hstep,
+    n_sub,
+    scheme,
+    predict,
+    wind,
+    mu_ref,
+    mu_c,
+    xi,
+    xi_tilde,
+    cst,
+    cmd_t,
+    cmd_v,
+    cmd_ring,
+    x,
+    hist_t,
+    hist_x,
+    hist_ptr,
+    ref_eff,
+    k_first,
+    k_last,
+    z_pos,
+    z_att,
+    z_base,
+    need,
+    sq,
+    smu,
+    ts,
+    rows,
+):
+    """Finish cycle ``k`` and prepare cycle ``k + 1``, in one call.
+
+    1. Store the controller's outputs of cycle ``k`` and the true end-effector position
+       ``tip_position(q_true)`` before the plant moves (row ``k``);
+    2. advance the plant by one control period with ``mu_ref`` sent at ``t_plant``
+       (``push_and_advance``, the work of ``Plant.step``);
+    3. read the sensors at ``(k + 1) dt`` (:func:`sense`, row ``k + 1``) unless ``k`` is the last cycle.
+
+    Parameters
+    ----------
+    k : int
+    t_plant : float
+        Plant time [s] (the caller's ``Plant.t``; it becomes ``k dt + dt``).
+    dt, hstep : float
+        Control period and plant step [s]; ``n_sub`` plant steps per period.
+    scheme : int
+        ``SCHEME_RK4`` or ``SCHEME_ROS2``.
+    predict : bool
+        As :func:`sense`.
+    wind : ndarray, shape (3,)
+        ENU air velocity held over the period [m/s].
+    mu_ref, mu_c : ndarray, shape (7,)
+    xi, xi_tilde : ndarray, shape (3,)
+        The controller's output of cycle ``k``.
+    cst : ndarray, shape (N_CST,)
+        The run's constants (``C_*`` layout).
+    cmd_t, cmd_v, cmd_ring, x, hist_t, hist_x, hist_ptr, ref_eff
+        The ``Plant``'s state (as ``push_and_advance``), updated.
+    k_first, k_last, z_pos, z_att, z_base, need, sq, smu, ts
+        The ``Sensors``' state (as :func:`sense`), updated.
+    rows : ndarray, shape (N, N_ROW)
+        Per-cycle outputs (``R_*`` layout).
+
+    Returns
+    -------
+    int
+        0, :data:`BAD_COMMAND` (nothing changed), or the code of :func:`sense` for row ``k + 1`` (the plant
+        has moved; draw the noise block and call :func:`sense` again).
+    """
+    if mu_ref.shape[0] != 7 or mu_c.shape[0] != 7 or xi.shape[0] != 3 or xi_tilde.shape[0] != 3:
+        return BAD_COMMAND
+    for i in range(7):
+        if not math.isfinite(mu_ref[i]):
+            return BAD_COMMAND
+    for i in range(7):
+        rows[k, R_MU_REF + i] = mu_ref[i]
+        rows[k, R_MU_C + i] = mu_c[i]
+    for i in range(3):
+        rows[k, R_XI + i] = xi[i]
+        rows[k, R_XI_TILDE + i] = xi_tilde[i]
+    tip_position(x[:7], cst[C_GEOM], cst[C_GEOM + 1], cst[C_GEOM + 2], rows[k, R_XI_TRUE : R_XI_TRUE + 3])
+    push_and_advance(
+        mu_ref,
+        t_plant,
+        hstep,
+        n_sub,
+        cmd_t,
+        cmd_v,
+        cmd_ring,
+        cst[C_DELAYS : C_DELAYS + 7],
+        cst[C_GAINS : C_GAINS + 7],
+        cst[C_VLIM : C_VLIM + 3],
+        cst[C_QMIN : C_QMIN + 3],
+        cst[C_QMAX : C_QMAX + 3],
+        wind,
+        cst[C_PAR : C_PAR + N_PAR],
+        cst[C_AERO : C_AERO + N_AERO],
+        scheme,
+        x,
+        hist_t,
+        hist_x,
+        hist_ptr,
+        ref_eff,
+    )
+    if k + 1 >= rows.shape[0]:
+        return 0
+    return sense(
+        k + 1,
+        (k + 1) * dt,
+        predict,
+        cst,
+        k_first,
+        k_last,
+        z_pos,
+        z_att,
+        z_base,
+        need,
+        sq,
+        smu,
+        ts,
+        hist_t,
+        hist_x,
+        hist_ptr,
+        rows,
+    )
+
+
+class FusedCycle:
+    """The lockstep loop's per-cycle plant work on a :class:`~hil.plant.plant.Plant`, one compiled call a cycle.
+
+    Owns the per-cycle output rows of a run of ``n`` cycles of ``dt`` (attributes below, shape (n, .):
+    views into one buffer). Use: :meth:`first` once (sensors at t = 0), then for every cycle ``k`` the
+    controller on ``State(q_now[k], mu[k], t_sample[k, 0])`` and :meth:`finish` with its output. The
+    plant ends where ``Plant.step`` / ``Plant.measure`` called cycle by cycle would have left it (same bits).
+
+    Parameters
+    ----------
+    plant : Plant
+        Freshly reset, numba backend.
+    n : int
+        Cycles.
+    dt : float
+        Control period [s].
+    predict : bool
+        Hand the controller ``predict_q`` of the measurement (as ``run_experiment``'s ``Experiment.predict``).
+
+    Attributes
+    ----------
+    mu_ref, mu_c, q, mu, q_now : ndarray, shape (n, 7)
+        Controller outputs, measured ``q`` and ``mu``, the ``q`` given to the controller.
+    xi, xi_tilde, xi_true : ndarray, shape (n, 3)
+        Controller outputs and the true end-effector position before the plant step [m].
+    t_sample : ndarray, shape (n, 2)
+        Sample times of the position and attitude streams of each cycle's measurement [s].
+    """
+
+    def __init__(self, plant, n: int, dt: float, predict: bool) -> None:
+        if plant._model is not None:
+            raise ValueError("FusedCycle: needs the compiled plant (PlantConfig.backend = 'numba')")
+        self.plant = plant
+        self.n, self.dt, self.predict = int(n), float(dt), bool(predict)
+        self.n_sub = max(1, int(math.ceil(dt * plant.cfg.rate_hz - 1e-9)))
+        self.hstep = dt / self.n_sub
+        p, s = plant.cfg.true_params, plant.sensors
+        cst = np.empty(N_CST)
+        for off, a in (
+            (C_DELAYS, plant._delays),
+            (C_GAINS, plant._gains),
+            (C_VLIM, plant._vlim),
+            (C_QMIN, plant._qmin),
+            (C_QMAX, plant._qmax),
+            (C_PAR, plant._par),
+            (C_AERO, plant._aero),
+            (C_TIMING, s._timing.reshape(-1)),
+            (C_SIG, s._sig),
+            (C_QUANT, s._quant),
+            (C_GEOM, np.array([p.l2, p.l3, p.r + p.l1])),
+        ):
+            cst[off : off + len(a)] = a
+        self._cst = cst
+        self._rows = np.empty((self.n, N_ROW))
+        r = self._rows
+        self.mu_ref, self.mu_c, self.q, self.mu, self.q_now = (
+            r[:, c : c + 7] for c in (R_MU_REF, R_MU_C, R_Q, R_MU, R_Q_NOW)
+        )
+        self.xi, self.xi_tilde, self.xi_true = (r[:, c : c + 3] for c in (R_XI, R_XI_TILDE, R_XI_TRUE))
+        self.t_sample = r[:, R_T : R_T + 2]
+        self._plant_args = (
+            plant._cmd_t,
+            plant._cmd_v,
+            plant._cmd_ring,
+            plant._x,
+            plant._hist_t,
+            plant._hist_x,
+            plant._hist_ptr,
+            plant._ref,
+        )
+        self._sens_args()
+
+    def _sens_args(self) -> None:
+        s = self.plant.sensors
+        self._sens = (s._k_first, s._k_last, s._z_pos, s._z_att, s._z_base, s._need, s._q, s._mu, s._ts)
+
+    def _sense(self, k: int) -> None:
+        """Read row ``k``, drawing the noise blocks the sensors ask for (as ``Sensors.measure``)."""
+        s, p = self.plant.sensors, self.plant
+        while True:
+            code = sense(
+                k, k * self.dt, self.predict, self._cst, *self._sens, p._hist_t, p._hist_x, p._hist_ptr, self._rows
+            )
+            if code == 0:
+                return
+            s._advance_block(code - 1, int(s._need[code - 1]))
+            self._sens_args()
+
+    def first(self) -> None:
+        """Read the sensors at t = 0 into row 0."""
+        self._sense(0)
+
+    def finish(self, k: int, mu_ref, mu_c, xi, xi_tilde) -> None:
+        """Record cycle ``k``'s controller output, step the plant with ``mu_ref``, read row ``k + 1``.
+
+        Raises
+        ------
+        ValueError
+            ``mu_ref`` is not 7 finite numbers (as ``Plant.step``) or the other outputs have the wrong
+            length; nothing has changed.
+        """
+        p = self.plant
+        code = cycle(
+            k,
+            p._t,
+            self.dt,
+            self.hstep,
+            self.n_sub,
+            p._scheme_id,
+            self.predict,
+            p.wind.velocity,
+            mu_ref,
+            mu_c,
+            xi,
+            xi_tilde,
+            self._cst,
+            *self._plant_args,
+            *self._sens,
+            self._rows,
+        )
+        if code == BAD_COMMAND:
+            raise ValueError("Plant.step: mu_ref_cmd must be 7 finite numbers (and mu_c 7, xi and xi_tilde 3)")
+        p._t = k * self.dt + self.dt
+        p.wind.step(self.dt)
+        if code != 0:
+            self.plant.sensors._advance_block(code - 1, int(self.plant.sensors._need[code - 1]))
+            self._sens_args()
+            self._sense(k + 1)
