@@ -2,7 +2,7 @@
 
 One dataclass per TOML table (``[flight_controller]``, ``[arm]``, ``[control]``,
 ``[limits]``, ``[trajectory]``, ``[geofence]``, ``[timeouts]``, ``[log]``,
-``[arming]``, ``[model]``, ``[status]``), aggregated in ``Config``. Every table may be left
+``[arming]``, ``[model]``, ``[status]``, ``[safety]``), aggregated in ``Config``. Every table may be left
 out except ``[flight_controller]``, whose ``url`` has no safe default. The
 annotated examples are package data: ``example_path("airframe")`` and
 ``example_path("sitl")``.
@@ -82,6 +82,7 @@ __all__ = [
     "LimitsConfig",
     "LogConfig",
     "ModelConfig",
+    "SafetyConfig",
     "StatusConfig",
     "TimeoutsConfig",
     "TrajectoryConfig",
@@ -334,6 +335,57 @@ class StatusConfig:
     live_port: int = setting(8765, ge=0, le=65535, doc="TCP port of the live view (0: any free port)")
 
 
+@section
+@dataclass(frozen=True)
+class SafetyConfig:
+    """``[safety]``: plausibility gates on the measured inputs and the tracking-error failsafe.
+
+    Each new sample must be consistent with the last accepted one plus what the vehicle (or a
+    servo) could have moved since: ``companion.runtime.gates``. A jump beyond the bound is a
+    glitch (``failsafe``) unless the autopilot announces it as an estimator reset (``holding``,
+    then tracking resumes once the estimate has been stable for ``reset_stable_s``).
+    """
+
+    accel_max_mps2: float = setting(
+        10.0, gt=0, le=50, unit="m/s^2", doc="Largest acceleration the vehicle can fly (position and velocity gates)"
+    )
+    position_margin_m: float = setting(
+        0.5, gt=0, le=5, unit="m", doc="Noise margin of the position gate (added to what could have been flown)"
+    )
+    velocity_margin_mps: float = setting(0.5, gt=0, le=5, unit="m/s", doc="Noise margin of the velocity gate")
+    yaw_accel_max_rad_s2: float = setting(
+        10.0, gt=0, le=100, unit="rad/s^2", doc="Largest yaw acceleration (yaw and yaw-rate gates)"
+    )
+    yaw_margin_rad: float = setting(0.2, gt=0, le=1.5, unit="rad", doc="Noise margin of the yaw gate")
+    yaw_rate_margin_rad_s: float = setting(0.5, gt=0, le=5, unit="rad/s", doc="Noise margin of the yaw-rate gate")
+    joint_accel_max_rad_s2: float = setting(
+        50.0, gt=0, le=500, unit="rad/s^2", doc="Largest joint acceleration of the servos (joint gate)"
+    )
+    joint_rate_max_rad_s: float = setting(
+        6.0, gt=0, le=20, unit="rad/s", doc="The servos' own speed limit: no joint moves faster (joint gate)"
+    )
+    joint_margin_rad: float = setting(0.1, gt=0, le=1, unit="rad", doc="Noise margin of the joint gate")
+    future_tolerance_s: float = setting(
+        0.005, ge=0, le=0.1, unit="s", doc="A sample stamped later than the monotonic clock plus this is a glitch"
+    )
+    reset_wait_s: float = setting(
+        0.05,
+        ge=0,
+        le=0.5,
+        unit="s",
+        doc="A jump on a source without reset counter is held this long for the counter (one ODOMETRY period)",
+    )
+    reset_stable_s: float = setting(
+        1.0, gt=0, le=30, unit="s", doc="After an announced estimator reset, stable this long before tracking resumes"
+    )
+    tracking_error_max_m: float = setting(
+        2.0, gt=0, le=20, unit="m", doc="End-effector tracking error above this for tracking_error_time_s -> failsafe"
+    )
+    tracking_error_time_s: float = setting(
+        1.0, gt=0, le=30, unit="s", doc="How long the tracking error may stay above tracking_error_max_m"
+    )
+
+
 @dataclass(frozen=True)
 class Config:
     """The whole file. ``source`` is the file it came from (``"<dict>"`` for ``parse_config`` data)."""
@@ -349,6 +401,7 @@ class Config:
     arming: ArmingConfig = field(default_factory=ArmingConfig)
     model: ModelConfig = field(default_factory=ModelConfig)
     status: StatusConfig = field(default_factory=StatusConfig)
+    safety: SafetyConfig = field(default_factory=SafetyConfig)
     source: str = "<dict>"
 
     def to_dict(self) -> dict[str, Any]:
@@ -472,7 +525,22 @@ def _parse(data: dict[str, Any], source: str) -> Config:
     _check_bus_rate(arm, control)
     status = _read(top, "status", StatusConfig)
     _check_status(status)
-    return Config(fc, arm, control, limits, trajectory, geofence, timeouts, log, arming, model, status, source)
+    safety = _read(top, "safety", SafetyConfig)
+    return Config(
+        fc,
+        arm,
+        control,
+        limits,
+        trajectory,
+        geofence,
+        timeouts,
+        log,
+        arming,
+        model,
+        status,
+        safety=safety,
+        source=source,
+    )
 
 
 def _read(top: Table, name: str, cls: type, **custom) -> Any:

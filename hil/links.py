@@ -49,7 +49,8 @@ Records for tests: every setpoint the flight link received
 (`SimArmLink.goals`), what the autopilot applied at every plant step
 (`SimWorld.applied`), each heartbeat (`SimWorld.heartbeats`), and the fault
 hooks: `SimFlightLink.stop_telemetry`, `SimFlightLink.inject_nan`,
-`SimFlightLink.inject_position_offset`, `SimArmLink.fail_reads`,
+`SimFlightLink.inject_position_offset`, `SimFlightLink.inject_yaw_offset`,
+`SimFlightLink.announce_reset` (an estimator reset with its counter), `SimArmLink.fail_reads`,
 `SimArmLink.health_alarm`, `SimArmLink.inject_joint_offset`; each records when
 the link first *reports* the fault (``reported_at``).
 """
@@ -68,6 +69,7 @@ import numpy as np
 from companion.config import Config
 from companion.links.base import ArmLinkError, ArmSample, ServoHealthSample, VehicleSample
 from companion.links.config import ArmConfig
+from companion.links.frames import wrap_angle
 from hil.plant import Plant, PlantConfig
 
 STEP_S = 0.01
@@ -288,6 +290,7 @@ class SimWorld:
         f._last_t_position, f._last_t_attitude = m.t_position, m.t_attitude
         psi = float(m.q[3])
         c, sn = math.cos(psi), math.sin(psi)
+        psi = wrap_angle(psi + f.yaw_offset) if f.yaw_offset else psi
         position = m.q[0:3] + f.position_offset if new_pos else s.position
         velocity = (
             np.array([c * m.mu[0] - sn * m.mu[1], sn * m.mu[0] + c * m.mu[1], m.mu[2]]) if new_pos else s.velocity
@@ -309,6 +312,8 @@ class SimWorld:
             t_mode=(s.t_mode if hb is None or hb.mode == s.flight_mode else hb.t),
             battery_v=15.2,
             battery_remaining=0.8,
+            reset_counter=f.reset_counter,
+            t_reset_counter=now if f.reset_counter is not None else -math.inf,
         )
         if f.nan_fields and (new_pos or new_att):
             for name in f.nan_fields:
@@ -367,6 +372,9 @@ class SimFlightLink:
         self.stopped_at: float | None = None
         self.nan_reported_at: float | None = None
         self.offset_reported_at: float | None = None
+        self.yaw_offset = 0.0
+        self.reset_counter: int | None = None
+        """Published as ``VehicleSample.reset_counter`` (None: a source without counters, the default)."""
         self.commands: list[tuple[float, str, bool]] = []
         """``(t_monotonic, command, accepted)`` of every command (arm, takeoff, modes)."""
         self.status_texts: collections.deque[tuple] = collections.deque(maxlen=RECORD_LEN)
@@ -479,9 +487,28 @@ class SimFlightLink:
         """Add ``offset`` [m] to the published position (a GPS glitch; e.g. to leave the geofence)."""
         self.position_offset = np.asarray(offset, dtype=float)
 
+    def inject_yaw_offset(self, offset_rad: float) -> None:
+        """Add ``offset_rad`` to the published yaw (a heading glitch; wrapped to [-pi, pi))."""
+        self.yaw_offset = float(offset_rad)
+
+    def enable_reset_counter(self) -> None:
+        """Publish an estimator reset counter from now on (as ODOMETRY carries it), starting at 0."""
+        if self.reset_counter is None:
+            self.reset_counter = 0
+
+    def announce_reset(self, position_offset=None, yaw_offset: float | None = None) -> None:
+        """An estimator reset the autopilot announces: the offsets and the counter's increment at once."""
+        self.enable_reset_counter()
+        if position_offset is not None:
+            self.position_offset = self.position_offset + np.asarray(position_offset, dtype=float)
+        if yaw_offset is not None:
+            self.yaw_offset += float(yaw_offset)
+        self.reset_counter = ((self.reset_counter or 0) + 1) % 256
+
     def clear_faults(self) -> None:
         self.nan_fields = ()
         self.position_offset = np.zeros(3)
+        self.yaw_offset = 0.0
         self.telemetry_on = True
 
     # ------------------------------------------------------------------ internals

@@ -40,7 +40,7 @@ def _numeric(hint) -> bool:
 
 def test_every_section_is_covered():
     assert set(CLASSES) | {"trajectory"} == set(SECTIONS)
-    expected = "arm arming control flight_controller geofence limits log model status timeouts trajectory"
+    expected = "arm arming control flight_controller geofence limits log model safety status timeouts trajectory"
     assert set(SECTIONS) == set(expected.split())
 
 

@@ -66,6 +66,13 @@ class VehicleSample:
         Battery voltage [V] (NaN if unknown).
     battery_remaining : float
         Remaining charge, 0..1 (NaN if unknown).
+    reset_counter : int or None
+        The estimator's reset counter (MAVLink ODOMETRY.reset_counter, uint8: PX4 increments it on
+        every position, velocity or heading reset), None for a source without counters (nothing
+        received that carries one). LOCAL_POSITION_NED and ATTITUDE carry none; the plausibility
+        gates (``companion.runtime.gates``) use it to tell an announced reset from a glitch.
+    t_reset_counter : float
+        Receive time of the newest message carrying ``reset_counter`` [s].
     """
 
     position: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
@@ -83,6 +90,8 @@ class VehicleSample:
     t_mode: float = -np.inf
     battery_v: float = np.nan
     battery_remaining: float = np.nan
+    reset_counter: int | None = None
+    t_reset_counter: float = -np.inf
 
 
 class FlightLink(Protocol):

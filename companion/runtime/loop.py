@@ -107,6 +107,7 @@ from __future__ import annotations
 import collections
 import dataclasses
 import gc
+import math
 import os
 import sys
 import threading
@@ -121,6 +122,7 @@ from companion.model import ModelParams
 from companion.notify import Notifier
 from companion.record import EventRecord, FlightLogWriter, ServoHealth
 from companion.runtime import safety
+from companion.runtime.gates import ArmGate, GateLimits, TrackingErrorMonitor, VehicleGate
 from companion.runtime.gcs_status import reporter_for
 from companion.runtime.state_machine import Inputs, StateMachine
 from companion.runtime.steps import (
@@ -129,6 +131,7 @@ from companion.runtime.steps import (
     Commander,
     CycleStep,
     Home,
+    command_enu,
     cycle_record,
     is_stowed,
     links_healthy,
@@ -327,6 +330,13 @@ class ControlLoop:
         self.period_s = 1.0 / cfg.control.rate_hz
         self._period_ns = int(round(1e9 / cfg.control.rate_hz))
         self.limits = safety.SafetyLimits.from_config(cfg)
+        gate_limits = GateLimits.from_config(cfg)
+        self.vehicle_gate = VehicleGate(gate_limits)
+        self.arm_gate = ArmGate(gate_limits)
+        self.tracking_error = TrackingErrorMonitor(gate_limits)
+        self._cmd_enu: np.ndarray | None = None  # the last command, for the gates' prediction
+        self._cmd_yaw_rate: float | None = None
+        self._cmd_dq: np.ndarray | None = None
         self.sm = StateMachine()
         self.commander = Commander(cfg, self.params)
         self.reads = ArmReads()
@@ -503,7 +513,7 @@ class ControlLoop:
         mono = clock() * 1e-9 + self._mono_offset_s
         # 2.-4. the state, the safety observation, the state machine, the command (no I/O)
         stalled = max(stall_ns, self._take_watchdog_stall())
-        s = self._compute(t, v, a, mono - v.t_position, mono - v.t_attitude, stalled * 1e-9)
+        s = self._compute(t, v, a, mono - v.t_position, mono - v.t_attitude, stalled * 1e-9, mono=mono)
         compute = clock() - c0
         # 5. send
         io1 = clock()
@@ -536,7 +546,14 @@ class ControlLoop:
         return wd
 
     def _compute(
-        self, t: float, v: VehicleSample, a: ArmSample, age_position: float, age_attitude: float, stall_s: float
+        self,
+        t: float,
+        v: VehicleSample,
+        a: ArmSample,
+        age_position: float,
+        age_attitude: float,
+        stall_s: float,
+        mono: float | None = None,
     ) -> CycleStep:
         """Steps 2-4 of a cycle, without I/O (only the take-off-point note goes to the log at once).
 
@@ -551,15 +568,34 @@ class ControlLoop:
             Age of ``v``'s position/velocity and attitude at this cycle [s].
         stall_s : float
             How long the loop was stalled before this cycle [s] (0: it was not).
+        mono : float, optional
+            ``time.monotonic()`` of the cycle (the clock of the samples' stamps) [s]; default from
+            ``age_position`` (or ``t``).
         """
-        arm = self.reads.update(a, self.cfg.arm.ids)
+        if mono is None:
+            mono = v.t_position + age_position
+            if not math.isfinite(mono):
+                mono = t + self.t0_ns * 1e-9 + self._mono_offset_s
+        # the plausibility gates: what is used from here on is the gated sample
+        g = self.vehicle_gate.step(v, mono, self._cmd_enu, self._cmd_yaw_rate)
+        if g.sample is not v:
+            v = g.sample
+            age_position, age_attitude = mono - v.t_position, mono - v.t_attitude
+        if g.reanchor is not None:
+            self.home.position = self.home.position + g.reanchor
+        for reason, detail in g.notes:
+            self._posted.append(EventRecord(t, "info", self.sm.state, reason, detail))
+        arm, arm_glitch = self.arm_gate.step(self.reads.update(a, self.cfg.arm.ids), mono, self._cmd_dq)
         if self.home.latch(v):
             self._post_now(t, "info", f"take-off point latched at {np.round(v.position, 2).tolist()} m (local ENU)")
         q, mu, xi = measured_state(self.params, v, arm, self.home.position, age_position, age_attitude)
         obs = observe(v, a, arm, q, xi, self.reads, age_position, age_attitude, stall_s)
-        triggers = safety.check(self.limits, obs)
-        healthy = links_healthy(self.limits, obs, v, a)
         ref = self.commander.reference(self.sm.state, t)
+        err = float(np.linalg.norm(xi - ref.xi_d)) if ref is not None else None
+        triggers = safety.merge_triggers(
+            safety.check(self.limits, obs), (*g.triggers, arm_glitch, self.tracking_error.step(t, err))
+        )
+        healthy = links_healthy(self.limits, obs, v, a)
         state, events = self.sm.step(
             Inputs(
                 t,
@@ -570,6 +606,7 @@ class ControlLoop:
                 ref.phase if ref is not None else "",
                 triggers,
                 self._shutdown,
+                g.hold_cause,
             )
         )
         mu_ref, ref, out = self.commander.command(
@@ -583,6 +620,8 @@ class ControlLoop:
             ref,
             self.power.torque_on,
         )
+        self._cmd_enu, self._cmd_yaw_rate = command_enu(q, mu_ref)
+        self._cmd_dq = mu_ref[4:7].copy()
         phase = ref.phase if out is not None and ref is not None else ""
         stowed = is_stowed(q[4:7], self.commander.stow)
         return CycleStep(state, events, q, mu, xi, obs, ref, out, mu_ref, phase, stowed)

@@ -2,7 +2,8 @@
 
 DESIGN.md, "Operational decisions" and "Safety rules": a failsafe fires on
 stale telemetry, a servo fault or health alarm, NaN/inf, a geofence breach, a
-joint limit, or a stalled loop. This module turns one cycle's observations
+joint limit, or a stalled loop; ``companion.runtime.gates`` adds ``glitch``
+(an implausible jump or a sample from the future) and ``tracking_error``. This module turns one cycle's observations
 (`Observation`) into the tuple of triggers that are active now
 (`check`); the state machine (``state_machine.py``) decides what to do with
 them. Every trigger carries a one-line reason for the log.
@@ -33,6 +34,8 @@ TRIGGERS = (
     "servo_health",
     "joint_limit",
     "geofence",
+    "glitch",
+    "tracking_error",
 )
 """Trigger names, in the order their reasons are reported when several fire at once."""
 
@@ -189,6 +192,14 @@ def check(limits: SafetyLimits, obs: Observation) -> tuple[Trigger, ...]:
             if fence:
                 out.append(Trigger("geofence", fence))
     return tuple(out)
+
+
+def merge_triggers(a: tuple[Trigger, ...], b) -> tuple[Trigger, ...]:
+    """``a`` and ``b`` (an iterable of Trigger or None) in the order of `TRIGGERS`; ``a`` if ``b`` adds none."""
+    extra = tuple(tr for tr in b if tr is not None)
+    if not extra:
+        return a
+    return tuple(sorted(a + extra, key=lambda tr: TRIGGERS.index(tr.name)))
 
 
 def _age(age: float) -> str:

@@ -8,7 +8,9 @@ state         entered when                                                stream
 ============  ==========================================================  =================  ======================
 ``failsafe``  a trigger fired (``companion.runtime.safety``)              hold               Goal Velocity 0
 ``holding``   the pilot left offboard, the mission ended ("done"),       hold               Goal Velocity 0
-              tracking conditions were lost, or shutdown was requested
+              tracking conditions were lost, shutdown was requested, or
+              a plausibility gate holds (a jump waiting for a reset
+              counter, an announced estimator reset)
 ``tracking``  armed, in air, in offboard, no trigger, and a *fresh*       controller output  controller output
               entry into offboard was observed (see below)
 ``landed``    on the ground after having been in the air                  hold               stow, torque off once
@@ -31,6 +33,19 @@ Rules the table does not spell out (decisions, tested in
   (the mode seen as something else, then as ``offboard``). A vehicle that
   is already in offboard when the process starts does not count: the
   previous mode must have been seen by this process.
+- **The one exception: an announced estimator reset** (``Inputs.gate_hold``,
+  ``companion.runtime.gates``). In ``tracking``, a jump in the telemetry
+  holds (cause ``"plausibility"``) for at most ``[safety] reset_wait_s``
+  while the gate waits for the estimator's reset counter; announced, the
+  cause becomes ``"estimator_reset"`` and, once the gate reports the
+  estimate stable for ``reset_stable_s`` (the home point re-anchored by the
+  reset's delta), the machine returns to ``tracking`` by itself if the
+  tracking conditions still hold (the mission restarts from its approach
+  segment: never a step towards the jump). Unannounced, the gate fires the
+  ``glitch`` trigger: ``failsafe``. While a gate holds, no state enters
+  ``tracking`` (a pending offboard entry waits for it). If the conditions
+  were lost meanwhile, the hold stays, with cause ``"pilot"`` or
+  ``"conditions"`` (no automatic resume then).
 - Entering ``tracking`` sets `StateMachine.entered_tracking`: the loop then
   restarts the mission from its approach segment and resets the controller.
 - ``holding`` ends on the ground (-> ``landed``): holding in the air is
@@ -55,6 +70,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from companion.record import STATES, EventRecord
+from companion.runtime.gates import HOLD_CAUSES, HOLD_PLAUSIBILITY
 from companion.runtime.safety import Trigger
 from companion.states import FlightMode, LandedState, OpState
 
@@ -83,6 +99,9 @@ class Inputs:
         Failsafe triggers active in this cycle (``companion.runtime.safety.check``).
     shutdown : bool
         Shutdown requested (SIGINT/SIGTERM).
+    gate_hold : str
+        The plausibility gates' hold cause (``companion.runtime.gates.HOLD_CAUSES``), "" when
+        they do not hold.
     """
 
     t: float
@@ -93,6 +112,13 @@ class Inputs:
     phase: str = ""
     triggers: tuple[Trigger, ...] = ()
     shutdown: bool = False
+    gate_hold: str = ""
+
+
+_GATE_REASONS = {
+    HOLD_PLAUSIBILITY: "implausible telemetry: holding for the estimator's reset counter",
+    "estimator_reset": "estimator reset announced: holding until the estimate is stable",
+}
 
 
 class StateMachine:
@@ -106,8 +132,8 @@ class StateMachine:
         Why the current state was entered.
     hold_cause : str
         In ``holding``: ``"pilot"`` (left offboard), ``"done"`` (mission ended),
-        ``"conditions"`` (disarmed / not in air while in offboard) or
-        ``"shutdown"``; "" otherwise.
+        ``"conditions"`` (disarmed / not in air while in offboard),
+        ``"shutdown"``, ``"plausibility"`` or ``"estimator_reset"`` (the gates); "" otherwise.
     entered_tracking : bool
         True for the one step that entered ``tracking``.
     has_flown : bool
@@ -170,6 +196,9 @@ class StateMachine:
             if self.state == OpState.TRACKING or new in (OpState.HOLDING, OpState.FAILSAFE):
                 self._entry_pending = False  # a re-entry must come after this
             self.state, self.reason = new, reason
+        elif new == OpState.HOLDING and cause != self.hold_cause and cause in HOLD_CAUSES:
+            events.append(EventRecord(inp.t, "state", new, reason, {"from": self.hold_cause}))
+            self.reason = reason
         self.hold_cause = cause if new == OpState.HOLDING else ""
         return self.state, events
 
@@ -184,7 +213,7 @@ class StateMachine:
         in_air = inp.landed_state == LandedState.IN_AIR
         offboard = inp.flight_mode == FlightMode.OFFBOARD
         can_track = inp.links_healthy and inp.armed and in_air and offboard and not inp.shutdown
-        re_entry = can_track and self._entry_pending
+        re_entry = can_track and self._entry_pending and not inp.gate_hold
         track_reason = "armed, in air, offboard entered, no failsafe condition: tracking (mission restarts)"
 
         if s == OpState.FAILSAFE:
@@ -205,6 +234,8 @@ class StateMachine:
             if not (inp.armed and in_air):
                 why = "disarmed" if not inp.armed else f"landed state {inp.landed_state}"
                 return OpState.HOLDING, f"tracking conditions lost: {why}", "conditions"
+            if inp.gate_hold:
+                return OpState.HOLDING, _GATE_REASONS[inp.gate_hold], inp.gate_hold
             return s, self.reason, ""
 
         if s == OpState.HOLDING:
@@ -212,6 +243,13 @@ class StateMachine:
                 return OpState.LANDED, "on the ground after a flight", ""
             if re_entry:
                 return OpState.TRACKING, "offboard re-entered after hold: " + track_reason, ""
+            if self.hold_cause in HOLD_CAUSES:
+                if inp.gate_hold:
+                    return s, _GATE_REASONS[inp.gate_hold], inp.gate_hold
+                if can_track:  # the documented exception to "no automatic resume"
+                    why = "estimate stable after the estimator reset, home point re-anchored: tracking resumes"
+                    return OpState.TRACKING, why + " (mission restarts)", ""
+                return s, self.reason, "pilot" if not offboard else "conditions"
             return s, self.reason, self.hold_cause
 
         # standby (now healthy), ready, landed

@@ -6,8 +6,9 @@
 2. the state: `ArmReads.update` (failed reads, the last good sample, hardware-error alarms),
    `Home.latch` (the take-off point), `measured_state` (`assemble_state`, carried forward by
    the telemetry's age, and the end-effector position);
-3. the safety observation (`observe`, then ``safety.check``) and `links_healthy`; the state
-   machine (``companion.runtime.state_machine``);
+3. the plausibility gates (``companion.runtime.gates``: the gated vehicle sample and joints,
+   ``glitch`` and ``tracking_error`` triggers, the gates' hold), the safety observation (`observe`,
+   then ``safety.check``) and `links_healthy`; the state machine (``companion.runtime.state_machine``);
 4. the command (`Commander`): in ``tracking`` the mission's reference and ``Controller.step``,
    kept inside the geofence (``safety.fence_clamp``); in ``ready`` and ``landed`` the stow law
    (`stow_command`); hold otherwise;
@@ -338,7 +339,32 @@ def measured_state(
     q, mu = assemble_state(v, a, home)
     if np.all(np.isfinite(q)) and np.all(np.isfinite(mu)):
         q = predict_q(q, mu, age_position, age_attitude)
+    elif np.isinf(q).any():  # math.cos(inf) raises (it killed the control thread): inf counts as NaN
+        q = np.where(np.isinf(q), np.nan, q)
     return q, mu, forward_kinematics(p, q)
+
+
+def command_enu(q: np.ndarray, mu_ref: np.ndarray) -> tuple[np.ndarray | None, float]:
+    """The vehicle part of a command in ENU, for the plausibility gates' prediction.
+
+    Parameters
+    ----------
+    q : ndarray, shape (7,)
+        The state the command was computed from (``q[3]`` the yaw) [rad].
+    mu_ref : ndarray, shape (7,)
+        The command (FLU velocity, yaw rate) [m/s, rad/s].
+
+    Returns
+    -------
+    velocity : ndarray, shape (3,) or None
+        ENU [m/s], None when the yaw is not finite.
+    yaw_rate : float
+        [rad/s].
+    """
+    if not math.isfinite(q[3]):
+        return None, float(mu_ref[3])
+    east, north = body_to_world(q[3], mu_ref[0], mu_ref[1])
+    return np.array([east, north, mu_ref[2]]), float(mu_ref[3])
 
 
 def observe(
