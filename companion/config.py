@@ -354,7 +354,7 @@ class SafetyConfig:
     )
     velocity_margin_mps: float = setting(0.5, gt=0, le=5, unit="m/s", doc="Noise margin of the velocity gate")
     yaw_accel_max_rad_s2: float = setting(
-        10.0, gt=0, le=100, unit="rad/s^2", doc="Largest yaw acceleration (yaw and yaw-rate gates)"
+        30.0, gt=0, le=200, unit="rad/s^2", doc="Largest yaw acceleration (yaw and yaw-rate gates)"
     )
     yaw_margin_rad: float = setting(0.2, gt=0, le=1.5, unit="rad", doc="Noise margin of the yaw gate")
     yaw_rate_margin_rad_s: float = setting(0.5, gt=0, le=5, unit="rad/s", doc="Noise margin of the yaw-rate gate")

@@ -323,6 +323,8 @@ class SimWorld:
                 f.nan_reported_at = now
         if new_pos and f.offset_reported_at is None and np.any(f.position_offset):
             f.offset_reported_at = now
+        if new_att and f.yaw_reported_at is None and f.yaw_offset:
+            f.yaw_reported_at = now
         f._sample = sample
 
 
@@ -373,6 +375,8 @@ class SimFlightLink:
         self.nan_reported_at: float | None = None
         self.offset_reported_at: float | None = None
         self.yaw_offset = 0.0
+        self.yaw_reported_at: float | None = None
+        """Monotonic time of the first sample with the yaw offset."""
         self.reset_counter: int | None = None
         """Published as ``VehicleSample.reset_counter`` (None: a source without counters, the default)."""
         self.commands: list[tuple[float, str, bool]] = []

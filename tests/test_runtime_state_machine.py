@@ -240,3 +240,43 @@ def test_every_transition_has_one_event_with_a_reason():
             assert e.reason and e.kind in ("state", "failsafe")
         prev = state
     assert sm.state == "tracking"
+
+
+# ---------------------------------------------------------------------------------------- the gates' hold
+
+
+GLITCH = Trigger("glitch", "glitch: position jumped [5.0, 0.0, 0.0] m in 20 ms (no reset announced within 50 ms)")
+
+
+def test_gate_hold_then_announced_reset_resumes_by_itself():
+    pending = replace(AIR_OFF, gate_hold="plausibility")
+    reset = replace(AIR_OFF, gate_hold="estimator_reset")
+    sm, evs = drive(PREFIX["tracking"] + [pending, reset, reset, AIR_OFF])
+    assert sm.state == "tracking" and sm.entered_tracking  # resumed without a new offboard entry
+    kinds = [(e.kind, str(e.state)) for e in evs[-3:]]
+    assert kinds == [("state", "holding"), ("state", "holding"), ("state", "tracking")]
+    assert "reset counter" in evs[-3].reason and "estimator reset announced" in evs[-2].reason
+    assert "tracking resumes" in evs[-1].reason
+
+
+def test_gate_hold_then_glitch_is_a_latched_failsafe():
+    pending = replace(AIR_OFF, gate_hold="plausibility")
+    sm, evs = drive(PREFIX["tracking"] + [pending, tr(AIR_OFF, GLITCH), AIR_OFF, AIR_OFF])
+    assert sm.state == "failsafe" and evs[-1].kind == "failsafe" and "glitch" in evs[-1].reason
+
+
+def test_reset_hold_does_not_resume_when_the_pilot_left_offboard():
+    reset = replace(AIR_OFF, gate_hold="estimator_reset")
+    sm, _ = drive(PREFIX["tracking"] + [reset, replace(AIR_HOLD, gate_hold="estimator_reset"), AIR_HOLD, AIR_OFF])
+    # left offboard while holding: the hold stays (cause pilot) and needs a fresh entry, which AIR_OFF after
+    # AIR_HOLD is: tracking again through the ordinary rule
+    assert sm.state == "tracking"
+    sm, _ = drive(PREFIX["tracking"] + [reset, replace(AIR_HOLD, gate_hold="estimator_reset"), AIR_HOLD])
+    assert sm.state == "holding" and sm.hold_cause == "pilot"
+
+
+def test_no_entry_into_tracking_while_a_gate_holds():
+    sm, _ = drive([GROUND, AIR_HOLD, replace(AIR_OFF, gate_hold="plausibility")])
+    assert sm.state == "ready"
+    sm, _ = drive([GROUND, AIR_HOLD, replace(AIR_OFF, gate_hold="plausibility"), AIR_OFF])
+    assert sm.state == "tracking"  # the pending entry counts once the gate lets go

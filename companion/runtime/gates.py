@@ -5,11 +5,13 @@ accepted one plus what could have happened since (``dt`` = the time between thei
 
 - position: innovation ``min_u |p - (p_prev + u dt)|``, ``u`` the last measured and the last
   commanded velocity (ENU); bound ``accel_max dt^2 / 2 + position_margin``;
-- velocity: ``|v - v_prev|`` against ``accel_max dt + velocity_margin``;
+- velocity: the distance of ``v`` from the segment between ``v_prev`` and the commanded velocity
+  (a velocity loop moves from one towards the other) against ``accel_max dt + velocity_margin``;
 - yaw: ``min_r |wrap(psi - (psi_prev + r dt))|``, ``r`` the last measured and the last commanded
   yaw rate (wrapped at +-pi, ``companion.links.frames.wrap_angle``); bound
   ``yaw_accel_max dt^2 / 2 + yaw_margin``;
-- yaw rate: ``|r - r_prev|`` against ``yaw_accel_max dt + yaw_rate_margin``;
+- yaw rate: likewise, from the segment between ``r_prev`` and the commanded yaw rate, against
+  ``yaw_accel_max dt + yaw_rate_margin``;
 - joints, each: ``min_u |q - (q_prev + u dt)|``, ``u`` the last measured and the last commanded
   joint rate, against ``joint_accel_max dt^2 / 2 + joint_margin``; and ``|q - q_prev|`` against
   ``joint_rate_max dt + joint_margin`` (the servos' own limit).
@@ -91,7 +93,7 @@ class GateLimits:
     accel_max_mps2: float = 10.0
     position_margin_m: float = 0.5
     velocity_margin_mps: float = 0.5
-    yaw_accel_max_rad_s2: float = 10.0
+    yaw_accel_max_rad_s2: float = 30.0
     yaw_margin_rad: float = 0.2
     yaw_rate_margin_rad_s: float = 0.5
     joint_accel_max_rad_s2: float = 50.0
@@ -132,6 +134,21 @@ def position_innovation(p_prev: np.ndarray, velocities, p: np.ndarray, dt: float
             continue
         best = min(best, float(np.linalg.norm(p - p_prev - u * dt)))
     return best if best < math.inf else float(np.linalg.norm(p - p_prev))
+
+
+def segment_distance(x, a, b) -> float:
+    """Distance of ``x`` from the segment between ``a`` and ``b`` (scalars or shape (3,)); ``b`` None: from ``a``.
+
+    A velocity (or yaw rate) tracking a commanded value moves from the previous value towards the
+    command: anything on the way is consistent with it.
+    """
+    x, a = np.asarray(x, dtype=float), np.asarray(a, dtype=float)
+    if b is None or not np.all(np.isfinite(b)):
+        return float(np.linalg.norm(x - a))
+    d = np.asarray(b, dtype=float) - a
+    dd = float(np.dot(d.ravel(), d.ravel()))
+    s = 0.0 if dd == 0.0 else min(1.0, max(0.0, float(np.dot((x - a).ravel(), d.ravel())) / dd))
+    return float(np.linalg.norm(x - (a + s * d)))
 
 
 def position_bound(lim: GateLimits, dt: float) -> float:
@@ -396,10 +413,12 @@ class VehicleGate:
         if innov > bound:
             step = np.round(v.position - ref.position, 2).tolist()
             return f"position jumped {step} m in {dt * 1e3:.0f} ms (innovation {innov:.2f} m, bound {bound:.2f} m)"
-        dv = float(np.linalg.norm(v.velocity - ref.velocity))
+        dv = segment_distance(v.velocity, ref.velocity, cmd_velocity)
         vb = velocity_bound(lim, dt)
         if dv > vb:
-            return f"velocity jumped {dv:.2f} m/s in {dt * 1e3:.0f} ms (bound {vb:.2f} m/s)"
+            return (
+                f"velocity jumped {dv:.2f} m/s (off the way to the command) in {dt * 1e3:.0f} ms (bound {vb:.2f} m/s)"
+            )
         return ""
 
     def _judge_attitude(self, v: VehicleSample, cmd_yaw_rate) -> str:
@@ -414,10 +433,10 @@ class VehicleGate:
                 f"yaw jumped {math.degrees(step):+.1f} deg in {dt * 1e3:.0f} ms "
                 f"(innovation {innov:.3f} rad, bound {bound:.3f} rad)"
             )
-        dr = abs(v.yaw_rate - ref.yaw_rate)
+        dr = segment_distance(v.yaw_rate, ref.yaw_rate, cmd_yaw_rate)
         rb = yaw_rate_bound(lim, dt)
         if dr > rb:
-            return f"yaw rate jumped {dr:.2f} rad/s in {dt * 1e3:.0f} ms (bound {rb:.2f} rad/s)"
+            return f"yaw rate jumped {dr:.2f} rad/s (off the way to the command) in {dt * 1e3:.0f} ms (bound {rb:.2f} rad/s)"
         return ""
 
     def _delta(self, v: VehicleSample) -> np.ndarray:
