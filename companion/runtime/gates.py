@@ -436,7 +436,10 @@ class VehicleGate:
         dr = segment_distance(v.yaw_rate, ref.yaw_rate, cmd_yaw_rate)
         rb = yaw_rate_bound(lim, dt)
         if dr > rb:
-            return f"yaw rate jumped {dr:.2f} rad/s (off the way to the command) in {dt * 1e3:.0f} ms (bound {rb:.2f} rad/s)"
+            return (
+                f"yaw rate jumped {dr:.2f} rad/s (off the way to the command) in {dt * 1e3:.0f} ms "
+                f"(bound {rb:.2f} rad/s)"
+            )
         return ""
 
     def _delta(self, v: VehicleSample) -> np.ndarray:
