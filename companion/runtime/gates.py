@@ -115,25 +115,40 @@ class GateLimits:
 # ------------------------------------------------------------------------------------ innovations
 
 
-def position_innovation(p_prev: np.ndarray, velocities, p: np.ndarray, dt: float) -> float:
+def _vec(x) -> list[float] | None:
+    """A 3-vector as a list of Python floats (the gates compute on floats: no numpy call per cycle)."""
+    if x is None:
+        return None
+    return x.tolist() if isinstance(x, np.ndarray) else [float(c) for c in x]
+
+
+def _finite3(x: list[float] | None) -> bool:
+    return x is not None and math.isfinite(x[0] + x[1] + x[2])
+
+
+def position_innovation(p_prev, velocities, p, dt: float) -> float:
     """Distance of ``p`` from the nearest of the predictions ``p_prev + u dt`` [m].
 
     Parameters
     ----------
-    p_prev, p : ndarray, shape (3,)
+    p_prev, p : array_like, shape (3,)
         The last accepted and the new position, ENU [m].
-    velocities : iterable of ndarray, shape (3,)
+    velocities : iterable of array_like, shape (3,), or None
         Velocities the vehicle may have flown since (measured, commanded), ENU [m/s]; non-finite
-        ones are skipped (none finite: ``p_prev`` is the prediction).
+        ones (and None) are skipped (none finite: ``p_prev`` is the prediction).
     dt : float
         Time between the two samples [s].
     """
+    a, x = _vec(p_prev), _vec(p)
+    assert a is not None and x is not None
+    dx, dy, dz = x[0] - a[0], x[1] - a[1], x[2] - a[2]
     best = math.inf
     for u in velocities:
-        if u is None or not np.all(np.isfinite(u)):
-            continue
-        best = min(best, float(np.linalg.norm(p - p_prev - u * dt)))
-    return best if best < math.inf else float(np.linalg.norm(p - p_prev))
+        w = _vec(u)
+        if _finite3(w):
+            assert w is not None
+            best = min(best, math.hypot(dx - w[0] * dt, dy - w[1] * dt, dz - w[2] * dt))
+    return best if best < math.inf else math.hypot(dx, dy, dz)
 
 
 def segment_distance(x, a, b) -> float:
@@ -142,13 +157,20 @@ def segment_distance(x, a, b) -> float:
     A velocity (or yaw rate) tracking a commanded value moves from the previous value towards the
     command: anything on the way is consistent with it.
     """
-    x, a = np.asarray(x, dtype=float), np.asarray(a, dtype=float)
-    if b is None or not np.all(np.isfinite(b)):
-        return float(np.linalg.norm(x - a))
-    d = np.asarray(b, dtype=float) - a
-    dd = float(np.dot(d.ravel(), d.ravel()))
-    s = 0.0 if dd == 0.0 else min(1.0, max(0.0, float(np.dot((x - a).ravel(), d.ravel())) / dd))
-    return float(np.linalg.norm(x - (a + s * d)))
+    if isinstance(x, (int, float)):
+        lo, hi = (a, b) if b is not None and math.isfinite(b) else (a, a)
+        lo, hi = min(lo, hi), max(lo, hi)
+        return lo - x if x < lo else (x - hi if x > hi else 0.0)
+    xv, av, bv = _vec(x), _vec(a), _vec(b)
+    assert xv is not None and av is not None
+    ex, ey, ez = xv[0] - av[0], xv[1] - av[1], xv[2] - av[2]
+    if not _finite3(bv):
+        return math.hypot(ex, ey, ez)
+    assert bv is not None
+    dx, dy, dz = bv[0] - av[0], bv[1] - av[1], bv[2] - av[2]
+    dd = dx * dx + dy * dy + dz * dz
+    f = 0.0 if dd == 0.0 else min(1.0, max(0.0, (ex * dx + ey * dy + ez * dz) / dd))
+    return math.hypot(ex - f * dx, ey - f * dy, ez - f * dz)
 
 
 def position_bound(lim: GateLimits, dt: float) -> float:
@@ -200,9 +222,11 @@ def joint_check(
     """
     smooth = 0.5 * lim.joint_accel_max_rad_s2 * dt * dt + lim.joint_margin_rad
     fastest = lim.joint_rate_max_rad_s * dt + lim.joint_margin_rad
+    qp, dqp, dqc, qn = _vec(q_prev), _vec(dq_prev), _vec(dq_cmd), _vec(q)
+    assert qp is not None and dqp is not None and qn is not None
     for j in range(3):
-        step = float(q[j] - q_prev[j])
-        preds = [dq_prev[j]] if dq_cmd is None else [dq_prev[j], dq_cmd[j]]
+        step = qn[j] - qp[j]
+        preds = (dqp[j],) if dqc is None else (dqp[j], dqc[j])
         innov = min((abs(step - u * dt) for u in preds if math.isfinite(u)), default=abs(step))
         if abs(step) > fastest or innov > smooth:
             bound = min(fastest, smooth + abs(step) - innov)
@@ -224,7 +248,8 @@ def future_reason(what: str, age_s: float, lim: GateLimits) -> str:
 
 
 def _finite(*xs) -> bool:
-    return all(bool(np.all(np.isfinite(x))) for x in xs)
+    """Every array in ``xs`` finite (one sum of Python floats each)."""
+    return all(math.isfinite(sum(x.tolist())) for x in xs)
 
 
 # ------------------------------------------------------------------------------------ the vehicle
@@ -452,10 +477,10 @@ class VehicleGate:
         return d if float(np.linalg.norm(d)) > position_bound(self.lim, dt) else np.zeros(3)
 
     def _accept_position(self, v: VehicleSample) -> None:
-        self.pos = dataclasses.replace(v, position=v.position.copy(), velocity=v.velocity.copy())
+        self.pos = v  # no copy: the links hand out a fresh sample per call and nothing mutates it
 
     def _accept_attitude(self, v: VehicleSample) -> None:
-        self.att = dataclasses.replace(v, position=v.position, velocity=v.velocity)
+        self.att = v
 
     def _accept(self, v: VehicleSample) -> None:
         if _finite(v.position, v.velocity):

@@ -591,7 +591,7 @@ class ControlLoop:
         q, mu, xi = measured_state(self.params, v, arm, self.home.position, age_position, age_attitude)
         obs = observe(v, a, arm, q, xi, self.reads, age_position, age_attitude, stall_s)
         ref = self.commander.reference(self.sm.state, t)
-        err = float(np.linalg.norm(xi - ref.xi_d)) if ref is not None else None
+        err = math.hypot(*(xi - ref.xi_d).tolist()) if ref is not None else None
         triggers = safety.merge_triggers(
             safety.check(self.limits, obs), (*g.triggers, arm_glitch, self.tracking_error.step(t, err))
         )
