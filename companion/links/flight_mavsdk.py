@@ -50,6 +50,7 @@ import json
 import logging
 import math
 import queue
+import re
 import threading
 import time
 from collections.abc import Callable
@@ -72,6 +73,8 @@ MAV_COMP_ID_ONBOARD_COMPUTER = 191
 """The companion's own MAVLink component id (MAVSDK's COMPANION_COMPUTER default would be 195, the path planner)."""
 STATUSTEXT_LEN = 50
 NAMED_VALUE_NAME_LEN = 10
+_RESET_COUNTER = re.compile(r'"reset_counter"\s*:\s*(\d+)')
+"""ODOMETRY.reset_counter in MAVSDK mavlink_direct's ``fields_json``."""
 
 # SET_POSITION_TARGET_LOCAL_NED.type_mask (POSITION_TARGET_TYPEMASK), bit set = field ignored:
 #   0x0001 X, 0x0002 Y, 0x0004 Z ignored (no position)          -> set
@@ -294,6 +297,7 @@ class MavsdkFlightLink:
             asyncio.create_task(self._watch_battery(), name="mavsdk-battery"),
         ]
         self._subscribe_system_time()
+        self._subscribe_odometry()
         for name, call, rate in (
             ("position_velocity_ned", tel.set_rate_position_velocity_ned_async, position_rate_hz),
             ("attitude_euler", tel.set_rate_attitude_euler_async, self._attitude_rate_hz),
@@ -432,6 +436,26 @@ class MavsdkFlightLink:
 
         self._direct_subs.append(self._direct.subscribe_message("SYSTEM_TIME", on_msg))
 
+    def _subscribe_odometry(self) -> None:
+        """ODOMETRY (PX4 streams it at 30 Hz on the onboard link) through mavlink_direct, for its reset counter.
+
+        MAVSDK 4.1's ``Telemetry.Odometry`` has no ``reset_counter``; the plausibility gates
+        (``companion.runtime.gates``) need it to tell an estimator reset PX4 announces from a glitch.
+        Only the counter is read (a regular expression on the JSON: no full parse on MAVSDK's thread).
+        """
+        clock = self._clock
+
+        def on_msg(msg, _ud) -> None:
+            t = clock()
+            m = _RESET_COUNTER.search(msg.fields_json)
+            if m is None:
+                return
+            with self._lock:
+                self._s.reset_counter = int(m[1])
+                self._s.t_reset_counter = t
+
+        self._direct_subs.append(self._direct.subscribe_message("ODOMETRY", on_msg))
+
     def latest(self) -> VehicleSample:
         """A copy of the newest telemetry (ENU, FLU, SI, radians); never blocks for long.
 
@@ -457,6 +481,8 @@ class MavsdkFlightLink:
                 t_mode=s.t_mode,
                 battery_v=s.battery_v,
                 battery_remaining=s.battery_remaining,
+                reset_counter=s.reset_counter,
+                t_reset_counter=s.t_reset_counter,
             )
 
     # ------------------------------------------------------------------------------------------

@@ -11,6 +11,7 @@ home point by an equirectangular projection (PX4 SITL's default home:
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass
@@ -101,6 +102,40 @@ class Telemetry:
         self.mav_type = int(mav_type)
         self.battery = BatteryModel()
         self._statustext_id = 0
+        self.estimate_offset_ned = (0.0, 0.0, 0.0)
+        """Added to the estimate's position (`inject_estimate_step`) [m], NED."""
+        self.estimate_yaw_offset = 0.0
+        """Added to the estimate's yaw [rad] (clockwise from north)."""
+        self.reset_counter = 0
+        """ODOMETRY.reset_counter (uint8): PX4 increments it on every estimator reset."""
+        self.step_sent_at: float | None = None
+        """Clock time of the first estimator message sent with the newest step (`inject_estimate_step`)."""
+
+    # ------------------------------------------------------------------------------ faults
+    def inject_estimate_step(self, position_ned=(0.0, 0.0, 0.0), yaw_rad: float = 0.0, announce: bool = False) -> None:
+        """A step in the estimate the autopilot streams (the true state is unchanged).
+
+        ``announce`` makes it an estimator reset PX4 announces: ODOMETRY's ``reset_counter`` goes up
+        with it; without, a glitch (a GPS jump, a broken estimator) nobody announces.
+        """
+        n, e, d = self.estimate_offset_ned
+        self.estimate_offset_ned = (n + position_ned[0], e + position_ned[1], d + position_ned[2])
+        self.estimate_yaw_offset += float(yaw_rad)
+        if announce:
+            self.reset_counter = (self.reset_counter + 1) % 256
+        self.step_sent_at = None
+
+    def estimate(self):
+        """The vehicle state as the estimator reports it: the true state plus the injected steps."""
+        vs = self.ap.vs
+        if self.estimate_offset_ned == (0.0, 0.0, 0.0) and not self.estimate_yaw_offset:
+            return vs
+        if self.step_sent_at is None:
+            self.step_sent_at = self.ap.clock()
+        p = tuple(a + b for a, b in zip(vs.position_ned, self.estimate_offset_ned, strict=True))
+        r, pt, y = vs.attitude
+        y = px4.wrap_pi(y + self.estimate_yaw_offset)
+        return dataclasses.replace(vs, position_ned=p, attitude=(r, pt, y))
 
     # ------------------------------------------------------------------------------ helpers
     @property
@@ -190,7 +225,7 @@ class Telemetry:
     def msg_attitude(self, now):
         if not self.cmd.attitude_valid(now):
             return None
-        vs = self.ap.vs
+        vs = self.estimate()
         r, p, y = vs.attitude
         wr, wp, wy = vs.angular_rates
         return mavlink.MAVLink_attitude_message(self.boot_ms(now), r, p, y, wr, wp, wy)
@@ -198,13 +233,13 @@ class Telemetry:
     def msg_attitude_quaternion(self, now):
         if not self.cmd.attitude_valid(now):
             return None
-        vs = self.ap.vs
+        vs = self.estimate()
         q = euler_to_quaternion(*vs.attitude)
         wr, wp, wy = vs.angular_rates
         return mavlink.MAVLink_attitude_quaternion_message(self.boot_ms(now), *q, wr, wp, wy)
 
     def msg_local_position_ned(self, now):
-        vs = self.ap.vs
+        vs = self.estimate()
         x, y, z = vs.position_ned
         vx, vy, vz = vs.velocity_ned
         return mavlink.MAVLink_local_position_ned_message(self.boot_ms(now), x, y, z, vx, vy, vz)
@@ -213,7 +248,7 @@ class Telemetry:
         c = self.cmd
         if not c.attitude_valid(now):
             return None
-        vs = self.ap.vs
+        vs = self.estimate()
         lat, lon, alt = self.geodetic(*vs.position_ned)
         rel = int(round((c.home_ned[2] - vs.position_ned[2]) * 1000.0))
         vx, vy, vz = (int(round(max(-32767, min(32767, v * 100.0)))) for v in vs.velocity_ned)
@@ -231,7 +266,7 @@ class Telemetry:
     def msg_odometry(self, now):
         if not self.cmd.attitude_valid(now):
             return None
-        vs = self.ap.vs
+        vs = self.estimate()
         x, y, z = vs.position_ned
         vn, ve, vd = vs.velocity_ned
         yaw = vs.yaw
@@ -250,7 +285,7 @@ class Telemetry:
             *vs.angular_rates,
             nan21,
             nan21,
-            0,
+            self.reset_counter,
             mavlink.MAV_ESTIMATOR_TYPE_AUTOPILOT,
             100,
         )
