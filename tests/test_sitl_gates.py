@@ -9,37 +9,16 @@ holds at once and waits up to ``[safety] reset_wait_s`` for it.
 from __future__ import annotations
 
 import math
-import signal
 import threading
 import time
 
 import numpy as np
-import pytest
+import test_sitl_faults
 from test_runtime_gates_loop import stopping_distance
-from test_sitl_faults import ARRIVAL_S, PERIOD_S, Onboard, arrivals_after, run_to_mono, speed
+from test_sitl_faults import ARRIVAL_S, PERIOD_S, arrivals_after, run_to_mono, speed
 
-from companion.config import example_path, load_config
-from hil.world import World, WorldConfig
-
-
-@pytest.fixture
-def world():
-    cfg = load_config(example_path("sitl"))
-    w = World(WorldConfig.from_companion_config(cfg, seed=0, wind_kmh=0.0, boot_ready_s=0.5)).start()
-    yield w
-    w.stop()
-
-
-@pytest.fixture
-def tracking(world, tmp_path):
-    ob = Onboard(world, tmp_path)
-    try:
-        ob.wait_for("state -> tracking", 40.0)
-        time.sleep(3.0)
-        assert world.autopilot.state.mode == "OFFBOARD"
-        yield ob
-    finally:
-        ob.stop(signal.SIGKILL)
+world = test_sitl_faults.world  # the fixtures: the world, and the onboard process tracking for 2 s
+tracking = test_sitl_faults.tracking
 
 
 class TruePath:
