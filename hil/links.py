@@ -318,13 +318,18 @@ class SimWorld:
         if f.nan_fields and (new_pos or new_att):
             for name in f.nan_fields:
                 v = getattr(sample, name)
-                setattr(sample, name, np.full(3, np.nan) if isinstance(v, np.ndarray) else math.nan)
+                setattr(sample, name, np.full(3, f.nan_value) if isinstance(v, np.ndarray) else f.nan_value)
             if f.nan_reported_at is None:
                 f.nan_reported_at = now
         if new_pos and f.offset_reported_at is None and np.any(f.position_offset):
             f.offset_reported_at = now
         if new_att and f.yaw_reported_at is None and f.yaw_offset:
             f.yaw_reported_at = now
+        if f.stamp_offset_s and (new_pos or new_att):
+            sample.t_position += f.stamp_offset_s if new_pos else 0.0
+            sample.t_attitude += f.stamp_offset_s if new_att else 0.0
+            if f.stamp_reported_at is None:
+                f.stamp_reported_at = now
         f._sample = sample
 
 
@@ -370,6 +375,10 @@ class SimFlightLink:
         self.telemetry_on = True
         self.telemetry_rate_hz = 50.0
         self.nan_fields: tuple[str, ...] = ()
+        self.nan_value = math.nan
+        self.stamp_offset_s = 0.0
+        self.stamp_reported_at: float | None = None
+        """Monotonic time of the first sample stamped ``stamp_offset_s`` late (`inject_stamp_offset`)."""
         self.position_offset = np.zeros(3)
         self.stopped_at: float | None = None
         self.nan_reported_at: float | None = None
@@ -483,9 +492,15 @@ class SimFlightLink:
     def resume_telemetry(self) -> None:
         self.telemetry_on = True
 
-    def inject_nan(self, *fields: str) -> None:
-        """Publish these ``VehicleSample`` fields as NaN from the next sample on (default: position)."""
+    def inject_nan(self, *fields: str, value: float = math.nan) -> None:
+        """Publish these ``VehicleSample`` fields as NaN (or ``value``, e.g. inf) from the next sample on (default:
+        position)."""
         self.nan_fields = fields or ("position",)
+        self.nan_value = float(value)
+
+    def inject_stamp_offset(self, seconds: float) -> None:
+        """Stamp the new samples ``seconds`` later than their reception (a clock step: samples from the future)."""
+        self.stamp_offset_s = float(seconds)
 
     def inject_position_offset(self, offset) -> None:
         """Add ``offset`` [m] to the published position (a GPS glitch; e.g. to leave the geofence)."""
@@ -511,6 +526,7 @@ class SimFlightLink:
 
     def clear_faults(self) -> None:
         self.nan_fields = ()
+        self.stamp_offset_s = 0.0
         self.position_offset = np.zeros(3)
         self.yaw_offset = 0.0
         self.telemetry_on = True

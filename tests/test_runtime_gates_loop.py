@@ -181,3 +181,27 @@ def test_a_tracking_error_held_beyond_the_bound_is_a_failsafe(tmp_path):
     held = c["t"][k_fs] - c["t"][k]
     print(f"error above 0.5 m for {held:.3f} s before the failsafe (max {err[tracking].max():.2f} m)")
     assert 0.3 - 1e-6 <= held <= 0.3 + PERIOD + 1e-6
+
+
+def test_telemetry_stamped_in_the_future_is_a_glitch(tmp_path):
+    """A clock step forward (samples stamped 0.5 s ahead): negative ages used to pass the stale check."""
+    run = start_tracking(tmp_path)
+    run.world.flight.inject_stamp_offset(0.5)
+    time.sleep(0.5)
+    assert run.stop() == 0
+    log = run.log()
+    assert_holds_from(run, log, run.world.flight.stamp_reported_at, state="failsafe")
+    reason = failsafe_event(log, "glitch")["reason"]
+    assert "ms in the future" in reason and "not monotonic" in reason, reason
+
+
+def test_an_infinite_yaw_is_a_nonfinite_failsafe_and_the_control_thread_lives(tmp_path):
+    """yaw = inf used to reach math.cos(inf) in forward_kinematics and kill the control thread."""
+    run = start_tracking(tmp_path)
+    run.world.flight.inject_nan("yaw", value=float("inf"))
+    time.sleep(0.5)
+    assert run.app.loop.error is None and run.app.loop.running
+    assert run.stop() == 0
+    log = run.log()
+    assert_holds_from(run, log, run.world.flight.nan_reported_at, state="failsafe")
+    assert "NaN/inf in yaw" in failsafe_event(log, "nonfinite")["reason"]
