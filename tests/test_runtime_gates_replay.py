@@ -17,7 +17,7 @@ import pytest
 
 from companion.links import frames
 from companion.links.base import VehicleSample
-from companion.runtime.gates import HOLD_PLAUSIBILITY, HOLD_RESET, GateLimits, VehicleGate
+from companion.runtime.gates import HOLD_PLAUSIBILITY, HOLD_RESET, GateLimits, TrackingErrorMonitor, VehicleGate
 
 DATA = Path(__file__).parent / "data" / "px4_flights"
 ODOMETRY_PERIOD_S = 1.0 / 30.0
@@ -94,3 +94,23 @@ def _default_config():
 
 def test_heading_reset_is_not_wrapped_wrong():
     assert math.isclose(frames.wrap_angle(3.0 + 0.73), 3.73 - 2 * math.pi)
+
+
+def test_the_shared_flights_tracking_errors_stay_below_the_default_failsafe():
+    """The four real-PX4 flights' end-effector errors (max 1.28 m) never fire the default 2 m / 1 s trigger."""
+    lim = GateLimits.from_config(_default_config())
+    with gzip.open(DATA / "tracking_error.csv.gz", "rt") as f:
+        rows = list(csv.DictReader(f))
+    flights = sorted({r["flight"] for r in rows})
+    assert len(flights) == 4
+    worst = 0.0
+    for name in flights:
+        m = TrackingErrorMonitor(lim)
+        errs = [(float(r["t_s"]), float(r["err_m"])) for r in rows if r["flight"] == name]
+        fired = [t for t, e in errs if m.step(t, e) is not None]
+        assert fired == [], (name, fired[:3])
+        worst = max(worst, max(e for _, e in errs))
+    assert 1.0 < worst < lim.tracking_error_max_m  # the data is what the README says; the bound has margin
+    # and the trigger can fire on this data: a bound below the flights' error does
+    m = TrackingErrorMonitor(GateLimits(tracking_error_max_m=0.5, tracking_error_time_s=0.5))
+    assert any(m.step(float(r["t_s"]), float(r["err_m"])) for r in rows if r["flight"] == "lsmc-repeat")
