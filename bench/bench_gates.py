@@ -7,6 +7,8 @@
    synthetic telemetry (no threads): the time from the glitched sample's arrival (its receive stamp)
    to the hold setpoint leaving (``FlightLink.send_velocity`` returning) when the cycle runs at once.
    In the running loop a sample waits up to one period for the next cycle on top of this.
+3. The same in the running loop (`running_latency`): 100 jumps into the App on the in-process
+   simulated links, from the jumped sample's receive stamp to the zero setpoint's arrival.
 
 Usage: python bench/bench_gates.py [--cycles N]
 """
@@ -109,6 +111,78 @@ def glitch_latency(cfg) -> tuple[float, str]:
     return t_sent - arrival, str(s.state)
 
 
+def running_latency(n: int = 100) -> tuple[list[float], int]:
+    """``n`` announced 3 m position resets into the running loop (App + in-process SimWorld, 100 Hz).
+
+    Each jump holds in the cycle that reads it (the same path as an unannounced glitch, which holds
+    at once and fails safe ``reset_wait_s`` later), then tracking resumes after ``reset_stable_s``
+    (0.1 s here) and the next jump comes 0.2 s later. The latency is from the jumped sample's receive
+    stamp to the first zero setpoint the simulated autopilot received after it.
+    """
+    import asyncio
+    import tempfile
+    import threading
+
+    from companion.config import parse_config
+    from companion.runtime.app import App
+    from hil.links import SimWorld
+
+    with tempfile.TemporaryDirectory() as tmp:
+        cfg = parse_config(
+            {
+                "flight_controller": {"url": "udpin://127.0.0.1:9"},
+                "arm": {"port": "/dev/sim-arm"},
+                # station keeping (a lemniscate restarted a hundred times wanders into the fence's floor)
+                "trajectory": {
+                    "approach": True,
+                    "approach_speed": 0.5,
+                    "trajectory": {"kind": "station", "point": [0.4, 0.0, 1.5], "duration": 600.0},
+                },
+                "log": {"dir": tmp},
+                "status": {"socket": ""},
+                "safety": {"reset_stable_s": 0.1},
+            },
+            "bench",
+        )
+        world = SimWorld(cfg, start_in_air=True, joints0=(0.0, 0.3, -0.3))
+        app = App(cfg, world.flight, world.arm, links="sim", print_status=False)
+        th = threading.Thread(target=lambda: asyncio.run(app.run()), daemon=True)
+        th.start()
+
+        def wait(state: str, timeout: float) -> bool:
+            end = time.monotonic() + timeout
+            while time.monotonic() < end:
+                if app.loop is not None and app.loop.status.state == state:
+                    return True
+                time.sleep(0.002)
+            return False
+
+        assert wait("ready", 10)
+        time.sleep(0.1)
+        world.flight.pilot_set_mode("offboard")
+        assert wait("tracking", 3)
+        world.flight.enable_reset_counter()
+        time.sleep(0.5)
+        lat, failsafes = [], 0
+        for k in range(n):
+            t_before = world.flight.latest().t_position
+            world.flight.announce_reset(position_offset=[3.0 if k % 2 == 0 else -3.0, 0.0, 0.0])
+            while world.flight.latest().t_position == t_before:
+                time.sleep(0.001)
+            arrival = world.flight.latest().t_position
+            wait("holding", 1.0)
+            wait("tracking", 2.0)
+            zero = next((t for t, *sp in list(world.flight.sent) if t >= arrival and not any(sp)), None)
+            if zero is not None:
+                lat.append(zero - arrival)
+            failsafes += app.loop.status.state == "failsafe"
+            time.sleep(0.2)
+        app.request_stop("bench")
+        th.join(20)
+        world.stop()
+    return lat, failsafes
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cycles", type=int, default=20000)
@@ -129,6 +203,12 @@ def main() -> None:
         f"glitch arrival -> hold setpoint sent (100 glitches, cycle run at once): p50 {pct(lat, 50):.0f} us, "
         f"p99 {pct(lat, 99):.0f} us, max {pct(lat, 100):.0f} us; states {sorted(states)}; "
         "in the running loop add up to one period waiting for the next cycle"
+    )
+    run, fs = running_latency(100)
+    print(
+        f"glitch arrival -> hold setpoint at the autopilot (running loop, 100 Hz, {len(run)} jumps): "
+        f"p50 {pct(run, 50) / 1e3:.2f} ms, p99 {pct(run, 99) / 1e3:.2f} ms, max {pct(run, 100) / 1e3:.2f} ms; "
+        f"{fs} failsafes"
     )
 
 
