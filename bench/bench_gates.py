@@ -175,7 +175,7 @@ def running_latency(n: int = 100) -> tuple[list[float], int]:
             zero = next((t for t, *sp in list(world.flight.sent) if t >= arrival and not any(sp)), None)
             if zero is not None:
                 lat.append(zero - arrival)
-            failsafes += app.loop.status.state == "failsafe"
+            failsafes += app.loop is not None and app.loop.status.state == "failsafe"
             time.sleep(0.2)
         app.request_stop("bench")
         th.join(20)
