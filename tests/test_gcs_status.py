@@ -224,3 +224,20 @@ def test_reporter_sends_events_merges_and_values_at_low_rate():
 
 def test_no_reporter_for_a_link_without_send_status():
     assert reporter_for(object()) is None
+
+
+def test_the_gates_events_read_short_to_the_pilot():
+    def ev(kind, state, reason, **detail):
+        return EventRecord(1.0, kind, state, reason, detail)
+
+    assert event_text(ev("failsafe", "failsafe", "glitch: position jumped [5.0, 0.0, 0.0] m", triggers=["glitch"])) == (
+        2,
+        "failsafe: implausible telemetry",
+    )
+    assert event_text(ev("failsafe", "failsafe", "tracking error 5.20 m", triggers=["tracking_error"]))[1] == (
+        "failsafe: tracking error"
+    )
+    reset = ev("state", "holding", "estimator reset announced: holding until the estimate is stable")
+    assert event_text(reset) == (4, "holding: estimator reset")  # WARNING: the companion holds, not the pilot
+    resume = "estimate stable after the estimator reset, home point re-anchored: tracking resumes (mission restarts)"
+    assert event_text(ev("state", "tracking", resume)) == (6, "tracking: estimate stable, resuming")

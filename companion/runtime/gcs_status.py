@@ -45,6 +45,8 @@ TRIGGER_LABELS: dict[str, str] = {
     "servo_health": "servo health alarm",
     "joint_limit": "joint limit",
     "geofence": "geofence",
+    "glitch": "implausible telemetry",
+    "tracking_error": "tracking error",
 }
 """Failsafe trigger (``companion.runtime.safety.TRIGGERS``) -> the words a pilot reads."""
 
@@ -61,6 +63,9 @@ _REASON_LABELS: tuple[tuple[str, str], ...] = (
     ("failsafe cleared", "failsafe cleared, on the ground"),
     ("on the ground after a flight", "on the ground"),
     ("airborne again", "airborne again"),
+    ("implausible telemetry", "telemetry jump, waiting"),
+    ("estimator reset announced", "estimator reset"),
+    ("estimate stable after the estimator reset", "estimate stable, resuming"),
 )
 _SERVO = re.compile(r"\bservo (\d+)")
 _JOINT = re.compile(r"\bjoint (\d+)")
@@ -71,7 +76,8 @@ def severity_of(ev: EventRecord) -> int | None:
 
     - into failsafe, or a new trigger while in failsafe: CRITICAL;
     - an ``error`` event (a command refused, the SITL policy giving up): ERROR;
-    - into holding: WARNING when the companion decided it (tracking conditions lost, shutdown),
+    - into holding: WARNING when the companion decided it (tracking conditions lost, shutdown, a
+      plausibility gate),
       NOTICE when the pilot did (left offboard) or the mission ended;
     - into tracking, ready, landed: INFO.
 
@@ -85,7 +91,7 @@ def severity_of(ev: EventRecord) -> int | None:
     if ev.kind != "state":
         return None
     if ev.state == OpState.HOLDING:
-        own = ev.reason.startswith(("tracking conditions lost", "shutdown"))
+        own = ev.reason.startswith(("tracking conditions lost", "shutdown", "implausible", "estimator reset"))
         return WARNING if own else NOTICE
     if ev.state == OpState.FAILSAFE:  # a "state" event into failsafe does not occur; be safe
         return CRITICAL
