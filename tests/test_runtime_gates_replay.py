@@ -74,6 +74,16 @@ def test_the_shared_flights_pass_the_gates(name):
         assert after and all(c == "" for c in after)
 
 
+@pytest.mark.parametrize("name", ["lsmc", "kinematic"])
+def test_the_shared_flights_pass_the_gates_with_receive_jitter(name):
+    """Receive times 1-16 ms after the sample (MAVSDK delivers in bursts on a loaded machine): still no glitch."""
+    d = load(name)
+    rng = np.random.default_rng(0)
+    d["t_s"] = np.maximum.accumulate(d["t_s"] + rng.uniform(0.001, 0.016, d["t_s"].size))
+    _, glitches, _ = replay(d, GateLimits.from_config(_default_config()))
+    assert glitches == [], glitches
+
+
 def test_the_replay_can_fail():
     """Without the counter the same flight's heading reset is a glitch; tighter margins find more."""
     d = load("lsmc")
