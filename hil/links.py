@@ -49,7 +49,8 @@ Records for tests: every setpoint the flight link received
 (`SimArmLink.goals`), what the autopilot applied at every plant step
 (`SimWorld.applied`), each heartbeat (`SimWorld.heartbeats`), and the fault
 hooks: `SimFlightLink.stop_telemetry`, `SimFlightLink.inject_nan`,
-`SimFlightLink.inject_position_offset`, `SimArmLink.fail_reads`,
+`SimFlightLink.inject_position_offset`, `SimFlightLink.inject_yaw_offset`,
+`SimFlightLink.announce_reset` (an estimator reset with its counter), `SimArmLink.fail_reads`,
 `SimArmLink.health_alarm`, `SimArmLink.inject_joint_offset`; each records when
 the link first *reports* the fault (``reported_at``).
 """
@@ -68,6 +69,7 @@ import numpy as np
 from companion.config import Config
 from companion.links.base import ArmLinkError, ArmSample, ServoHealthSample, VehicleSample
 from companion.links.config import ArmConfig
+from companion.links.frames import wrap_angle
 from hil.plant import Plant, PlantConfig
 
 STEP_S = 0.01
@@ -288,6 +290,7 @@ class SimWorld:
         f._last_t_position, f._last_t_attitude = m.t_position, m.t_attitude
         psi = float(m.q[3])
         c, sn = math.cos(psi), math.sin(psi)
+        psi = wrap_angle(psi + f.yaw_offset) if f.yaw_offset else psi
         position = m.q[0:3] + f.position_offset if new_pos else s.position
         velocity = (
             np.array([c * m.mu[0] - sn * m.mu[1], sn * m.mu[0] + c * m.mu[1], m.mu[2]]) if new_pos else s.velocity
@@ -309,15 +312,24 @@ class SimWorld:
             t_mode=(s.t_mode if hb is None or hb.mode == s.flight_mode else hb.t),
             battery_v=15.2,
             battery_remaining=0.8,
+            reset_counter=f.reset_counter,
+            t_reset_counter=now if f.reset_counter is not None else -math.inf,
         )
         if f.nan_fields and (new_pos or new_att):
             for name in f.nan_fields:
                 v = getattr(sample, name)
-                setattr(sample, name, np.full(3, np.nan) if isinstance(v, np.ndarray) else math.nan)
+                setattr(sample, name, np.full(3, f.nan_value) if isinstance(v, np.ndarray) else f.nan_value)
             if f.nan_reported_at is None:
                 f.nan_reported_at = now
         if new_pos and f.offset_reported_at is None and np.any(f.position_offset):
             f.offset_reported_at = now
+        if new_att and f.yaw_reported_at is None and f.yaw_offset:
+            f.yaw_reported_at = now
+        if f.stamp_offset_s and (new_pos or new_att):
+            sample.t_position += f.stamp_offset_s if new_pos else 0.0
+            sample.t_attitude += f.stamp_offset_s if new_att else 0.0
+            if f.stamp_reported_at is None:
+                f.stamp_reported_at = now
         f._sample = sample
 
 
@@ -367,12 +379,21 @@ class SimFlightLink:
         self.telemetry_on = True
         self.telemetry_rate_hz = 50.0
         self.nan_fields: tuple[str, ...] = ()
+        self.nan_value = math.nan
+        self.stamp_offset_s = 0.0
+        self.stamp_reported_at: float | None = None
+        """Monotonic time of the first sample stamped ``stamp_offset_s`` late (`inject_stamp_offset`)."""
         self.position_offset = np.zeros(3)
         self.refusing_offboard = 0
         self.offboard_refusals: list[float] = []
         self.stopped_at: float | None = None
         self.nan_reported_at: float | None = None
         self.offset_reported_at: float | None = None
+        self.yaw_offset = 0.0
+        self.yaw_reported_at: float | None = None
+        """Monotonic time of the first sample with the yaw offset."""
+        self.reset_counter: int | None = None
+        """Published as ``VehicleSample.reset_counter`` (None: a source without counters, the default)."""
         self.commands: list[tuple[float, str, bool]] = []
         """``(t_monotonic, command, accepted)`` of every command (arm, takeoff, modes)."""
         self.status_texts: collections.deque[tuple] = collections.deque(maxlen=RECORD_LEN)
@@ -477,9 +498,15 @@ class SimFlightLink:
     def resume_telemetry(self) -> None:
         self.telemetry_on = True
 
-    def inject_nan(self, *fields: str) -> None:
-        """Publish these ``VehicleSample`` fields as NaN from the next sample on (default: position)."""
+    def inject_nan(self, *fields: str, value: float = math.nan) -> None:
+        """Publish these ``VehicleSample`` fields as NaN (or ``value``, e.g. inf) from the next sample on (default:
+        position)."""
         self.nan_fields = fields or ("position",)
+        self.nan_value = float(value)
+
+    def inject_stamp_offset(self, seconds: float) -> None:
+        """Stamp the new samples ``seconds`` later than their reception (a clock step: samples from the future)."""
+        self.stamp_offset_s = float(seconds)
 
     def inject_position_offset(self, offset) -> None:
         """Add ``offset`` [m] to the published position (a GPS glitch; e.g. to leave the geofence)."""
@@ -489,10 +516,30 @@ class SimFlightLink:
         """The autopilot refuses the next ``count`` offboard requests (`start_offboard`; -1: all)."""
         self.refusing_offboard = count
 
+    def inject_yaw_offset(self, offset_rad: float) -> None:
+        """Add ``offset_rad`` to the published yaw (a heading glitch; wrapped to [-pi, pi))."""
+        self.yaw_offset = float(offset_rad)
+
+    def enable_reset_counter(self) -> None:
+        """Publish an estimator reset counter from now on (as ODOMETRY carries it), starting at 0."""
+        if self.reset_counter is None:
+            self.reset_counter = 0
+
+    def announce_reset(self, position_offset=None, yaw_offset: float | None = None) -> None:
+        """An estimator reset the autopilot announces: the offsets and the counter's increment at once."""
+        self.enable_reset_counter()
+        if position_offset is not None:
+            self.position_offset = self.position_offset + np.asarray(position_offset, dtype=float)
+        if yaw_offset is not None:
+            self.yaw_offset += float(yaw_offset)
+        self.reset_counter = ((self.reset_counter or 0) + 1) % 256
+
     def clear_faults(self) -> None:
         self.refusing_offboard = 0
         self.nan_fields = ()
+        self.stamp_offset_s = 0.0
         self.position_offset = np.zeros(3)
+        self.yaw_offset = 0.0
         self.telemetry_on = True
 
     # ------------------------------------------------------------------ internals

@@ -248,3 +248,20 @@ def test_one_servo_condition_naming_servo_1_or_2_is_one_merged_alarm():
     assert m.offer(0.3, gs.CRITICAL, "failsafe: servo 1 health alarm") == []
     assert m.poll(1.0) == [(gs.CRITICAL, "failsafe x1: servo 1/2 health alarm")]
     assert gs.merge_key("failsafe x3: servo 1/2 read failed") == "failsafe x3: servo read failed"
+
+
+def test_the_gates_events_read_short_to_the_pilot():
+    def ev(kind, state, reason, **detail):
+        return EventRecord(1.0, kind, state, reason, detail)
+
+    assert event_text(ev("failsafe", "failsafe", "glitch: position jumped [5.0, 0.0, 0.0] m", triggers=["glitch"])) == (
+        2,
+        "failsafe: implausible telemetry",
+    )
+    assert event_text(ev("failsafe", "failsafe", "tracking error 5.20 m", triggers=["tracking_error"]))[1] == (
+        "failsafe: tracking error"
+    )
+    reset = ev("state", "holding", "estimator reset announced: holding until the estimate is stable")
+    assert event_text(reset) == (4, "holding: estimator reset")  # WARNING: the companion holds, not the pilot
+    resume = "estimate stable after the estimator reset, home point re-anchored: tracking resumes (mission restarts)"
+    assert event_text(ev("state", "tracking", resume)) == (6, "tracking: estimate stable, resuming")
