@@ -12,7 +12,7 @@ all: sitl
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -e '.[sim,test,live]'
+	$(PY) -m pip install --quiet -e '.[sim,test,live,sweep]'
 	touch $(STAMP)
 
 ## sitl: a SITL dry run over the real wire (simulated PX4 on UDP, emulated servo bus on a pty)

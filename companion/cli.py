@@ -36,8 +36,8 @@ def _installed(module: str) -> bool:
         return False
 
 
-def missing_extra(command: str, modules: tuple[str, ...]) -> int | None:
-    """EXIT_CONFIG after one line on stderr if a module of the ``sim`` extra that ``command`` needs is missing.
+def missing_extra(command: str, modules: tuple[str, ...], extra: str = "sim") -> int | None:
+    """EXIT_CONFIG after one line on stderr if a module of the ``extra`` that ``command`` needs is missing.
 
     Parameters
     ----------
@@ -45,6 +45,8 @@ def missing_extra(command: str, modules: tuple[str, ...]) -> int | None:
         What needs it, e.g. ``"compare"`` or ``"replay --plots"``.
     modules : tuple of str
         The top-level modules it imports from the extra.
+    extra : str
+        The pyproject.toml extra that installs them (``sim``, ``sweep``).
 
     Returns
     -------
@@ -54,7 +56,8 @@ def missing_extra(command: str, modules: tuple[str, ...]) -> int | None:
     missing = [m for m in modules if not _installed(m)]
     if not missing:
         return None
-    print(f"companion {command} needs the sim extra ({', '.join(missing)} missing): {SIM_EXTRA}", file=sys.stderr)
+    how = SIM_EXTRA if extra == "sim" else f"pip install 'aerial-companion[{extra}]'"
+    print(f"companion {command} needs the {extra} extra ({', '.join(missing)} missing): {how}", file=sys.stderr)
     return EXIT_CONFIG
 
 
@@ -113,7 +116,11 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--wind", type=_nonneg, default=8.3, help="mean wind speed [km/h] (the paper's 8.3)")
     c.add_argument("--wind-from", type=float, default=270.0, help="compass heading the wind blows from [deg]")
     c.add_argument(
-        "--turbulence", choices=["none", "light", "moderate", "severe"], default="light", help="Dryden gust intensity"
+        "--turbulence",
+        choices=["from_wind", "none", "light", "moderate", "severe"],
+        default="from_wind",
+        help="Dryden gust intensity (MIL-F-8785C): from_wind (default) derives W20 from the mean wind; "
+        "light/moderate/severe are W20 = 15/30/45 kt whatever the mean wind",
     )
     c.add_argument(
         "--mismatch",
@@ -134,6 +141,24 @@ def build_parser() -> argparse.ArgumentParser:
         help="run the full matrix (both presets, 1x and 5x, LSMC switch, --seeds seeds) and write it as "
         "Markdown to this file (e.g. docs/results.md)",
     )
+    w = sub.add_parser(
+        "sweep",
+        help="fly a grid and/or random sample of conditions for several compensators (docs/sweep.md)",
+        description="Run every scenario of SPEC.toml (conditions x compensator variants) in the lockstep simulator "
+        "on a local process pool or a Dask cluster; write one row per scenario to OUT/results.parquet, a summary "
+        "per variant (OUT/summary.md) and a figure. Resumable: a rerun with the same OUT skips finished scenarios.",
+        formatter_class=HelpFormatter,
+    )
+    w.add_argument("spec", type=Path, metavar="SPEC.toml", help="the sweep (docs/sweep.md)")
+    w.add_argument("--out", type=Path, default=None, help="output folder (default out/sweep/<SPEC name>)")
+    w.add_argument("--executor", choices=["local", "dask"], default="local", help="local process pool or Dask")
+    w.add_argument(
+        "--address", default=None, help="Dask scheduler, e.g. tcp://host:8786 (default: start a LocalCluster)"
+    )
+    w.add_argument("--workers", type=int, default=None, help="processes of the local pool / LocalCluster (all cores)")
+    w.add_argument("--only", type=int, default=None, metavar="INDEX", help="run scenario INDEX alone, print its row")
+    w.add_argument("--no-plots", action="store_true", help="do not write the figure")
+
     r = sub.add_parser(
         "run",
         help="run the onboard process (flight controller + arm), or the same against the simulated world",
@@ -290,6 +315,45 @@ def cmd_compare(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_sweep(args: argparse.Namespace) -> int:
+    """``companion sweep SPEC.toml`` (``hil.sweep``)."""
+    import json
+
+    code = missing_extra("sweep", ("pyarrow",) + (("distributed",) if args.executor == "dask" else ()), "sweep")
+    if code is None and not args.no_plots and args.only is None:
+        code = missing_extra("sweep", ("matplotlib",))
+    if code is not None:
+        return code
+    if args.address is not None and args.executor != "dask":
+        print("companion sweep: --address needs --executor dask", file=sys.stderr)
+        return EXIT_CONFIG
+    _note_slow_plant("sweep")
+    from hil import sweep
+
+    try:
+        spec = sweep.load_spec(args.spec)
+        if args.only is not None:
+            print(json.dumps(sweep.only_row(spec, args.only), indent=1))
+            return 0
+        out = args.out if args.out is not None else Path("out/sweep") / args.spec.stem
+        ex = sweep.make_executor(args.executor, args.address, args.workers)
+    except sweep.SpecError as e:
+        print(f"companion sweep: {e}", file=sys.stderr)
+        return EXIT_CONFIG
+    try:
+        print(f"sweep: {len(sweep.scenarios(spec))} scenarios on {ex.describe()}", file=sys.stderr)
+        tbl = sweep.run_sweep(spec, out, executor=ex)
+    except sweep.SpecError as e:
+        print(f"companion sweep: {e}", file=sys.stderr)
+        return EXIT_CONFIG
+    finally:
+        ex.close()
+    paths = sweep.write_summary(tbl, out, plots=not args.no_plots)
+    sweep.print_summary(sweep.summarise(tbl), tbl)
+    print(f"wrote {out}/results.parquet ({tbl.num_rows} rows) and {', '.join(p.name for p in paths)}")
+    return 0
+
+
 def cmd_sitl(args: argparse.Namespace) -> int:
     """``companion sitl``: fly (``hil.sitl.run_sitl``), then summarise the flight log it returns."""
     code = missing_extra("sitl", ("pymavlink",))
@@ -357,6 +421,8 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_CONFIG
     if args.command == "compare":
         return cmd_compare(args)
+    if args.command == "sweep":
+        return cmd_sweep(args)
     if args.command == "run":
         return cmd_run(args)
     if args.command == "sitl":

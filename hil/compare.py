@@ -71,6 +71,8 @@ class Progress:
         Draw the bar; default: whether ``stream`` is a terminal.
     step_pct : float
         Off a terminal, a line every this many percent [%].
+    name : str
+        The command the lines off a terminal start with.
     """
 
     TICK_S = 0.5
@@ -85,9 +87,11 @@ class Progress:
         terminal: bool | None = None,
         step_pct: float = 10.0,
         clock=time.perf_counter,
+        name: str = "compare",
     ) -> None:
         from companion.logging_setup import is_terminal
 
+        self.name = name
         self.total = max(total_sim_s, 1e-9)
         self.done = 0.0
         self.stream = stream if stream is not None else sys.stderr
@@ -166,7 +170,7 @@ class Progress:
 
     def _line(self, now: float, what: str) -> None:
         label = f" ({self.label})" if self.label else ""
-        self.stream.write(f"compare: {self.frac * 100:3.0f}%{label}, {now - self.t0:.0f} s elapsed, {what}\n")
+        self.stream.write(f"{self.name}: {self.frac * 100:3.0f}%{label}, {now - self.t0:.0f} s elapsed, {what}\n")
         self.stream.flush()
         self._last = now
 
@@ -265,6 +269,7 @@ def _conditions(e: Experiment) -> dict:
         "wind_kmh": e.wind_kmh,
         "wind_from_deg": e.wind_from_deg,
         "turbulence": e.turbulence,
+        "gusts": e.plant_config().wind.describe(),
         "mismatch": {f: getattr(e.mismatch, f) for f in e.mismatch.__dataclass_fields__},
         "noise": e.noise,
         "transient_s": e.transient_s,
@@ -334,9 +339,10 @@ def print_table(summary: dict, stream=None) -> None:
     n = len(summary["seeds"])
     stream.write(
         f"lemniscate {c['time_scale']:g}x, {c['duration_s']:.1f} s at {c['rate_hz']:g} Hz, wind {c['wind_kmh']:g} km/h "
-        f"from {c['wind_from_deg']:g} deg ({c['turbulence']}),\nmismatch mass {c['mismatch']['mass']:+.0%}, "
-        f"{n} seed{'s' if n > 1 else ''} (mean{' over seeds' if n > 1 else ''}); errors from the simulator's true "
-        f"end-effector;\n'after' = from t = {c['transient_s']:g} s on (the end of the transient)\n"
+        f"from {c['wind_from_deg']:g} deg,\ngusts {c.get('gusts', c['turbulence'])}, mismatch mass "
+        f"{c['mismatch']['mass']:+.0%}, {n} seed{'s' if n > 1 else ''} (mean{' over seeds' if n > 1 else ''});\n"
+        f"errors from the simulator's true end-effector; 'after' = from t = {c['transient_s']:g} s on "
+        "(the end of the transient)\n"
     )
     widths = (9, 10, 10, 10, 9, 7)
     key_w = max([26, *(len(k) for k in summary["variants"])])
@@ -394,7 +400,8 @@ def _conditions_md(summary: dict) -> str:
     return (
         f"Lemniscate at {c['time_scale']:g}x ({c['duration_s']:.1f} s), control {c['rate_hz']:g} Hz, plant "
         f"{c['plant_rate_hz']:g} Hz RK4, wind {c['wind_kmh']:g} km/h from {c['wind_from_deg']:g} deg with "
-        f"{c['turbulence']} Dryden gusts, mismatch {c['mismatch']}, sensor noise {'on' if c['noise'] else 'off'}, "
+        f"{c.get('gusts', c['turbulence'])} Dryden gusts, mismatch {c['mismatch']}, "
+        f"sensor noise {'on' if c['noise'] else 'off'}, "
         f"seeds {summary['seeds']}. Errors from the simulator's true end-effector position; 'after' means "
         f"t >= {c['transient_s']:g} s.\n"
     )

@@ -33,7 +33,7 @@ from companion.record import CycleRecord, EventRecord, FlightLogWriter
 from companion.trajectory import Lemniscate, Mission, Trajectory, make_trajectory
 from hil.plant import Mismatch, Plant, PlantConfig, nominal_params
 from hil.sensors import SensorConfig
-from hil.wind import WindConfig
+from hil.wind import FROM_WIND, WindConfig
 
 PAPER_XI0 = (-1.30, -0.05, 1.70)
 """The paper's initial end-effector position, in the trajectory's reference frame [m]."""
@@ -64,7 +64,8 @@ class Experiment:
     wind_from_deg : float
         Compass heading the wind blows from [deg].
     turbulence : str
-        Gust intensity, see ``hil.wind.WindConfig``.
+        Gust intensity, see ``hil.wind.WindConfig``: default ``"from_wind"`` (W20 from the mean
+        wind), or ``"none"``, ``"light"``, ``"moderate"``, ``"severe"``.
     mismatch : Mismatch
         Nominal-vs-true parameter error. ``Mismatch.zero()`` also switches the
         plant's dead time and steady-gain loss off (exact model structure).
@@ -98,7 +99,7 @@ class Experiment:
     plant_rate_hz: float = 1000.0
     wind_kmh: float = 8.3
     wind_from_deg: float = 270.0
-    turbulence: str = "light"
+    turbulence: str = FROM_WIND
     mismatch: Mismatch = field(default_factory=Mismatch)
     noise: bool = True
     seed: int = 0

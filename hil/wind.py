@@ -11,9 +11,18 @@ Gusts: Dryden model of MIL-F-8785C, low altitude
 ------------------------------------------------
 MIL-F-8785C (1980), section 3.7, low-altitude model (h < 1000 ft), with the
 turbulence axes aligned with the mean wind (u along it, v horizontal to its
-left, w up). Intensity from the wind speed at 20 ft, ``W20``: light 15 kt,
-moderate 30 kt, severe 45 kt. With ``h`` in ft, clamped to >= 10 ft as the
-standard does::
+left, w up). Intensity from the wind speed at 20 ft, ``W20``. By default
+(``turbulence = "from_wind"``) W20 follows the configured mean wind: the mean
+wind is taken as measured at the vehicle's height ``h`` and carried to 20 ft by
+the standard's low-altitude mean-wind profile (log law, Category C roughness
+z0 = 0.15 ft)::
+
+    W20 = U(h) ln(20 / z0) / ln(h / z0)          (h clamped to >= 10 ft)
+
+so at 2 m (10 ft) W20 = 1.165 U: the paper's 8.3 km/h gives W20 = 2.69 m/s,
+sigma_u = 0.53 m/s. The standard's named intensities stay explicit choices
+whatever the mean wind: light 15 kt, moderate 30 kt, severe 45 kt (and
+"none"). With ``h`` in ft, clamped to >= 10 ft as the standard does::
 
     sigma_w = 0.1 W20
     sigma_u = sigma_v = sigma_w / (0.177 + 0.000823 h)^0.4
@@ -82,6 +91,39 @@ KNOT = 1852.0 / 3600.0
 TURBULENCE_W20_KNOTS = {"none": 0.0, "light": 15.0, "moderate": 30.0, "severe": 45.0}
 """MIL-F-8785C wind speed at 20 ft by turbulence intensity [kt]."""
 
+FROM_WIND = "from_wind"
+"""The default intensity: W20 from the configured mean wind (`w20_from_mean`), not a named one."""
+
+TURBULENCE_CHOICES = (FROM_WIND, *TURBULENCE_W20_KNOTS)
+"""Every accepted ``turbulence`` value."""
+
+Z0_FT = 0.15
+"""Surface roughness of MIL-F-8785C's mean-wind profile for Category C flight phases [ft]
+(terminal phases near the ground; the standard's other phases use 2.0 ft)."""
+
+
+def w20_from_mean(mean_speed: float, height_m: float) -> float:
+    """Wind speed at 20 ft from the mean wind ``mean_speed`` measured at ``height_m``.
+
+    MIL-F-8785C's low-altitude mean-wind profile (log law) ``u(h) = W20 ln(h / z0) / ln(20 / z0)``
+    with ``z0 = 0.15 ft`` (`Z0_FT`), inverted. ``h`` in ft is clamped to >= 10 ft as the standard's
+    turbulence model clamps it (the scales of `WindConfig.dryden_scales` use the same height).
+
+    Parameters
+    ----------
+    mean_speed : float
+        Mean wind speed at ``height_m`` [m/s].
+    height_m : float
+        Height above ground [m].
+
+    Returns
+    -------
+    float
+        W20 [m/s]; at the default 2 m (-> 10 ft) ``W20 = 1.165 x mean_speed``.
+    """
+    h_ft = max(height_m / FT, 10.0)
+    return float(mean_speed) * math.log(20.0 / Z0_FT) / math.log(h_ft / Z0_FT)
+
 
 @dataclass(frozen=True)
 class WindConfig:
@@ -95,7 +137,9 @@ class WindConfig:
         Compass heading the wind blows from [deg, clockwise from north];
         270 = from the west, air moving east (+x in ENU).
     turbulence : str
-        MIL-F-8785C intensity: ``"none"``, ``"light"``, ``"moderate"`` or ``"severe"``.
+        MIL-F-8785C intensity: ``"from_wind"`` (default: W20 from ``mean_speed`` at ``altitude``
+        by the standard's log-law profile, `w20_from_mean`), or a named one: ``"none"``,
+        ``"light"`` (W20 = 15 kt), ``"moderate"`` (30 kt) or ``"severe"`` (45 kt), whatever the mean wind.
     w20 : float or None
         Override of the wind speed at 20 ft that sets the intensity [m/s].
     altitude : float
@@ -106,7 +150,7 @@ class WindConfig:
 
     mean_speed: float = 8.3 / 3.6
     from_heading_deg: float = 270.0
-    turbulence: str = "light"
+    turbulence: str = FROM_WIND
     w20: float | None = None
     altitude: float = 2.0
     min_advection_speed: float = 1.0
@@ -114,8 +158,8 @@ class WindConfig:
     def __post_init__(self) -> None:
         if not (math.isfinite(self.mean_speed) and self.mean_speed >= 0):
             raise ValueError("WindConfig.mean_speed must be >= 0 [m/s]")
-        if self.turbulence not in TURBULENCE_W20_KNOTS:
-            raise ValueError(f"WindConfig.turbulence must be one of {sorted(TURBULENCE_W20_KNOTS)}")
+        if self.turbulence not in TURBULENCE_CHOICES:
+            raise ValueError(f"WindConfig.turbulence must be one of {', '.join(TURBULENCE_CHOICES)}")
         if self.w20 is not None and not self.w20 >= 0:
             raise ValueError("WindConfig.w20 must be >= 0 [m/s]")
         if not self.altitude >= 0:
@@ -133,7 +177,14 @@ class WindConfig:
         """Wind speed at 20 ft that sets the turbulence intensity [m/s]."""
         if self.w20 is not None:
             return float(self.w20)
+        if self.turbulence == FROM_WIND:
+            return w20_from_mean(self.mean_speed, self.altitude)
         return TURBULENCE_W20_KNOTS[self.turbulence] * KNOT
+
+    def describe(self) -> str:
+        """The intensity used, for reports: e.g. ``"from_wind (W20 2.69 m/s)"`` or ``"light (W20 7.72 m/s)"``."""
+        name = "w20 override" if self.w20 is not None else self.turbulence
+        return f"{name} (W20 {self.w20_mps:.2f} m/s)"
 
     def mean_enu(self) -> np.ndarray:
         """Mean wind velocity in ENU [m/s], shape (3,)."""

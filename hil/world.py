@@ -42,7 +42,7 @@ from hil.dxl_bus import BusEmulator
 from hil.plant import Plant, PlantConfig
 from hil.plant.dynamics import warm_up
 from hil.sensors import SensorConfig
-from hil.wind import WindConfig
+from hil.wind import FROM_WIND, WindConfig
 
 TICKS_PER_REV = 4096
 VELOCITY_UNIT_RAD_S = 0.229 * 2.0 * math.pi / 60.0  # one Goal/Present Velocity unit [rad/s]
@@ -65,7 +65,8 @@ class WorldConfig:
     seed : int
         Gusts and sensor noise.
     wind_kmh, wind_from_deg, turbulence : float, float, str
-        Mean wind [km/h], the heading it blows from [deg], Dryden intensity.
+        Mean wind [km/h], the heading it blows from [deg], Dryden intensity (default
+        ``from_wind``: W20 from the mean wind, ``hil.wind.WindConfig``).
     servo_ids : tuple of int
     baud : int
         Bus rate the servos answer at [baud].
@@ -89,7 +90,7 @@ class WorldConfig:
     seed: int = 0
     wind_kmh: float = 8.3
     wind_from_deg: float = 270.0
-    turbulence: str = "light"
+    turbulence: str = FROM_WIND
     servo_ids: tuple[int, ...] = (1, 2, 3)
     baud: int = 1_000_000
     offsets_rad: tuple[float, float, float] = (math.pi, math.pi, math.pi)

@@ -16,7 +16,7 @@ from hil.wind import KNOT, DrydenGusts, Wind, WindConfig
 
 
 def test_mil_f_8785c_light_turbulence_numbers() -> None:
-    s = WindConfig().dryden_scales()  # 2 m, clamped to 10 ft
+    s = WindConfig(turbulence="light").dryden_scales()  # 2 m, clamped to 10 ft (light: pinned, not the default)
     assert s["h"] == pytest.approx(3.048)
     assert s["sigma_w"] == pytest.approx(0.1 * 15 * KNOT)
     k = 0.177 + 0.000823 * 10.0

@@ -1,0 +1,173 @@
+"""``companion sweep`` (hil.sweep): executors agree, rows are reproducible, a sweep resumes, failures are rows;
+gusts that follow the wind (hil.wind.w20_from_mean)."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import pytest
+
+from hil.wind import KNOT, WindConfig, w20_from_mean
+
+pytest.importorskip("pyarrow")
+
+from hil import sweep
+
+SPEC = {
+    "sweep": {"seed": 11, "duration_s": 3.0, "transient_s": 1.0, "samples": 1},
+    "variants": [{"compensator": "kinematic"}, {"compensator": "lsmc"}],
+    "grid": {"wind_kmh": [0.0, 25.0], "time_scale": [5.0], "trajectory": ["lemniscate"]},
+    "random": {
+        "wind_from_deg": {"min": 0.0, "max": 360.0},
+        "mismatch": {"min": 0.0, "max": 0.3},
+        "ic_offset_m": {"min": 0.1, "max": 0.3},
+        "trajectory": ["helix"],
+        "turbulence": ["light", "from_wind"],
+    },
+}
+"""3 conditions (2 grid, 1 random) x 2 variants = 6 scenarios of 3 s."""
+
+
+def rows(tbl) -> str:
+    """The table without timing/host columns, as text (NaN compares equal to NaN)."""
+    return json.dumps([sweep.comparable(r) for r in tbl.to_pylist()])
+
+
+@pytest.fixture(scope="module")
+def spec() -> sweep.SweepSpec:
+    return sweep.parse_spec(SPEC)
+
+
+@pytest.fixture(scope="module")
+def local_table(spec, tmp_path_factory):
+    out = tmp_path_factory.mktemp("local")
+    return sweep.run_sweep(spec, out, executor=sweep.LocalExecutor(2), progress=False), out
+
+
+# ----------------------------------------------------------------- gusts from the wind
+def test_gust_intensity_follows_the_mean_wind_by_the_log_law():
+    # hand-worked: 10 m/s at 2 m (clamped to 10 ft), z0 = 0.15 ft:
+    # W20 = 10 ln(20 / 0.15) / ln(10 / 0.15) = 10 x 4.892852 / 4.199705 = 11.65049 m/s
+    cfg = WindConfig(mean_speed=10.0)
+    assert cfg.turbulence == "from_wind"
+    assert cfg.w20_mps == pytest.approx(11.65049, abs=1e-4)
+    s = cfg.dryden_scales()
+    assert s["sigma_w"] == pytest.approx(1.165049, abs=1e-5)
+    assert s["sigma_u"] == pytest.approx(1.165049 / (0.177 + 0.000823 * 10.0) ** 0.4, abs=1e-5)
+    assert w20_from_mean(10.0, 20 * 0.3048) == pytest.approx(10.0)  # measured at 20 ft: W20 is the mean
+    assert WindConfig(mean_speed=0.0).w20_mps == 0.0
+    # the named intensities stay explicit, whatever the mean wind
+    assert WindConfig(mean_speed=10.0, turbulence="light").w20_mps == pytest.approx(15 * KNOT)
+    assert WindConfig(mean_speed=1.0, turbulence="severe").w20_mps == pytest.approx(45 * KNOT)
+    assert WindConfig(mean_speed=10.0).describe() == "from_wind (W20 11.65 m/s)"
+
+
+def test_compare_conditions_say_which_gusts():
+    from hil.compare import _conditions
+    from hil.lockstep import Experiment
+
+    c = _conditions(Experiment())
+    assert c["turbulence"] == "from_wind" and c["gusts"] == "from_wind (W20 2.69 m/s)"
+    assert _conditions(Experiment(turbulence="light"))["gusts"] == "light (W20 7.72 m/s)"
+
+
+# ----------------------------------------------------------------- spec and scenarios
+def test_scenarios_are_determined_by_the_spec_and_their_index(spec):
+    a, b = sweep.scenarios(spec), sweep.scenarios(sweep.parse_spec(SPEC))
+    assert a == b and [s["index"] for s in a] == list(range(6))
+    # every variant of a condition meets the same seed; conditions differ
+    assert a[0]["seed"] == a[1]["seed"] and len({s["seed"] for s in a}) == 3
+    assert a[4]["trajectory"] == "helix" and 0.1 <= math.hypot(a[4]["ic_dx"], a[4]["ic_dy"], a[4]["ic_dz"]) <= 0.3
+    other = sweep.parse_spec({**SPEC, "sweep": {**SPEC["sweep"], "seed": 12}})
+    assert [s["seed"] for s in sweep.scenarios(other)] != [s["seed"] for s in a]
+
+
+@pytest.mark.parametrize(
+    "bad, match",
+    [
+        ({"grid": {"wind": [1.0]}}, "grid.wind: unknown axis"),
+        ({"grid": {"turbulence": ["gale"]}}, "grid.turbulence"),
+        ({"variants": [{"compensator": "pid"}]}, r"variants\[0\].compensator"),
+        ({"sweep": {"samples": 2}}, "needs a \\[random\\] table"),
+        ({"random": {"mismatch": {"min": 1.0, "max": 0.0}}}, "random.mismatch"),
+    ],
+)
+def test_a_bad_spec_names_its_key(bad, match):
+    with pytest.raises(sweep.SpecError, match=match):
+        sweep.parse_spec(bad)
+
+
+# ----------------------------------------------------------------- executors, reruns, resume
+def test_local_pool_and_dask_local_cluster_give_identical_tables(spec, local_table, tmp_path):
+    pytest.importorskip("distributed")
+    tbl, _ = local_table
+    assert tbl.num_rows == 6 and tbl.column("status").to_pylist() == ["ok"] * 6
+    ex = sweep.DaskExecutor(workers=2)
+    try:
+        dask_tbl = sweep.run_sweep(spec, tmp_path, executor=ex, progress=False)
+    finally:
+        ex.close()
+    assert rows(dask_tbl) == rows(tbl)
+
+
+def test_a_scenario_rerun_alone_gives_its_row_exactly(spec, local_table):
+    tbl, _ = local_table
+    for i in (1, 4):
+        assert json.dumps(sweep.comparable(sweep.only_row(spec, i))) == json.dumps(sweep.comparable(tbl.to_pylist()[i]))
+
+
+def test_a_sweep_stopped_half_way_and_restarted_equals_an_uninterrupted_one(spec, local_table, tmp_path):
+    import pyarrow.parquet as pq
+
+    tbl, _ = local_table
+    first = sweep.run_sweep(spec, tmp_path, executor=sweep.LocalExecutor(1), only=[0, 3, 5], progress=False)
+    assert first.column("index").to_pylist() == [0, 3, 5]
+    (tmp_path / "rows" / "000004.tmp").write_text("{half a row")  # a worker killed while writing
+    ran = []
+
+    class Counting(sweep.LocalExecutor):
+        def imap_unordered(self, fn, items):
+            ran.extend(s["index"] for s in items)
+            return super().imap_unordered(fn, items)
+
+    final = sweep.run_sweep(spec, tmp_path, executor=Counting(2), progress=False)
+    assert sorted(ran) == [1, 2, 4]  # finished scenarios are not redone
+    assert rows(final) == rows(tbl)
+    assert rows(pq.read_table(tmp_path / "results.parquet")) == rows(tbl)
+    with pytest.raises(sweep.SpecError, match="another spec"):
+        sweep.run_sweep(sweep.parse_spec({**SPEC, "sweep": {**SPEC["sweep"], "seed": 1}}), tmp_path, progress=False)
+
+
+def test_a_diverging_scenario_is_a_recorded_failure_and_the_sweep_goes_on(tmp_path):
+    bad = {
+        "sweep": {"seed": 3, "duration_s": 2.0, "transient_s": 1.0, "max_error_m": 3.0},
+        "variants": [
+            {"compensator": "lsmc", "overrides": {"k_c": float("nan")}},  # an absurd gain
+            {"compensator": "kinematic"},
+        ],
+        "grid": {"time_scale": [5.0], "trajectory": ["lemniscate", "helix"]},
+    }
+    tbl = sweep.run_sweep(sweep.parse_spec(bad), tmp_path, executor=sweep.LocalExecutor(1), progress=False)
+    d = tbl.to_pydict()
+    assert d["status"] == ["failed", "failed", "failed", "ok"]
+    assert d["reason"][0].startswith("exception: ValueError: k_c") and d["reason"][2] == d["reason"][0]
+    # the lemniscate starts 3.96 m off its first point: still > 3 m after 1 s, beyond the bound
+    assert d["reason"][1].startswith("diverged: error") and "> 3 m after the transient" in d["reason"][1]
+    assert d["true.max_post"][3] < 3.0
+    s = sweep.summarise(tbl)
+    assert s["kinematic[default]"]["failures"] == 1 and s["lsmc-k_c_nan[default]"]["failures"] == 2
+    md = sweep.summary_markdown(s, tbl)
+    assert "from_wind (W20 2.69 m/s)" in md and "exception: ValueError" in md
+
+
+def test_summary_lists_every_chattering_measure_the_table_has(local_table):
+    tbl, out = local_table
+    paths = sweep.write_summary(tbl, out, plots=False)
+    s = json.loads(Path(paths[1]).read_text())
+    m = s["lsmc[default]"]["metrics"]
+    assert {"true.max_post", "true.ise_total", "true.chattering_tv"} <= set(m)
+    assert m["true.max_post"]["median"] <= m["true.max_post"]["p95"] <= m["true.max_post"]["worst"]
+    md = Path(paths[0]).read_text()
+    assert "none (W20 0.00 m/s)" in md and "from_wind (W20 8.09 m/s)" in md  # calm; 25 km/h x 1.165
