@@ -85,6 +85,34 @@ def _nonneg(x: str) -> float:
     return v
 
 
+def _executor_flags(p: argparse.ArgumentParser) -> None:
+    """``--executor``, ``--address``, ``--workers``: where the lockstep runs run (``hil.executors``)."""
+    p.add_argument(
+        "--executor", choices=["local", "dask"], default="local", help="local process pool (default) or Dask"
+    )
+    p.add_argument(
+        "--address", default=None, help="Dask scheduler, e.g. tcp://host:8786 (default: start a LocalCluster)"
+    )
+    p.add_argument("--workers", type=int, default=None, help="processes of the local pool / LocalCluster (all cores)")
+
+
+def _executor(command: str, args: argparse.Namespace):
+    """The executor of ``args``, or an exit code after one line on stderr."""
+    if args.address is not None and args.executor != "dask":
+        print(f"companion {command}: --address needs --executor dask", file=sys.stderr)
+        return EXIT_CONFIG
+    if args.workers is not None and args.workers < 1:
+        print(f"companion {command}: --workers: must be >= 1", file=sys.stderr)
+        return EXIT_CONFIG
+    if args.executor == "dask":
+        code = missing_extra(f"{command} --executor dask", ("distributed",), "sweep")
+        if code is not None:
+            return code
+    from hil.executors import make_executor
+
+    return make_executor(args.executor, args.address, args.workers)
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         prog="companion",
@@ -133,6 +161,7 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--transient", type=_nonneg, default=30.0, help="start of the 'after the transient' window [s]")
     c.add_argument("--out", type=Path, default=Path("out/compare"), help="output folder")
     c.add_argument("--no-plots", action="store_true", help="do not write figures")
+    _executor_flags(c)
     c.add_argument("--no-logs", action="store_true", help="do not write MCAP logs")
     c.add_argument(
         "--report",
@@ -151,11 +180,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     w.add_argument("spec", type=Path, metavar="SPEC.toml", help="the sweep (docs/sweep.md)")
     w.add_argument("--out", type=Path, default=None, help="output folder (default out/sweep/<SPEC name>)")
-    w.add_argument("--executor", choices=["local", "dask"], default="local", help="local process pool or Dask")
-    w.add_argument(
-        "--address", default=None, help="Dask scheduler, e.g. tcp://host:8786 (default: start a LocalCluster)"
-    )
-    w.add_argument("--workers", type=int, default=None, help="processes of the local pool / LocalCluster (all cores)")
+    _executor_flags(w)
     w.add_argument("--only", type=int, default=None, metavar="INDEX", help="run scenario INDEX alone, print its row")
     w.add_argument("--no-plots", action="store_true", help="do not write the figure")
 
@@ -303,7 +328,13 @@ def cmd_compare(args: argparse.Namespace) -> int:
         write_report(args.report, base, seeds, out_dir=args.out)
         print(f"wrote {args.report}")
         return 0
-    summary, runs = run_comparison(variants, base, seeds, args.out, logs=not args.no_logs)
+    ex = _executor("compare", args)
+    if isinstance(ex, int):
+        return ex
+    try:
+        summary, runs = run_comparison(variants, base, seeds, args.out, logs=not args.no_logs, executor=ex)
+    finally:
+        ex.close()
     print_table(summary)
     paths = write_outputs(summary, runs, args.out, plots=not args.no_plots)
     print(
@@ -319,14 +350,11 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     """``companion sweep SPEC.toml`` (``hil.sweep``)."""
     import json
 
-    code = missing_extra("sweep", ("pyarrow",) + (("distributed",) if args.executor == "dask" else ()), "sweep")
+    code = missing_extra("sweep", ("pyarrow",), "sweep")
     if code is None and not args.no_plots and args.only is None:
         code = missing_extra("sweep", ("matplotlib",))
     if code is not None:
         return code
-    if args.address is not None and args.executor != "dask":
-        print("companion sweep: --address needs --executor dask", file=sys.stderr)
-        return EXIT_CONFIG
     _note_slow_plant("sweep")
     from hil import sweep
 
@@ -336,10 +364,12 @@ def cmd_sweep(args: argparse.Namespace) -> int:
             print(json.dumps(sweep.only_row(spec, args.only), indent=1))
             return 0
         out = args.out if args.out is not None else Path("out/sweep") / args.spec.stem
-        ex = sweep.make_executor(args.executor, args.address, args.workers)
     except sweep.SpecError as e:
         print(f"companion sweep: {e}", file=sys.stderr)
         return EXIT_CONFIG
+    ex = _executor("sweep", args)
+    if isinstance(ex, int):
+        return ex
     try:
         print(f"sweep: {len(sweep.scenarios(spec))} scenarios on {ex.describe()}", file=sys.stderr)
         tbl = sweep.run_sweep(spec, out, executor=ex)

@@ -175,6 +175,12 @@ class Progress:
         self._last = now
 
 
+def _run_one(job: tuple[Experiment, Path | None]) -> RunResult:
+    """One run of a comparison in an executor's worker (top-level: picklable)."""
+    exp, log = job
+    return run_experiment(exp, log_path=log)
+
+
 def run_comparison(
     variants: list[Variant],
     base: Experiment,
@@ -182,6 +188,7 @@ def run_comparison(
     out_dir: Path | None,
     logs: bool = True,
     progress: bool = True,
+    executor=None,
 ) -> tuple[dict, dict[str, list[RunResult]]]:
     """Run every variant for every seed; return the summary dict (also the JSON output).
 
@@ -193,27 +200,62 @@ def run_comparison(
     seeds : list of int
     out_dir : Path or None
         Where logs go (``out_dir/logs``); None writes no logs.
+    executor : hil.executors.LocalExecutor or DaskExecutor, optional
+        Where the runs run; default a local process pool over all cores (one process for
+        a single run). The results are the same, in the same order (variant, then seed);
+        with one worker the progress moves within each run, else run by run.
     """
+    from hil.executors import LocalExecutor
+
     runs: dict[str, list[RunResult]] = {}
     total = len(variants) * len(seeds) * base.duration()
+    jobs = []
+    for v in variants:
+        for seed in seeds:
+            exp = replace(base, compensator=v.compensator, preset=v.preset, overrides=dict(v.overrides), seed=seed)
+            log = out_dir / "logs" / f"{v.key}-seed{seed}.mcap" if (logs and out_dir is not None) else None
+            jobs.append((v.key, exp, log))
+    ex = executor if executor is not None else LocalExecutor(min(len(jobs), LocalExecutor().workers))
+    if isinstance(ex, LocalExecutor) and (ex.workers == 1 or len(jobs) == 1):
+        runs = _run_serial(jobs, progress, total)
+        return summarise(runs, base, seeds), runs
     bar = Progress(total) if progress else None
+    results: list[RunResult | None] = [None] * len(jobs)
     try:
-        for v in variants:
-            runs[v.key] = []
-            for seed in seeds:
-                exp = replace(base, compensator=v.compensator, preset=v.preset, overrides=dict(v.overrides), seed=seed)
-                log = out_dir / "logs" / f"{v.key}-seed{seed}.mcap" if (logs and out_dir is not None) else None
-                if bar is not None:
-                    bar.label = f"{v.key} seed {seed}"
-                cb = functools.partial(bar.update, run_sim_s=exp.duration()) if bar is not None else None
-                res = run_experiment(exp, log_path=log, progress=cb)
-                runs[v.key].append(res)
-                if bar is not None:
-                    bar.finish_run(exp.duration())
+        if bar is not None:
+            bar.label = f"{len(jobs)} runs on {ex.describe()}"
+        for i, res in ex.imap_unordered(_run_one, [(exp, log) for _, exp, log in jobs]):
+            results[i] = res
+            if bar is not None:
+                bar.update(1.0, jobs[i][1].duration())
+                bar.finish_run(jobs[i][1].duration())
     finally:
         if bar is not None:
             bar.close()
+    for (key, _, _), res in zip(jobs, results, strict=True):
+        assert res is not None
+        runs.setdefault(key, []).append(res)
     return summarise(runs, base, seeds), runs
+
+
+def _run_serial(
+    jobs: list[tuple[str, Experiment, Path | None]], progress: bool, total: float
+) -> dict[str, list[RunResult]]:
+    """The runs of `run_comparison` in this process, with the progress moving within each run."""
+    runs: dict[str, list[RunResult]] = {}
+    bar = Progress(total) if progress else None
+    try:
+        for key, exp, log in jobs:
+            if bar is not None:
+                bar.label = f"{key} seed {exp.seed}"
+            cb = functools.partial(bar.update, run_sim_s=exp.duration()) if bar is not None else None
+            runs.setdefault(key, []).append(run_experiment(exp, log_path=log, progress=cb))
+            if bar is not None:
+                bar.finish_run(exp.duration())
+    finally:
+        if bar is not None:
+            bar.close()
+    return runs
 
 
 def _stats(values: list[float]) -> dict:

@@ -171,3 +171,45 @@ def test_summary_lists_every_chattering_measure_the_table_has(local_table):
     assert m["true.max_post"]["median"] <= m["true.max_post"]["p95"] <= m["true.max_post"]["worst"]
     md = Path(paths[0]).read_text()
     assert "none (W20 0.00 m/s)" in md and "from_wind (W20 8.09 m/s)" in md  # calm; 25 km/h x 1.165
+
+
+# ----------------------------------------------------------------- compare on the pool, the CLI, the example
+def _without_timing(summary: dict) -> str:
+    s = json.loads(json.dumps(summary))
+    for v in s["variants"].values():
+        v.pop("speed_x")
+        for r in v["runs"]:
+            r.pop("wall_s")
+    return json.dumps(s)
+
+
+def test_compare_on_the_pool_gives_the_serial_numbers_in_the_same_order():
+    from hil.compare import Variant, run_comparison
+    from hil.executors import LocalExecutor
+    from hil.lockstep import Experiment
+
+    base = Experiment(time_scale=5.0, duration_s=2.0, transient_s=1.0)
+    variants = [Variant("lsmc"), Variant("kinematic")]
+    serial, _ = run_comparison(variants, base, [0, 1], None, progress=False, executor=LocalExecutor(1))
+    pooled, runs = run_comparison(variants, base, [0, 1], None, progress=False, executor=LocalExecutor(2))
+    assert list(pooled["variants"]) == ["lsmc[default]", "kinematic[default]"]
+    assert [r.experiment.seed for r in runs["lsmc[default]"]] == [0, 1]
+    assert _without_timing(pooled) == _without_timing(serial)
+
+
+def test_cli_sweep_only_prints_the_row_and_example_spec_parses(tmp_path, capsys):
+    from companion.cli import main
+
+    path = Path(__file__).parent.parent / "docs" / "sweep_example.toml"
+    ex = sweep.load_spec(path)
+    assert len(sweep.scenarios(ex)) >= 24 and {v.compensator for v in ex.variants} >= {"kinematic", "lsmc"}
+    spec_path = tmp_path / "tiny.toml"
+    spec_path.write_text(
+        '[sweep]\nseed = 5\nduration_s = 2.0\ntransient_s = 1.0\n[[variants]]\ncompensator = "kinematic"\n'
+        "[grid]\ntime_scale = [5.0]\n"
+    )
+    assert main(["sweep", str(spec_path), "--only", "0"]) == 0
+    row = json.loads(capsys.readouterr().out)
+    assert sweep.comparable(row) == sweep.comparable(sweep.only_row(sweep.load_spec(spec_path), 0))
+    assert main(["sweep", str(spec_path), "--address", "tcp://x:1"]) == 2
+    assert "--address needs --executor dask" in capsys.readouterr().err
