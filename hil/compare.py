@@ -232,6 +232,8 @@ def run_comparison(
     finally:
         if bar is not None:
             bar.close()
+        if executor is None:
+            ex.close()
     for (key, _, _), res in zip(jobs, results, strict=True):
         assert res is not None
         runs.setdefault(key, []).append(res)

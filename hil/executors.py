@@ -15,10 +15,16 @@ from typing import Any
 
 
 class LocalExecutor:
-    """A local process pool (``spawn``: safe with numba and threads) over ``workers`` processes."""
+    """A local process pool (``spawn``: safe with numba and threads) over ``workers`` processes.
+
+    The pool starts at the first parallel call and is kept for the next ones until `close`
+    (its workers' imports and compiled caches are paid once). One worker, or one item,
+    runs in this process.
+    """
 
     def __init__(self, workers: int | None = None) -> None:
         self.workers = workers or os.cpu_count() or 1
+        self._pool = None
 
     def imap_unordered(self, fn: Callable, items: list) -> Iterator[tuple[int, Any]]:
         """``(position in items, fn(item))`` as they finish."""
@@ -29,13 +35,20 @@ class LocalExecutor:
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor, as_completed
 
-        with ProcessPoolExecutor(max_workers=min(self.workers, len(items)), mp_context=mp.get_context("spawn")) as ex:
-            futs = {ex.submit(fn, x): i for i, x in enumerate(items)}
+        if self._pool is None:
+            self._pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=mp.get_context("spawn"))
+        futs = {self._pool.submit(fn, x): i for i, x in enumerate(items)}
+        try:
             for f in as_completed(futs):
                 yield futs[f], f.result()
+        finally:
+            for f in futs:
+                f.cancel()
 
     def close(self) -> None:
-        pass
+        if self._pool is not None:
+            self._pool.shutdown(cancel_futures=True)
+            self._pool = None
 
     def describe(self) -> str:
         return f"local pool, {self.workers} process{'es' if self.workers > 1 else ''}"

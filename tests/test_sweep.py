@@ -43,7 +43,11 @@ def spec() -> sweep.SweepSpec:
 @pytest.fixture(scope="module")
 def local_table(spec, tmp_path_factory):
     out = tmp_path_factory.mktemp("local")
-    return sweep.run_sweep(spec, out, executor=sweep.LocalExecutor(2), progress=False), out
+    ex = sweep.LocalExecutor(2)
+    try:
+        return sweep.run_sweep(spec, out, executor=ex, progress=False), out
+    finally:
+        ex.close()
 
 
 # ----------------------------------------------------------------- gusts from the wind
@@ -132,7 +136,11 @@ def test_a_sweep_stopped_half_way_and_restarted_equals_an_uninterrupted_one(spec
             ran.extend(s["index"] for s in items)
             return super().imap_unordered(fn, items)
 
-    final = sweep.run_sweep(spec, tmp_path, executor=Counting(2), progress=False)
+    ex = Counting(2)
+    try:
+        final = sweep.run_sweep(spec, tmp_path, executor=ex, progress=False)
+    finally:
+        ex.close()
     assert sorted(ran) == [1, 2, 4]  # finished scenarios are not redone
     assert rows(final) == rows(tbl)
     assert rows(pq.read_table(tmp_path / "results.parquet")) == rows(tbl)
@@ -191,7 +199,7 @@ def test_compare_on_the_pool_gives_the_serial_numbers_in_the_same_order():
     base = Experiment(time_scale=5.0, duration_s=2.0, transient_s=1.0)
     variants = [Variant("lsmc"), Variant("kinematic")]
     serial, _ = run_comparison(variants, base, [0, 1], None, progress=False, executor=LocalExecutor(1))
-    pooled, runs = run_comparison(variants, base, [0, 1], None, progress=False, executor=LocalExecutor(2))
+    pooled, runs = run_comparison(variants, base, [0, 1], None, progress=False)  # the default: a local pool
     assert list(pooled["variants"]) == ["lsmc[default]", "kinematic[default]"]
     assert [r.experiment.seed for r in runs["lsmc[default]"]] == [0, 1]
     assert _without_timing(pooled) == _without_timing(serial)
