@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Callable, Iterator
+from concurrent.futures import ProcessPoolExecutor
 from typing import Any
 
 
@@ -24,7 +25,7 @@ class LocalExecutor:
 
     def __init__(self, workers: int | None = None) -> None:
         self.workers = workers or os.cpu_count() or 1
-        self._pool = None
+        self._pool: ProcessPoolExecutor | None = None
 
     def imap_unordered(self, fn: Callable, items: list) -> Iterator[tuple[int, Any]]:
         """``(position in items, fn(item))`` as they finish."""
@@ -33,11 +34,12 @@ class LocalExecutor:
                 yield i, fn(x)
             return
         import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor, as_completed
+        from concurrent.futures import as_completed
 
-        if self._pool is None:
-            self._pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=mp.get_context("spawn"))
-        futs = {self._pool.submit(fn, x): i for i, x in enumerate(items)}
+        pool = self._pool
+        if pool is None:
+            pool = self._pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=mp.get_context("spawn"))
+        futs = {pool.submit(fn, x): i for i, x in enumerate(items)}
         try:
             for f in as_completed(futs):
                 yield futs[f], f.result()
