@@ -85,12 +85,13 @@ def test_exact_model_all_compensators_below_1_cm_without_servo_velocity_quantisa
 
 @pytest.mark.parametrize("time_scale", [5.0, 1.0])
 def test_paper_ise_ranking_holds_over_5_seeds(time_scale):
-    """Defaults (8.3 km/h wind with light gusts, 30 % mismatch): kinematic worst on post-transient ISE, every seed."""
+    """8.3 km/h wind with light gusts (pinned: the default before gusts followed the wind), 30 % mismatch:
+    kinematic worst on post-transient ISE, every seed."""
     lsmc_max = []
     for seed in range(5):
         ise = {}
         for name in ("kinematic", "inverse_dynamics", "smc", "lsmc"):
-            r = run_experiment(Experiment(compensator=name, time_scale=time_scale, seed=seed))
+            r = run_experiment(Experiment(compensator=name, time_scale=time_scale, seed=seed, turbulence="light"))
             ise[name] = r.metrics["true"].ise_post_total
             if name == "lsmc":
                 lsmc_max.append(_max_post(r))

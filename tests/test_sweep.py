@@ -221,3 +221,18 @@ def test_cli_sweep_only_prints_the_row_and_example_spec_parses(tmp_path, capsys)
     assert sweep.comparable(row) == sweep.comparable(sweep.only_row(sweep.load_spec(spec_path), 0))
     assert main(["sweep", str(spec_path), "--address", "tcp://x:1"]) == 2
     assert "--address needs --executor dask" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "extra_args, block, missing",
+    [([], ("pyarrow",), "pyarrow"), (["--executor", "dask", "--no-plots"], ("distributed",), "distributed")],
+)
+def test_sweep_without_its_extra_says_which_to_install(tmp_path, extra_args, block, missing):
+    from test_extras import probe
+
+    spec_path = tmp_path / "s.toml"
+    spec_path.write_text('[sweep]\nduration_s = 1.0\n[[variants]]\ncompensator = "kinematic"\n')
+    res, err = probe(["sweep", str(spec_path), "--out", str(tmp_path / "out"), *extra_args], block, tmp_path)
+    assert res["code"] == 2 and res["stdout"] == ""
+    assert err.endswith(f"needs the sweep extra ({missing} missing): pip install 'aerial-companion[sweep]'\n"), err
+    assert not (tmp_path / "out").exists()
