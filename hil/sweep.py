@@ -29,6 +29,7 @@ ends with the same table as an uninterrupted one.
 
 from __future__ import annotations
 
+import importlib
 import itertools
 import json
 import math
@@ -323,10 +324,13 @@ def experiment(sc: dict):
 
 
 def _flatten(prefix: str, d: dict) -> dict:
-    """Scalars as they are, lists as ``name_0, name_1, ...``, anything else as JSON."""
+    """Scalars as they are, lists of numbers as ``name_0, name_1, ...``, tables as ``name.key``,
+    anything else (e.g. a list of reasons) as JSON."""
     out: dict[str, Any] = {}
     for k, v in d.items():
-        if isinstance(v, (list, tuple)):
+        if isinstance(v, dict):
+            out.update(_flatten(f"{prefix}{k}.", v))
+        elif isinstance(v, (list, tuple)) and v and all(isinstance(x, (int, float)) for x in v):
             for i, x in enumerate(v):
                 out[f"{prefix}{k}_{i}"] = x
         elif isinstance(v, (bool, int, float, str)) or v is None:
@@ -334,6 +338,10 @@ def _flatten(prefix: str, d: dict) -> dict:
         else:
             out[f"{prefix}{k}"] = json.dumps(v, default=str)
     return out
+
+
+def _as_dict(m: Any) -> dict:
+    return m.to_dict() if hasattr(m, "to_dict") else asdict(m)
 
 
 def run_scenario(sc: dict) -> dict:
@@ -357,8 +365,11 @@ def run_scenario(sc: dict) -> dict:
         q0[:3] += np.array([sc["ic_dx"], sc["ic_dy"], sc["ic_dz"]])
         res = run_experiment(exp, q0=q0)
         row["duration_s"] = float(exp.duration())
-        for src in ("measured", "true"):
-            row.update(_flatten(f"{src}.", res.metrics[src].to_dict()))
+        for src, m in res.metrics.items():  # every metric of the run, whatever it holds
+            row.update(_flatten(f"{src}.", _as_dict(m)))
+        chatter = getattr(importlib.import_module("hil.compare"), "run_chattering", None)
+        if chatter is not None:  # the chattering figures compare computes from a run, where it has them
+            row.update(_flatten("chatter.", _as_dict(chatter(res))))
         row["wall_s"] = float(res.wall_s)
         row["speed_x"] = float(res.speed)
         err = res.arrays["xi_tilde_true"]
@@ -474,34 +485,61 @@ def run_sweep(
 
 # ----------------------------------------------------------------- summary
 SUMMARY_METRICS = ("true.max_post", "true.rms_post", "true.ise_total", "true.ise_post_total")
-"""Metrics summarised per variant (plus every ``true.*chatter*`` column present)."""
+"""Metrics summarised per variant, before the chattering measures the table has (`summary_columns`)."""
 
 
-def summary_metrics(columns: Iterable[str]) -> list[str]:
-    """`SUMMARY_METRICS` and the chattering measures the table has (any ``true.`` column naming chattering)."""
-    cols = list(columns)
-    extra = [c for c in cols if c.startswith("true.") and "chatter" in c and c not in SUMMARY_METRICS]
-    return [c for c in SUMMARY_METRICS if c in cols] + extra
+def _is_number(x: Any) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool)
+
+
+def summary_columns(d: dict[str, list]) -> tuple[dict[str, list[str]], list[str]]:
+    """What `summarise` reports, from the columns of a table (``to_pydict``).
+
+    Returns
+    -------
+    numeric : dict of str -> list of str
+        Summary name -> the columns it is the per-row maximum of: `SUMMARY_METRICS`, then every
+        numeric column naming chattering (``true.chattering_tv``, ``chatter.*``, not ``measured.*``);
+        the columns of one table (``chatter.at_limit.u_n``, ``chatter.at_limit.horizontal``...) are
+        one summary, ``chatter.at_limit (max)``, the worst channel of each row.
+    flags : list of str
+        Boolean columns naming chattering (e.g. ``chatter.chattering``): counted per variant.
+    """
+    numeric: dict[str, list[str]] = {c: [c] for c in SUMMARY_METRICS if c in d}
+    flags = []
+    for c in d:
+        if "chatter" not in c or c.startswith("measured.") or c in numeric:
+            continue
+        values = [x for x in d[c] if x is not None]
+        if values and all(isinstance(x, bool) for x in values):
+            flags.append(c)
+        elif values and all(_is_number(x) for x in values):
+            group = c.rsplit(".", 1)[0] if c.count(".") >= 2 else c
+            numeric.setdefault(f"{group} (max)" if group != c else c, []).append(c)
+    return numeric, flags
 
 
 def summarise(tbl) -> dict:
-    """Per variant: scenarios, failures, and median / p95 / worst of each summary metric over its ok rows."""
+    """Per variant: scenarios, failures, median / p95 / worst of each summary over its ok rows, flags counted."""
     d = tbl.to_pydict()
     n = len(d["index"])
-    metrics = summary_metrics(d)
+    numeric, flags = summary_columns(d)
     out: dict[str, Any] = {}
     for key in dict.fromkeys(d["variant"]):
         rows = [i for i in range(n) if d["variant"][i] == key]
         ok = [i for i in rows if d["status"][i] == "ok"]
-        entry: dict[str, Any] = {"scenarios": len(rows), "failures": len(rows) - len(ok), "metrics": {}}
-        for m in metrics:
-            a = np.array([d[m][i] for i in ok if d[m][i] is not None], dtype=float)
+        entry: dict[str, Any] = {"scenarios": len(rows), "failures": len(rows) - len(ok), "metrics": {}, "flags": {}}
+        for name, cols in numeric.items():
+            per_row = [[d[c][i] for c in cols if d[c][i] is not None] for i in ok]
+            a = np.array([max(v) for v in per_row if v], dtype=float)
             a = a[np.isfinite(a)]
-            entry["metrics"][m] = (
+            entry["metrics"][name] = (
                 {"median": float(np.median(a)), "p95": float(np.percentile(a, 95)), "worst": float(a.max())}
                 if len(a)
                 else {"median": math.nan, "p95": math.nan, "worst": math.nan}
             )
+        for c in flags:
+            entry["flags"][c] = sum(1 for i in ok if d[c][i] is True)
         entry["reasons"] = sorted({d["reason"][i] for i in rows if d["status"][i] != "ok"})
         out[key] = entry
     return out
@@ -516,14 +554,19 @@ def gusts_used(tbl) -> list[str]:
 def summary_markdown(summary: dict, tbl) -> str:
     """The summary as a Markdown table, with the gust intensities used."""
     metrics = next(iter(summary.values()))["metrics"] if summary else {}
-    head = "| variant | scenarios | failures | " + " | ".join(f"{m} median / p95 / worst" for m in metrics) + " |\n"
-    head += "|---" * (3 + len(metrics)) + "|\n"
+    flags = next(iter(summary.values()))["flags"] if summary else {}
+    head = (
+        "| variant | scenarios | failures | "
+        + " | ".join([f"{m} median / p95 / worst" for m in metrics] + [f"{f} (runs)" for f in flags])
+        + " |\n"
+    )
+    head += "|---" * (3 + len(metrics) + len(flags)) + "|\n"
     lines = []
     for key, e in summary.items():
         cells = [
             " / ".join("-" if not math.isfinite(s[k]) else f"{s[k]:.4g}" for k in ("median", "p95", "worst"))
             for s in e["metrics"].values()
-        ]
+        ] + [str(v) for v in e["flags"].values()]
         lines.append(f"| {key} | {e['scenarios']} | {e['failures']} | " + " | ".join(cells) + " |")
     fails = [f"- {k}: {r}" for k, e in summary.items() for r in e["reasons"]]
     text = (

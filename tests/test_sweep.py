@@ -236,3 +236,34 @@ def test_sweep_without_its_extra_says_which_to_install(tmp_path, extra_args, blo
     assert res["code"] == 2 and res["stdout"] == ""
     assert err.endswith(f"needs the sweep extra ({missing} missing): pip install 'aerial-companion[sweep]'\n"), err
     assert not (tmp_path / "out").exists()
+
+
+def test_new_run_metrics_become_columns_and_chattering_is_summarised(monkeypatch, tmp_path):
+    """What a run exposes appears by itself: here a stand-in for compare's chattering figures."""
+    from types import SimpleNamespace
+
+    import hil.compare
+
+    def figures(res):
+        peak = float(abs(res.arrays["mu_ref"][:, 2]).max())
+        d = {"at_limit": {"horizontal": 0.0, "u_n": peak}, "chattering": res.experiment.compensator == "lsmc"}
+        return SimpleNamespace(to_dict=lambda: {**d, "reasons": ["u_n"] if d["chattering"] else []})
+
+    monkeypatch.setattr(hil.compare, "run_chattering", figures, raising=False)
+    spec = sweep.parse_spec(
+        {
+            "sweep": {"duration_s": 2.0, "transient_s": 1.0},
+            "variants": [{"compensator": "kinematic"}, {"compensator": "lsmc"}],
+            "grid": {"time_scale": [5.0]},
+        }
+    )
+    tbl = sweep.run_sweep(spec, tmp_path, executor=sweep.LocalExecutor(1), progress=False)
+    d = tbl.to_pydict()
+    assert d["chatter.at_limit.u_n"][1] == pytest.approx(d["true.effort_peak_2"][1])
+    assert d["chatter.reasons"] == ["[]", '["u_n"]'] and d["chatter.chattering"] == [False, True]
+    s = sweep.summarise(tbl)
+    assert s["lsmc[default]"]["metrics"]["chatter.at_limit (max)"]["worst"] == d["chatter.at_limit.u_n"][1]
+    assert s["lsmc[default]"]["flags"] == {"chatter.chattering": 1} and s["kinematic[default]"]["flags"] == {
+        "chatter.chattering": 0
+    }
+    assert "chatter.chattering (runs)" in sweep.summary_markdown(s, tbl)
