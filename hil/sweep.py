@@ -73,6 +73,9 @@ DEFAULTS: dict[str, Any] = {
 }
 """Value of each condition axis when the spec does not vary it."""
 
+NUMERIC_AXES = ("wind_kmh", "wind_from_deg", "mismatch", "ic_offset_m", "time_scale")
+"""The condition axes that are numbers (stored as floats)."""
+
 TRAJECTORIES = ("lemniscate", "helix")
 """Trajectory kinds of a sweep: the paper's lemniscate and ``companion.trajectory.Helix``, both time-scaled."""
 
@@ -267,6 +270,7 @@ def scenarios(spec: SweepSpec) -> list[dict]:
     for c, cond in enumerate(_conditions(spec)):
         if "_sample" in cond:
             cond = _sample(spec, cond["_sample"])
+        cond = {k: float(v) if k in NUMERIC_AXES else v for k, v in cond.items()}  # TOML's 5 and 5.0 alike
         rng = np.random.default_rng(_seq(spec, c))
         seed = int(rng.integers(2**31))
         d = rng.standard_normal(3)

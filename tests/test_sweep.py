@@ -29,6 +29,8 @@ SPEC = {
 }
 """3 conditions (2 grid, 1 random) x 2 variants = 6 scenarios of 3 s."""
 
+EXAMPLE = Path(__file__).parent.parent / "docs" / "sweep_example.toml"
+
 
 def rows(tbl) -> str:
     """The table without timing/host columns, as text (NaN compares equal to NaN)."""
@@ -83,6 +85,7 @@ def test_scenarios_are_determined_by_the_spec_and_their_index(spec):
     assert a == b and [s["index"] for s in a] == list(range(6))
     # every variant of a condition meets the same seed; conditions differ
     assert a[0]["seed"] == a[1]["seed"] and len({s["seed"] for s in a}) == 3
+    assert all(isinstance(s["time_scale"], float) for s in sweep.scenarios(sweep.load_spec(EXAMPLE)))
     assert a[4]["trajectory"] == "helix" and 0.1 <= math.hypot(a[4]["ic_dx"], a[4]["ic_dy"], a[4]["ic_dz"]) <= 0.3
     other = sweep.parse_spec({**SPEC, "sweep": {**SPEC["sweep"], "seed": 12}})
     assert [s["seed"] for s in sweep.scenarios(other)] != [s["seed"] for s in a]
@@ -208,8 +211,7 @@ def test_compare_on_the_pool_gives_the_serial_numbers_in_the_same_order():
 def test_cli_sweep_only_prints_the_row_and_example_spec_parses(tmp_path, capsys):
     from companion.cli import main
 
-    path = Path(__file__).parent.parent / "docs" / "sweep_example.toml"
-    ex = sweep.load_spec(path)
+    ex = sweep.load_spec(EXAMPLE)
     assert len(sweep.scenarios(ex)) >= 24 and {v.compensator for v in ex.variants} >= {"kinematic", "lsmc"}
     spec_path = tmp_path / "tiny.toml"
     spec_path.write_text(
