@@ -37,8 +37,8 @@ def _installed(module: str) -> bool:
         return False
 
 
-def missing_extra(command: str, modules: tuple[str, ...]) -> int | None:
-    """EXIT_CONFIG after one line on stderr if a module of the ``sim`` extra that ``command`` needs is missing.
+def missing_extra(command: str, modules: tuple[str, ...], extra: str = "sim") -> int | None:
+    """EXIT_CONFIG after one line on stderr if a module of the ``extra`` that ``command`` needs is missing.
 
     Parameters
     ----------
@@ -46,6 +46,8 @@ def missing_extra(command: str, modules: tuple[str, ...]) -> int | None:
         What needs it, e.g. ``"compare"`` or ``"replay --plots"``.
     modules : tuple of str
         The top-level modules it imports from the extra.
+    extra : str
+        The pyproject.toml extra that installs them (``sim``, ``sweep``).
 
     Returns
     -------
@@ -55,7 +57,8 @@ def missing_extra(command: str, modules: tuple[str, ...]) -> int | None:
     missing = [m for m in modules if not _installed(m)]
     if not missing:
         return None
-    print(f"companion {command} needs the sim extra ({', '.join(missing)} missing): {SIM_EXTRA}", file=sys.stderr)
+    how = SIM_EXTRA if extra == "sim" else f"pip install 'aerial-companion[{extra}]'"
+    print(f"companion {command} needs the {extra} extra ({', '.join(missing)} missing): {how}", file=sys.stderr)
     return EXIT_CONFIG
 
 
@@ -81,6 +84,34 @@ def _nonneg(x: str) -> float:
     if v < 0:
         raise argparse.ArgumentTypeError(f"must be >= 0, got {x}")
     return v
+
+
+def _executor_flags(p: argparse.ArgumentParser) -> None:
+    """``--executor``, ``--address``, ``--workers``: where the lockstep runs run (``hil.executors``)."""
+    p.add_argument(
+        "--executor", choices=["local", "dask"], default="local", help="local process pool (default) or Dask"
+    )
+    p.add_argument(
+        "--address", default=None, help="Dask scheduler, e.g. tcp://host:8786 (default: start a LocalCluster)"
+    )
+    p.add_argument("--workers", type=int, default=None, help="processes of the local pool / LocalCluster (all cores)")
+
+
+def _executor(command: str, args: argparse.Namespace):
+    """The executor of ``args``, or an exit code after one line on stderr."""
+    if args.address is not None and args.executor != "dask":
+        print(f"companion {command}: --address needs --executor dask", file=sys.stderr)
+        return EXIT_CONFIG
+    if args.workers is not None and args.workers < 1:
+        print(f"companion {command}: --workers: must be >= 1", file=sys.stderr)
+        return EXIT_CONFIG
+    if args.executor == "dask":
+        code = missing_extra(f"{command} --executor dask", ("distributed",), "sweep")
+        if code is not None:
+            return code
+    from hil.executors import make_executor
+
+    return make_executor(args.executor, args.address, args.workers)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -114,7 +145,11 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--wind", type=_nonneg, default=8.3, help="mean wind speed [km/h] (the paper's 8.3)")
     c.add_argument("--wind-from", type=float, default=270.0, help="compass heading the wind blows from [deg]")
     c.add_argument(
-        "--turbulence", choices=["none", "light", "moderate", "severe"], default="light", help="Dryden gust intensity"
+        "--turbulence",
+        choices=["from_wind", "none", "light", "moderate", "severe"],
+        default="from_wind",
+        help="Dryden gust intensity (MIL-F-8785C): from_wind (default) derives W20 from the mean wind; "
+        "light/moderate/severe are W20 = 15/30/45 kt whatever the mean wind",
     )
     c.add_argument(
         "--mismatch",
@@ -127,6 +162,7 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--transient", type=_nonneg, default=30.0, help="start of the 'after the transient' window [s]")
     c.add_argument("--out", type=Path, default=Path("out/compare"), help="output folder")
     c.add_argument("--no-plots", action="store_true", help="do not write figures")
+    _executor_flags(c)
     c.add_argument("--no-logs", action="store_true", help="do not write MCAP logs")
     c.add_argument(
         "--report",
@@ -135,6 +171,20 @@ def build_parser() -> argparse.ArgumentParser:
         help="run the full matrix (both presets, 1x and 5x, LSMC switch, --seeds seeds) and write it as "
         "Markdown to this file (e.g. docs/results.md)",
     )
+    w = sub.add_parser(
+        "sweep",
+        help="fly a grid and/or random sample of conditions for several compensators (docs/sweep.md)",
+        description="Run every scenario of SPEC.toml (conditions x compensator variants) in the lockstep simulator "
+        "on a local process pool or a Dask cluster; write one row per scenario to OUT/results.parquet, a summary "
+        "per variant (OUT/summary.md) and a figure. Resumable: a rerun with the same OUT skips finished scenarios.",
+        formatter_class=HelpFormatter,
+    )
+    w.add_argument("spec", type=Path, metavar="SPEC.toml", help="the sweep (docs/sweep.md)")
+    w.add_argument("--out", type=Path, default=None, help="output folder (default out/sweep/<SPEC name>)")
+    _executor_flags(w)
+    w.add_argument("--only", type=int, default=None, metavar="INDEX", help="run scenario INDEX alone, print its row")
+    w.add_argument("--no-plots", action="store_true", help="do not write the figure")
+
     r = sub.add_parser(
         "run",
         help="run the onboard process (flight controller + arm), or the same against the simulated world",
@@ -292,7 +342,13 @@ def cmd_compare(args: argparse.Namespace) -> int:
         write_report(args.report, base, seeds, out_dir=args.out)
         print(f"wrote {args.report}")
         return 0
-    summary, runs = run_comparison(variants, base, seeds, args.out, logs=not args.no_logs)
+    ex = _executor("compare", args)
+    if isinstance(ex, int):
+        return ex
+    try:
+        summary, runs = run_comparison(variants, base, seeds, args.out, logs=not args.no_logs, executor=ex)
+    finally:
+        ex.close()
     print_table(summary)
     paths = write_outputs(summary, runs, args.out, plots=not args.no_plots)
     print(
@@ -301,6 +357,44 @@ def cmd_compare(args: argparse.Namespace) -> int:
         + (", logs/" if not args.no_logs else "")
         + ")"
     )
+    return 0
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    """``companion sweep SPEC.toml`` (``hil.sweep``)."""
+    import json
+
+    code = missing_extra("sweep", ("pyarrow",), "sweep")
+    if code is None and not args.no_plots and args.only is None:
+        code = missing_extra("sweep", ("matplotlib",))
+    if code is not None:
+        return code
+    _note_slow_plant("sweep")
+    from hil import sweep
+
+    try:
+        spec = sweep.load_spec(args.spec)
+        if args.only is not None:
+            print(json.dumps(sweep.only_row(spec, args.only), indent=1))
+            return 0
+        out = args.out if args.out is not None else Path("out/sweep") / args.spec.stem
+    except sweep.SpecError as e:
+        print(f"companion sweep: {e}", file=sys.stderr)
+        return EXIT_CONFIG
+    ex = _executor("sweep", args)
+    if isinstance(ex, int):
+        return ex
+    try:
+        print(f"sweep: {len(sweep.scenarios(spec))} scenarios on {ex.describe()}", file=sys.stderr)
+        tbl = sweep.run_sweep(spec, out, executor=ex)
+    except sweep.SpecError as e:
+        print(f"companion sweep: {e}", file=sys.stderr)
+        return EXIT_CONFIG
+    finally:
+        ex.close()
+    paths = sweep.write_summary(tbl, out, plots=not args.no_plots)
+    sweep.print_summary(sweep.summarise(tbl), tbl)
+    print(f"wrote {out}/results.parquet ({tbl.num_rows} rows) and {', '.join(p.name for p in paths)}")
     return 0
 
 
@@ -385,6 +479,8 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_CONFIG
     if args.command == "compare":
         return cmd_compare(args)
+    if args.command == "sweep":
+        return cmd_sweep(args)
     if args.command == "run":
         return cmd_run(args)
     if args.command == "sitl":

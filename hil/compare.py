@@ -73,6 +73,8 @@ class Progress:
         Draw the bar; default: whether ``stream`` is a terminal.
     step_pct : float
         Off a terminal, a line every this many percent [%].
+    name : str
+        The command the lines off a terminal start with.
     """
 
     TICK_S = 0.5
@@ -87,9 +89,11 @@ class Progress:
         terminal: bool | None = None,
         step_pct: float = 10.0,
         clock=time.perf_counter,
+        name: str = "compare",
     ) -> None:
         from companion.logging_setup import is_terminal
 
+        self.name = name
         self.total = max(total_sim_s, 1e-9)
         self.done = 0.0
         self.stream = stream if stream is not None else sys.stderr
@@ -168,9 +172,15 @@ class Progress:
 
     def _line(self, now: float, what: str) -> None:
         label = f" ({self.label})" if self.label else ""
-        self.stream.write(f"compare: {self.frac * 100:3.0f}%{label}, {now - self.t0:.0f} s elapsed, {what}\n")
+        self.stream.write(f"{self.name}: {self.frac * 100:3.0f}%{label}, {now - self.t0:.0f} s elapsed, {what}\n")
         self.stream.flush()
         self._last = now
+
+
+def _run_one(job: tuple[Experiment, Path | None]) -> RunResult:
+    """One run of a comparison in an executor's worker (top-level: picklable)."""
+    exp, log = job
+    return run_experiment(exp, log_path=log)
 
 
 def run_comparison(
@@ -180,6 +190,7 @@ def run_comparison(
     out_dir: Path | None,
     logs: bool = True,
     progress: bool = True,
+    executor=None,
 ) -> tuple[dict, dict[str, list[RunResult]]]:
     """Run every variant for every seed; return the summary dict (also the JSON output).
 
@@ -191,27 +202,64 @@ def run_comparison(
     seeds : list of int
     out_dir : Path or None
         Where logs go (``out_dir/logs``); None writes no logs.
+    executor : hil.executors.LocalExecutor or DaskExecutor, optional
+        Where the runs run; default a local process pool over all cores (one process for
+        a single run). The results are the same, in the same order (variant, then seed);
+        with one worker the progress moves within each run, else run by run.
     """
+    from hil.executors import LocalExecutor
+
     runs: dict[str, list[RunResult]] = {}
     total = len(variants) * len(seeds) * base.duration()
+    jobs = []
+    for v in variants:
+        for seed in seeds:
+            exp = replace(base, compensator=v.compensator, preset=v.preset, overrides=dict(v.overrides), seed=seed)
+            log = out_dir / "logs" / f"{v.key}-seed{seed}.mcap" if (logs and out_dir is not None) else None
+            jobs.append((v.key, exp, log))
+    ex = executor if executor is not None else LocalExecutor(min(len(jobs), LocalExecutor().workers))
+    if isinstance(ex, LocalExecutor) and (ex.workers == 1 or len(jobs) == 1):
+        runs = _run_serial(jobs, progress, total)
+        return summarise(runs, base, seeds), runs
     bar = Progress(total) if progress else None
+    results: list[RunResult | None] = [None] * len(jobs)
     try:
-        for v in variants:
-            runs[v.key] = []
-            for seed in seeds:
-                exp = replace(base, compensator=v.compensator, preset=v.preset, overrides=dict(v.overrides), seed=seed)
-                log = out_dir / "logs" / f"{v.key}-seed{seed}.mcap" if (logs and out_dir is not None) else None
-                if bar is not None:
-                    bar.label = f"{v.key} seed {seed}"
-                cb = functools.partial(bar.update, run_sim_s=exp.duration()) if bar is not None else None
-                res = run_experiment(exp, log_path=log, progress=cb)
-                runs[v.key].append(res)
-                if bar is not None:
-                    bar.finish_run(exp.duration())
+        if bar is not None:
+            bar.label = f"{len(jobs)} runs on {ex.describe()}"
+        for i, res in ex.imap_unordered(_run_one, [(exp, log) for _, exp, log in jobs]):
+            results[i] = res
+            if bar is not None:
+                bar.update(1.0, jobs[i][1].duration())
+                bar.finish_run(jobs[i][1].duration())
     finally:
         if bar is not None:
             bar.close()
+        if executor is None:
+            ex.close()
+    for (key, _, _), res in zip(jobs, results, strict=True):
+        assert res is not None
+        runs.setdefault(key, []).append(res)
     return summarise(runs, base, seeds), runs
+
+
+def _run_serial(
+    jobs: list[tuple[str, Experiment, Path | None]], progress: bool, total: float
+) -> dict[str, list[RunResult]]:
+    """The runs of `run_comparison` in this process, with the progress moving within each run."""
+    runs: dict[str, list[RunResult]] = {}
+    bar = Progress(total) if progress else None
+    try:
+        for key, exp, log in jobs:
+            if bar is not None:
+                bar.label = f"{key} seed {exp.seed}"
+            cb = functools.partial(bar.update, run_sim_s=exp.duration()) if bar is not None else None
+            runs.setdefault(key, []).append(run_experiment(exp, log_path=log, progress=cb))
+            if bar is not None:
+                bar.finish_run(exp.duration())
+    finally:
+        if bar is not None:
+            bar.close()
+    return runs
 
 
 def _stats(values: list[float]) -> dict:
@@ -285,6 +333,7 @@ def _conditions(e: Experiment) -> dict:
         "wind_kmh": e.wind_kmh,
         "wind_from_deg": e.wind_from_deg,
         "turbulence": e.turbulence,
+        "gusts": e.plant_config().wind.describe(),
         "mismatch": {f: getattr(e.mismatch, f) for f in e.mismatch.__dataclass_fields__},
         "noise": e.noise,
         "transient_s": e.transient_s,
@@ -371,9 +420,10 @@ def print_table(summary: dict, stream=None) -> None:
     n = len(summary["seeds"])
     stream.write(
         f"lemniscate {c['time_scale']:g}x, {c['duration_s']:.1f} s at {c['rate_hz']:g} Hz, wind {c['wind_kmh']:g} km/h "
-        f"from {c['wind_from_deg']:g} deg ({c['turbulence']}),\nmismatch mass {c['mismatch']['mass']:+.0%}, "
-        f"{n} seed{'s' if n > 1 else ''} (mean{' over seeds' if n > 1 else ''}); errors from the simulator's true "
-        f"end-effector;\n'after' = from t = {c['transient_s']:g} s on (the end of the transient)\n"
+        f"from {c['wind_from_deg']:g} deg,\ngusts {c.get('gusts', c['turbulence'])}, mismatch mass "
+        f"{c['mismatch']['mass']:+.0%}, {n} seed{'s' if n > 1 else ''} (mean{' over seeds' if n > 1 else ''});\n"
+        f"errors from the simulator's true end-effector; 'after' = from t = {c['transient_s']:g} s on "
+        "(the end of the transient)\n"
     )
     widths = (9, 10, 10, 10, 9, 7)
     key_w = max([26, *(len(k) for k in summary["variants"])])
@@ -434,7 +484,8 @@ def _conditions_md(summary: dict) -> str:
     return (
         f"Lemniscate at {c['time_scale']:g}x ({c['duration_s']:.1f} s), control {c['rate_hz']:g} Hz, plant "
         f"{c['plant_rate_hz']:g} Hz RK4, wind {c['wind_kmh']:g} km/h from {c['wind_from_deg']:g} deg with "
-        f"{c['turbulence']} Dryden gusts, mismatch {c['mismatch']}, sensor noise {'on' if c['noise'] else 'off'}, "
+        f"{c.get('gusts', c['turbulence'])} Dryden gusts, mismatch {c['mismatch']}, "
+        f"sensor noise {'on' if c['noise'] else 'off'}, "
         f"seeds {summary['seeds']}. Errors from the simulator's true end-effector position; 'after' means "
         f"t >= {c['transient_s']:g} s.\n"
     )
