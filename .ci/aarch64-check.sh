@@ -249,7 +249,8 @@ venv_stage base "$WHEEL" || {
     exit 1
 }
 emu $EPY -m pip list --format=freeze | sed 's/^/  /'
-if emu $EPY -c 'import numba' 2>/dev/null; then fail "base install has numba (a sim extra)"; fi
+# numba (the compiled control step) and pymavlink (MAVLink signing) are base dependencies: their aarch64 wheels
+emu $EPY -c 'import numba, pymavlink' || fail "base install lacks numba or pymavlink (base dependencies)"
 
 log "companion --help (emulated)"
 timed help emu $EPY /opt/venv/bin/companion --help >"$OUT/help.txt" || fail "companion --help"
@@ -319,7 +320,7 @@ else
 
     # ----------------------------------------------------------------------- companion run --sim
     # The shipped SITL example at $SIM_RATE_HZ Hz. Under emulation the world's plant (the model plant,
-    # numba's kernels running as plain Python on the base install) runs well below real time, so its
+    # numba-compiled since numba became a base dependency) runs well below real time, so its
     # telemetry is older than the airframe's 0.2 s limit: the derived config allows 2 s (and a 5 s
     # link-lost), and the plant thread holding the GIL for tens of ms delays cycles past the 50 ms
     # stall limit on a loaded machine: 0.5 s here. The config's rules between keys follow: the servos'
