@@ -47,8 +47,9 @@ def tmpfs(tmp_path):
 
 def config(tmp_path: Path, log_dir: Path) -> Path:
     data = tomllib.loads(example_path("sitl").read_text())
-    data["log"].update(dir=str(log_dir), flush_interval_s=0.5, min_free_factor=1.0, margin_s=0.0)
-    data["control"]["compensator"] = "kinematic"  # ~400 B a cycle: the free-space check passes in 8 MB
+    # kinematic with zstd chunks: ~380 B a cycle (writer.BYTES_PER_CYCLE), so the free-space check passes in 8 MB
+    data["log"].update(dir=str(log_dir), flush_interval_s=0.5, min_free_factor=1.0, margin_s=0.0, compression="zstd")
+    data["control"]["compensator"] = "kinematic"
     data["trajectory"]["trajectory"]["duration"] = 20.0
     path = tmp_path / "sitl.toml"
     path.write_text(dump_toml(data))

@@ -65,10 +65,16 @@ def test_a_5m_position_step_over_the_wire_holds_at_once_and_fails_safe(world, tr
     wait = tracking.cfg.safety.reset_wait_s
     hold = next(c for c in log.cycles if run_to_mono(log, c["t"]) >= t_step and c["state"] != "tracking")
     failsafe = _first_state(log, "failsafe", t_step)
-    dt_hold, dt_fs = run_to_mono(log, hold["t"]) - t_step, run_to_mono(log, failsafe["t"]) - t_step
-    print(f"hold {dt_hold * 1e3:.1f} ms, failsafe {dt_fs * 1e3:.1f} ms after the step left the autopilot")
-    # the first estimate with the step is held in the cycle that reads it (wire + one cycle)
-    assert hold["state"] == "holding" and dt_hold <= PERIOD_S + 0.01
+    # from the first LOCAL_POSITION_NED with the step (the companion's position source, 50 Hz; ATTITUDE often
+    # carries the step up to 10 ms before it)
+    t_lpn = ap.telemetry.position_step_sent_at
+    assert t_lpn is not None and t_lpn >= t_step
+    dt_hold, dt_fs = run_to_mono(log, hold["t"]) - t_lpn, run_to_mono(log, failsafe["t"]) - t_lpn
+    print(f"hold {dt_hold * 1e3:.1f} ms, failsafe {dt_fs * 1e3:.1f} ms after the step's LOCAL_POSITION_NED left")
+    # the first position with the step is held in the cycle that reads it: one cycle after its arrival. Arrival
+    # is not stamped in the log; through MAVSDK's receive thread it came up to ~12 ms after the send on a quiet
+    # machine (the cycle 11 ms after the send still held the sample before), so: send -> arrival <= 20 ms
+    assert hold["state"] == "holding" and dt_hold <= PERIOD_S + 0.02
     assert dt_fs <= dt_hold + wait + PERIOD_S + 1e-3  # the wait for the counter, from the holding cycle
     late = arrivals_after(world, run_to_mono(log, hold["t"]) + ARRIVAL_S)
     assert late and max(speed(d) for d in late) == 0.0

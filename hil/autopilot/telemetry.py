@@ -110,6 +110,9 @@ class Telemetry:
         """ODOMETRY.reset_counter (uint8): PX4 increments it on every estimator reset."""
         self.step_sent_at: float | None = None
         """Clock time of the first estimator message sent with the newest step (`inject_estimate_step`)."""
+        self.position_step_sent_at: float | None = None
+        """Clock time of the first LOCAL_POSITION_NED sent with the newest position step (the message the
+        companion takes its position from; ATTITUDE, at twice its rate, often carries the step first)."""
 
     # ------------------------------------------------------------------------------ faults
     def inject_estimate_step(self, position_ned=(0.0, 0.0, 0.0), yaw_rad: float = 0.0, announce: bool = False) -> None:
@@ -124,6 +127,7 @@ class Telemetry:
         if announce:
             self.reset_counter = (self.reset_counter + 1) % 256
         self.step_sent_at = None
+        self.position_step_sent_at = None
 
     def estimate(self):
         """The vehicle state as the estimator reports it: the true state plus the injected steps."""
@@ -240,6 +244,8 @@ class Telemetry:
 
     def msg_local_position_ned(self, now):
         vs = self.estimate()
+        if self.position_step_sent_at is None and self.estimate_offset_ned != (0.0, 0.0, 0.0):
+            self.position_step_sent_at = self.ap.clock()
         x, y, z = vs.position_ned
         vx, vy, vz = vs.velocity_ned
         return mavlink.MAVLink_local_position_ned_message(self.boot_ms(now), x, y, z, vx, vy, vz)
