@@ -180,6 +180,8 @@ def test_a_tracking_error_held_beyond_the_bound_is_a_failsafe(tmp_path):
     while k > 0 and tracking[k - 1] and err[k - 1] > 0.5:
         k -= 1
     assert err[k_fs - 1] > 0.5 and (not tracking[k - 1] or err[k - 1] <= 0.5)
+    if not tracking[k - 1]:  # above the bound from the first tracking cycle, which the timer does not count
+        k += 1  # (the gates and the timer judge a cycle by the state it began in, and that one began before)
     held = c["t"][k_fs] - c["t"][k]
     print(f"error above 0.5 m for {held:.3f} s before the failsafe (max {err[tracking].max():.2f} m)")
     assert 0.3 - 1e-6 <= held <= 0.3 + PERIOD + 1e-6
