@@ -220,14 +220,28 @@ def test_on_a_terminal_it_redraws_in_place_once_a_second(tmp_path):
             stderr=slave,
             env=_env(),
             cwd=tmp_path,
+            # Ctrl-C as on a terminal, whatever the test process did with SIGINT
+            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
         )
         os.close(slave)
-        t_end = time.monotonic() + 3.6
-        while time.monotonic() < t_end:
-            if select.select([master], [], [], 0.1)[0]:
-                out.extend(os.read(master, 65536))
+
+        def drain(seconds: float, until_exit: bool) -> None:
+            t_end = time.monotonic() + seconds
+            while time.monotonic() < t_end and not (until_exit and proc.poll() is not None):
+                if select.select([master], [], [], 0.1)[0]:
+                    try:
+                        out.extend(os.read(master, 65536))
+                    except OSError:  # EIO: the child closed the terminal
+                        return
+
+        drain(3.6, until_exit=False)
+        n_out = len(out)
         proc.send_signal(signal.SIGINT)
-        assert proc.wait(timeout=10) == 0
+        drain(10.0, until_exit=True)  # a terminal keeps reading: the child's last flush never blocks
+        if proc.poll() is None:
+            proc.kill()
+        assert proc.wait(timeout=10) == 0, out[n_out:].decode(errors="replace")[-2000:]
+        del out[n_out:]
         os.close(master)
 
     _serve(path, snap, body)
