@@ -33,6 +33,7 @@ import companion.config as config_module
 import companion.links.config as links_config
 from companion.config import GAIN_LIMITS, ConfigError, example_path, load_config
 from companion.control.presets import gain_type
+from companion.links.signing import free_loopback_port
 from companion.schema import setting_of
 
 AIRFRAME = example_path("airframe").read_text()
@@ -40,6 +41,9 @@ AIRFRAME_DATA = tomllib.loads(AIRFRAME)
 SERIAL = AIRFRAME_DATA["flight_controller"]["url"]
 
 # --------------------------------------------------------------------------- editing the file
+
+PORT = free_loopback_port()
+"""A free port for the URLs, which are only parsed (no fixed port that another program may hold)."""
 
 
 def edit(text: str, table: str, key: str, value: str | None) -> str:
@@ -117,12 +121,12 @@ DEEP = "[" * 600 + "]" * 600
 HAND: list[tuple[str, str, str]] = [
     # (id, file text, the key the refusal names)
     ("url-not-a-string", edits(("flight_controller", "url", "42")), "flight_controller.url"),
-    ("url-scheme", edits(("flight_controller", "url", '"http://fc:14540"')), "flight_controller.url"),
-    ("url-no-host", edits(("flight_controller", "url", '"udpin://:14540"')), "flight_controller.url"),
+    ("url-scheme", edits(("flight_controller", "url", f'"http://fc:{PORT}"')), "flight_controller.url"),
+    ("url-no-host", edits(("flight_controller", "url", f'"udpin://:{PORT}"')), "flight_controller.url"),
     ("url-port-range", edits(("flight_controller", "url", '"udpin://0.0.0.0:70000"')), "flight_controller.url"),
     (
         "url-trailing-newline",
-        edits(("flight_controller", "url", '"udpin://0.0.0.0:14540\\n"')),
+        edits(("flight_controller", "url", f'"udpin://0.0.0.0:{PORT}\\n"')),
         "flight_controller.url",
     ),
     ("arm-port-nul", edits(("arm", "port", '"/dev/dyn\\u0000amixel"')), "arm.port"),
@@ -148,7 +152,8 @@ HAND: list[tuple[str, str, str]] = [
     (
         "inline-on-tcp",
         edits(
-            ("flight_controller", "url", '"tcpout://10.0.0.2:5760"'), ("flight_controller", "setpoint_send", '"inline"')
+            ("flight_controller", "url", f'"tcpout://10.0.0.2:{PORT}"'),
+            ("flight_controller", "setpoint_send", '"inline"'),
         ),
         "flight_controller.setpoint_send",
     ),
@@ -661,7 +666,7 @@ RULES: list[tuple[str, str, str]] = [
     (
         "fc:signing-needs-serial-or-udp",
         edits(
-            ("flight_controller", "url", '"tcpout://127.0.0.1:5760"'),
+            ("flight_controller", "url", f'"tcpout://127.0.0.1:{PORT}"'),
             ("flight_controller", "signing", '"on"'),
         ),
         "flight_controller.signing",

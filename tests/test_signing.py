@@ -427,9 +427,9 @@ def test_provision_cannot_replace_another_key_unsigned(tmp_path, capsys):
 @pytest.mark.parametrize(
     "url, signing, ok",
     [
-        ("udpin://0.0.0.0:14540", "off", False),
-        ("udpin://0.0.0.0:14540", "on", True),
-        ("udpin://127.0.0.1:14540", "off", True),
+        ("udpin://0.0.0.0:{port}", "off", False),
+        ("udpin://0.0.0.0:{port}", "on", True),
+        ("udpin://127.0.0.1:{port}", "off", True),
         ("serial:///dev/ttyAMA0:921600", "off", True),
     ],
 )
@@ -438,6 +438,7 @@ def test_check_fails_an_unsigned_link_on_every_interface(url, signing, ok):
 
     from companion.check import check_bind
 
+    url = url.format(port=S.free_loopback_port())  # only parsed, but no fixed port that another program may hold
     item = check_bind(SimpleNamespace(url=url, signing=signing))
     assert item.ok is ok and item.name == "MAVLink bind address", item
 
@@ -538,11 +539,12 @@ def test_proxy_over_a_serial_port_passes_only_verified_frames_and_signs_the_rest
 def test_signing_on_a_tcp_url_is_refused_by_the_config(tmp_path):
     from companion.config import ConfigError, load_config
 
-    cfg = _check_config(tmp_path, "tcpout://127.0.0.1:5760", "on", str(tmp_path / "k"))
+    tcp = f"tcpout://127.0.0.1:{S.free_loopback_port()}"  # only parsed
+    cfg = _check_config(tmp_path, tcp, "on", str(tmp_path / "k"))
     with pytest.raises(ConfigError) as err:
         load_config(cfg)
-    assert err.value.key == "flight_controller.signing" and "tcpout://127.0.0.1:5760" in str(err.value)
-    load_config(_check_config(tmp_path, "tcpout://127.0.0.1:5760", "off", str(tmp_path / "k")))
+    assert err.value.key == "flight_controller.signing" and tcp in str(err.value)
+    load_config(_check_config(tmp_path, tcp, "off", str(tmp_path / "k")))
 
 
 def test_check_names_an_autopilot_clock_more_than_a_minute_behind(tmp_path, monkeypatch):
