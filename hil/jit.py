@@ -1,15 +1,15 @@
-"""``njit`` from numba when it is installed (the ``sim`` extra), else a no-op decorator.
+"""``njit`` from numba when it is installed, else a no-op decorator.
 
-numba is a simulation-only dependency: without it every kernel of ``hil``
-still runs, as plain Python (about 100x slower; ``bench/bench_plant.py``).
+numba is a base dependency (the airframe's compiled control step, ``companion.model.jit``, which
+also decides ``HAVE_NUMBA``); without it every kernel of ``hil`` still runs, as plain Python
+(about 100x slower; ``bench/bench_plant.py``).
 """
 
-try:
-    from numba import njit
+from companion.model.jit import HAVE_NUMBA
 
-    HAVE_NUMBA = True
-except ImportError:  # pragma: no cover - exercised only without numba
-    HAVE_NUMBA = False
+if HAVE_NUMBA:
+    from numba import njit
+else:  # pragma: no cover - exercised only without numba
 
     def njit(*args, **kwargs):  # type: ignore[no-redef]
         """Stand-in for ``numba.njit``: returns the function unchanged."""
