@@ -24,7 +24,13 @@ against the same calls replayed in a tight loop: target p50 in the loop within 2
 A "why" line tells the causes apart: the thread's CPU time inside the call (wall minus CPU is time
 off the CPU: load, the GIL), the kernel called again right after the loop's call (hot, in the loop),
 and the tight replay with 4 MB read between calls (cold data) or with the numpy step run between
-calls (cold code and predictors, as the cycle's reads and gates leave them).
+calls (cold code and predictors, as the cycle's reads and gates leave them). A "machine" line replays
+the same calls with the loop's idle between them and none of its work: sleep to ``spin_s`` before a
+10 ms deadline, the loop's warm, spin to the deadline, the call (``idle``); and the same with the
+10 ms spun instead of slept (``spun``: a spin-wait that keeps the core, at a whole core's CPU). When
+``idle`` is close to the loop's figure, the gap to the tight loop is the thread leaving the core for
+its sleep (the machine: other processes, other guests, idle states), not the cycle's code. It also
+prints how long the cycle runs before its call of the step (its reads, gates and checks).
 
 Usage: python bench/bench_control_step.py [--steps N] [--in-loop S [--no-warm] [--touch]]
 """
@@ -185,13 +191,16 @@ def bench(n: int, rounds: int = 10) -> dict[str, np.ndarray]:
     return {k: np.array(v) * 1e-9 for k, v in out_ns.items()}
 
 
-def in_loop(seconds: float, warm_up: bool = True, touch: bool = False) -> dict[str, Any]:
+def in_loop(seconds: float, warm_up: bool = True, touch: bool = False, warm_mode: str = "wake") -> dict[str, Any]:
     """``Controller.run`` timed inside the 100 Hz loop, then the same calls in a tight loop [s].
 
     The loop runs ``Controller.warm`` when its thread wakes, ``LoopOptions.spin_s`` (300 us)
     before the deadline; ``warm_up=False`` turns that into a no-op, for comparison. ``touch``: also
     ``Controller.warm`` right before each call, timed apart (``touch_p50``), to see whether a pre-send
-    touch pays for itself (``touch_p50 + loop_p50`` against the call without it).
+    touch pays for itself (``touch_p50 + loop_p50`` against the call without it). ``warm_mode``:
+    ``LoopOptions.warm`` (when in the spin the warm runs). Every other call in the loop is timed between
+    two reads of the thread's CPU clock (``loop_cpu_p50``, ``loop_wall_cpu_p50``); the loop's figures
+    (``loop_p50``, ``loop_p99``) come from the calls without them.
     """
     import sys
     from pathlib import Path
@@ -199,8 +208,13 @@ def in_loop(seconds: float, warm_up: bool = True, touch: bool = False) -> dict[s
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     from bench_loop import _run_once
 
+    from companion.runtime.loop import SPIN_S, ControlLoop, LoopOptions
+
     calls: list[tuple[Controller, np.ndarray, np.ndarray, float, Any, float]] = []
     times: list[int] = []
+    times_cpu: list[int] = []  # the calls timed with the CPU clock around them
+    before: list[int] = []  # cycle start -> the call of the step [ns]
+    cycle_t0 = [0]
     cpu: list[int] = []  # the control thread's CPU time inside each call: wall - cpu is time off the CPU
     again: list[int] = []  # the kernel called once more right after, on copies (code and par hot)
     run = Controller.run
@@ -214,13 +228,19 @@ def in_loop(seconds: float, warm_up: bool = True, touch: bool = False) -> dict[s
             t0 = clock()
             self.warm()
             touches.append(clock() - t0)
-        c0 = cpu_clock()
-        t0 = clock()
-        out = run(self, q, mu, t, ref, dt)
-        t1 = clock()
-        c1 = cpu_clock()
-        times.append(t1 - t0)
-        cpu.append(c1 - c0)
+        if len(calls) % 2:  # every other call: as the loop makes it, no system call next to it
+            t0 = clock()
+            out = run(self, q, mu, t, ref, dt)
+            t1 = clock()
+            times.append(t1 - t0)
+        else:  # the others between two reads of the thread's CPU clock (a system call each)
+            c0 = cpu_clock()
+            t0 = clock()
+            out = run(self, q, mu, t, ref, dt)
+            t1 = clock()
+            cpu.append(cpu_clock() - c0)
+            times_cpu.append(t1 - t0)
+        before.append(t0 - cycle_t0[0])
         k = self._compiled
         if k is not None:
             st, buf = k.state.copy(), k.buf.copy()
@@ -231,15 +251,23 @@ def in_loop(seconds: float, warm_up: bool = True, touch: bool = False) -> dict[s
         calls.append((self, q.copy(), mu.copy(), t, ref, dt))
         return out
 
+    cycle = ControlLoop._cycle
+
+    def timed_cycle(self, *args):
+        cycle_t0[0] = clock()
+        return cycle(self, *args)
+
     Controller.run = timed  # type: ignore[method-assign]
+    ControlLoop._cycle = timed_cycle  # type: ignore[method-assign]
     warm = Controller.warm
     if not warm_up:
         Controller.warm = lambda self: None  # type: ignore[method-assign]
     try:
-        summary = _run_once(100.0, seconds, None)
+        summary = _run_once(100.0, seconds, LoopOptions(warm=warm_mode))
     finally:
         Controller.run = run  # type: ignore[method-assign]
         Controller.warm = warm  # type: ignore[method-assign]
+        ControlLoop._cycle = cycle  # type: ignore[method-assign]
     if not calls:
         raise RuntimeError(f"the loop never stepped the controller: {summary}")
     loop_ctl = calls[0][0]
@@ -275,6 +303,8 @@ def in_loop(seconds: float, warm_up: bool = True, touch: bool = False) -> dict[s
             t0 = clock()
             twin.run(q, mu, t, ref, dt)
             busy.append(clock() - t0)
+        idle = _replay_idle(twin, calls[:IDLE_CALLS], int(SPIN_S * 1e9), warm_up, sleep=True)
+        spun = _replay_idle(twin, calls[:IDLE_CALLS], int(SPIN_S * 1e9), warm_up, sleep=False)
     finally:
         gc.enable()
     a, b = np.array(times) * 1e-9, np.array(tight) * 1e-9
@@ -283,6 +313,7 @@ def in_loop(seconds: float, warm_up: bool = True, touch: bool = False) -> dict[s
         "n": len(a),
         "loop_p50": float(np.median(a)),
         "loop_p99": float(np.percentile(a, 99)),
+        "loop_wall_cpu_p50": float(np.median(times_cpu)) * 1e-9,
         "loop_cpu_p50": float(np.median(cpu)) * 1e-9,
         "loop_again_p50": float(np.median(again)) * 1e-9 if again else math.nan,
         "tight_p50": float(np.median(b)),
@@ -290,9 +321,47 @@ def in_loop(seconds: float, warm_up: bool = True, touch: bool = False) -> dict[s
         "tight_cpu_p50": float(np.median(tight_cpu)) * 1e-9,
         "cold_p50": float(np.median(cold)) * 1e-9,
         "busy_p50": float(np.median(busy)) * 1e-9,
+        "idle_p50": float(np.median(idle)) * 1e-9,
+        "idle_p99": float(np.percentile(idle, 99)) * 1e-9,
+        "spun_p50": float(np.median(spun)) * 1e-9,
+        "n_idle": len(idle),
+        "before_p50": float(np.median(before)) * 1e-9,
         "touch_p50": float(np.median(touches)) * 1e-9 if touches else math.nan,
         "overruns": summary.get("overruns", -1),
     }
+
+
+IDLE_CALLS = 1000
+"""Calls replayed with the loop's idle between them (10 ms each)."""
+
+
+def _replay_idle(ctl: Controller, calls: list[tuple[Any, ...]], spin_ns: int, warm_up: bool, sleep: bool) -> list[int]:
+    """``ctl.run`` on ``calls`` at 100 Hz, with the loop's idle between them and none of its work [ns].
+
+    Each call waits for its 10 ms deadline as the loop does: ``time.sleep`` to ``spin_ns`` before it
+    (or, ``sleep=False``, a spin through the whole period), ``Controller.warm`` there (``warm_up``),
+    a spin to the deadline, the call.
+    """
+    clock = time.perf_counter_ns
+    period = 10_000_000
+    out: list[int] = []
+    ctl.reset()
+    deadline = clock() + period
+    for _, q, mu, t, ref, dt in calls:
+        if sleep:
+            time.sleep(max(0, deadline - spin_ns - clock()) * 1e-9)
+        else:
+            while clock() < deadline - spin_ns:
+                pass
+        if warm_up:
+            ctl.warm()
+        while clock() < deadline:
+            pass
+        t0 = clock()
+        ctl.run(q, mu, t, ref, dt)
+        out.append(clock() - t0)
+        deadline = max(deadline + period, clock() + spin_ns)
+    return out
 
 
 def main() -> None:
@@ -300,6 +369,9 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=5000, help="steps timed per compensator and path (default 5000)")
     ap.add_argument("--in-loop", type=float, default=0.0, metavar="S", help="also time the step in the loop for S s")
     ap.add_argument("--no-warm", action="store_true", help="with --in-loop: the loop's Controller.warm() a no-op")
+    ap.add_argument(
+        "--warm", default="wake", choices=("wake", "late", "spin", "off"), help="with --in-loop: LoopOptions.warm"
+    )
     ap.add_argument("--touch", action="store_true", help="with --in-loop: also Controller.warm() right before each run")
     args = ap.parse_args()
     print(
@@ -327,11 +399,11 @@ def main() -> None:
         r = med[f"{name}/compiled"] / med[f"{name}/numpy"]
         print(f"  {name:17s} compiled / numpy  {r:7.4f}  target <= {NUMPY_TARGET:.2f}: {_verdict(r, NUMPY_TARGET)}")
     if args.in_loop > 0:
-        lp = in_loop(args.in_loop, not args.no_warm, args.touch)
+        lp = in_loop(args.in_loop, not args.no_warm, args.touch, args.warm)
         ratio = lp["loop_p50"] / lp["tight_p50"]
         print(
-            f"Controller.run ({lp['path']}, lsmc{', no warm-up' if args.no_warm else ''}) in the 100 Hz loop, "
-            f"{lp['n']} calls: "
+            f"Controller.run ({lp['path']}, lsmc, warm {'off' if args.no_warm else args.warm}) in the 100 Hz loop, "
+            f"{lp['n']} calls (every other call, those without the CPU clock): "
             f"p50 {lp['loop_p50'] * 1e6:.1f} us, "
             f"p99 {lp['loop_p99'] * 1e6:.1f} us; the same calls in a tight loop: p50 {lp['tight_p50'] * 1e6:.1f} us, "
             f"p99 {lp['tight_p99'] * 1e6:.1f} us"
@@ -343,11 +415,20 @@ def main() -> None:
                 f"touch + call {(lp['touch_p50'] + lp['loop_p50']) * 1e6:.1f} us"
             )
         print(
-            f"  why: thread CPU time in the call p50 {lp['loop_cpu_p50'] * 1e6:.1f} us in the loop, "
+            f"  why: thread CPU time in the call p50 {lp['loop_cpu_p50'] * 1e6:.1f} us in the loop (wall "
+            f"{lp['loop_wall_cpu_p50'] * 1e6:.1f} us for those calls), "
             f"{lp['tight_cpu_p50'] * 1e6:.1f} us tight (wall - CPU = off the CPU: load, GIL); the kernel again right "
             f"after the loop's call {lp['loop_again_p50'] * 1e6:.1f} us; tight with 4 MB read between calls (cold "
             f"caches) {lp['cold_p50'] * 1e6:.1f} us, with the numpy step between calls (cold code) "
             f"{lp['busy_p50'] * 1e6:.1f} us; load {_loadavg()}"
+        )
+        idle_r, tight_p50 = lp["idle_p50"] / lp["tight_p50"], lp["tight_p50"]
+        print(
+            f"  machine: the same calls at 100 Hz with the loop's sleep, warm and spin between them and none of its "
+            f"work ({lp['n_idle']} calls): p50 {lp['idle_p50'] * 1e6:.1f} us, p99 {lp['idle_p99'] * 1e6:.1f} us "
+            f"= {idle_r:.2f}x tight; spun instead of slept (a whole core) p50 {lp['spun_p50'] * 1e6:.1f} us "
+            f"= {lp['spun_p50'] / tight_p50:.2f}x; loop / idle replay {lp['loop_p50'] / lp['idle_p50']:.2f}; "
+            f"the cycle runs {lp['before_p50'] * 1e6:.0f} us (p50) before its call of the step"
         )
 
 

@@ -13,7 +13,8 @@ the pilot's offboard entry, so the loop spends the run in ``tracking`` (LSMC).
    config accepts; the benchmark sets it directly).
 3. With ``--matrix``: the timing choices of ``companion.runtime.loop`` side by
    side (switch interval 5 / 1 / 0.5 / 0.2 ms, gc ``manual`` / ``freeze`` /
-   ``off``, spin 300 us / none, SCHED_FIFO or not), the switch intervals again
+   ``off``, spin 300 us / none, SCHED_FIFO or not, ``LoopOptions.warm``: the compiled
+   step's warm-up late in the spin, through it, or none), the switch intervals again
    with a CPU-bound pure-Python thread in the process (the case the switch
    interval is for), and, for reference, an asyncio loop sleeping to the same
    deadlines.
@@ -230,6 +231,9 @@ def main() -> int:
             ("gc untouched", LoopOptions(gc_mode="off"), False),
             ("no spin (sleep only)", LoopOptions(spin_s=0.0), False),
             ("normal priority", LoopOptions(realtime=False), False),
+            ("warm late in the spin", LoopOptions(warm="late"), False),
+            ("warm through the spin", LoopOptions(warm="spin"), False),
+            ("no warm in the spin", LoopOptions(warm="off"), False),
             ("busy thread, switch 5 ms", LoopOptions(switch_interval_s=None), True),
             ("busy thread, switch 1 ms", LoopOptions(switch_interval_s=1e-3), True),
             ("busy thread, switch 0.5 ms", LoopOptions(switch_interval_s=5e-4), True),

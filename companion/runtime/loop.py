@@ -115,6 +115,7 @@ import os
 import sys
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -157,6 +158,8 @@ GC_FULL_PERIOD_S = 60.0
 """With ``gc_mode="manual"``: a full collection this often, in idle time [s]."""
 HEALTH_SLACK_S = 5e-4
 """Idle time kept free after a servo-health read before the next deadline [s]."""
+WARM_MARGIN_NS = 10_000
+"""With ``LoopOptions.warm`` ``"late"`` or ``"spin"``: a warm ends at least this long before the deadline [ns]."""
 
 
 @dataclass(frozen=True)
@@ -179,6 +182,11 @@ class LoopOptions:
     realtime : bool
         Try ``SCHED_FIFO`` for the control thread (needs CAP_SYS_NICE; silently
         stays normal otherwise, and says so in `ControlLoop.notes`).
+    warm : str
+        When the spin runs ``Controller.warm`` (the compiled step on the last cycle's inputs, no
+        effect on its state): ``"wake"`` once as the thread wakes, ``spin_s`` before the deadline;
+        ``"late"`` once, as late in the spin as its recent duration allows; ``"spin"`` again and
+        again through the spin while one more fits before the deadline; ``"off"`` never.
     """
 
     spin_s: float = SPIN_S
@@ -186,6 +194,7 @@ class LoopOptions:
     gc_mode: str = "manual"
     gc_every: int = 10
     realtime: bool = True
+    warm: str = "wake"
 
 
 @dataclass(frozen=True, slots=True)
@@ -363,6 +372,7 @@ class ControlLoop:
         self._wd_thread: threading.Thread | None = None
         self._prev_mode: str = FlightMode.UNKNOWN
         self._old_switch: float | None = None
+        self._warm_est_ns = 100_000  # decaying maximum of Controller.warm's duration in the spin
 
     @property
     def arm_read_failures(self) -> int:
@@ -467,6 +477,7 @@ class ControlLoop:
             stall_limit = int(self.limits.loop_stall_s * 1e9)
             clock = time.perf_counter_ns
             wd = self._wd
+            warm_mode = self.options.warm
             while not self._stop.is_set():
                 deadline = start + k * period
                 remaining = deadline - clock() - spin
@@ -476,8 +487,13 @@ class ControlLoop:
                     # (no effect on its state). Measured (bench_control_step.py --in-loop, load 6-9):
                     # p50 of Controller.run in the loop 14-16.5 us with it, 31-32.5 us without; run
                     # 50 or 20 us before the deadline instead of 300: no better; touching only its
-                    # buffers: no better; right before the step: 6.3 us, but that costs a step
-                    self.commander.controller.warm()
+                    # buffers: no better; right before the step: 6.3 us, but that costs a step.
+                    # Again at load 2-3.4, LoopOptions.warm interleaved cycle by cycle in one run:
+                    # p50 "wake" 25.8 us, "late" 36.2, "spin" 35.9, "off" 38.6. The same calls replayed
+                    # at 100 Hz with only this sleep, warm and spin between them: 17-18 us, 2.2x the
+                    # tight loop's 7.7-8.0: most of the gap is the thread leaving the core (the VM)
+                    if warm_mode != "off":
+                        self._warm_in_spin(warm_mode, deadline)
                 while clock() < deadline:
                     pass
                 now = clock()
@@ -500,6 +516,35 @@ class ControlLoop:
         except BaseException as exc:  # noqa: BLE001 - reported through .error; the watchdog holds
             self.error = exc
             self.status = _replace_status(self.status, running=False, reason=f"control thread died: {exc!r}")
+
+    def _warm_in_spin(self, mode: str, deadline: int, clock: Callable[[], int] = time.perf_counter_ns) -> None:
+        """``Controller.warm`` in the spin before ``deadline`` [ns] (`LoopOptions.warm`).
+
+        ``"late"`` and ``"spin"`` keep a decaying maximum of the warm's duration and start one only
+        while it ends before the deadline with ``WARM_MARGIN_NS`` to spare, so the spin's lateness is
+        unchanged. The estimate also decays in a spin where none fits, so one warm made long by a
+        preemption does not stop the warm-up for good. ``clock``: ``time.perf_counter_ns`` (tests).
+        """
+        warm = self.commander.controller.warm
+        if mode == "wake":
+            warm()
+            return
+        late = mode == "late"
+        warmed = False
+        while True:
+            t0 = clock()
+            last = deadline - self._warm_est_ns - WARM_MARGIN_NS  # the latest start of one more warm
+            if t0 > last:
+                if not warmed:
+                    self._warm_est_ns = int(self._warm_est_ns * 0.9)
+                return
+            if late and t0 < last - WARM_MARGIN_NS:
+                continue  # spin on towards the latest start
+            warm()
+            warmed = True
+            self._warm_est_ns = max(int(self._warm_est_ns * 0.9), clock() - t0)
+            if late:
+                return
 
     def _thread_setup(self) -> None:
         if self.options.realtime and hasattr(os, "sched_setscheduler"):
