@@ -26,14 +26,15 @@ from typing import Any
 import numpy as np
 
 from companion.control import State, make_controller
+from companion.control.kernels import DIAGNOSTICS
 from companion.metrics import RunMetrics, compute_metrics
 from companion.model import forward_kinematics
-from companion.record import CycleRecord, EventRecord, FlightLogWriter
+from companion.record import CycleBlock, CycleRecord, EventRecord, FlightLogWriter
 from companion.trajectory import Lemniscate, Mission, Trajectory, make_trajectory
 from hil.plant import PX4_FIT_BANDWIDTH, Mismatch, PlantConfig, nominal_params, px4_fit_params
 from hil.plant.base import check_plant, describe_plant, make_plant
 from hil.plant.cycle import CycleRef as _Ref
-from hil.plant.cycle import FusedCycle
+from hil.plant.cycle import FusedCycle, diagnostics_size
 from hil.plant.stepcycle import StepCycle
 from hil.sensors import SensorConfig
 from hil.wind import FROM_WIND, WindConfig
@@ -266,6 +267,7 @@ def run_experiment(
     trajectory: Trajectory | None = None,
     q0: np.ndarray | None = None,
     mu0: np.ndarray | None = None,
+    log_per_cycle: bool = False,
 ) -> RunResult:
     """Fly ``exp`` in lockstep.
 
@@ -288,6 +290,12 @@ def run_experiment(
     q0, mu0 : ndarray, shape (7,), optional
         Initial configuration [m, rad] and velocities [m/s, rad/s] of the plant
         instead of `initial_state` and rest.
+    log_per_cycle : bool
+        With the log, run and log a cycle at a time from Python (``Controller.step``, ``FusedCycle.finish``, a
+        `CycleRecord` and ``FlightLogWriter.write_cycle`` each: the reference of the block path, same log). By
+        default the model plant's run with a compiled control step logs blocks of cycles, each run in one
+        compiled call with its diagnostics kept (``FusedCycle.run``) and written in one call
+        (``FlightLogWriter.write_cycles``); the other plants and controllers log a cycle at a time.
 
     Returns
     -------
@@ -337,10 +345,11 @@ def run_experiment(
         writer.write_event(EventRecord(0.0, "state", "tracking", "lockstep run starts tracking", {}))
     every = max(1, n // 50)
     t_wall0, t_cpu0 = time.perf_counter(), time.process_time()
-    # Without the log, blocks of cycles in one compiled call, the compiled control step included
-    # (FusedCycle.run, RigidPlant.run_periods); with it, a cycle at a time, the plant period, the
-    # sensors, the latency prediction, the true tip and the row stores compiled (FusedCycle.finish).
-    # The reference of the whole run evaluated ahead, vectorised.
+    # Blocks of cycles in one compiled call, the compiled control step included (FusedCycle.run,
+    # RigidPlant.run_periods); with the log, the block's diagnostics kept and its cycles written in one
+    # call (model plant, compiled step), else a cycle at a time, the plant period, the sensors, the latency
+    # prediction, the true tip and the row stores compiled (FusedCycle.finish). The reference of the whole
+    # run evaluated ahead, vectorised.
     t_cycles = np.arange(n) * dt  # cycle k at k * dt, as k * dt
     ref_table = mission.sample_many(t_cycles)
     xi_d, xi_d_dot = ref_table.xi_d, ref_table.xi_d_dot
@@ -352,6 +361,7 @@ def run_experiment(
     )
     q_now, mu, t_sample = fused.q_now, fused.mu, fused.t_sample
     finish, step = fused.finish, ctl.step
+    compiled = None if log_per_cycle or not isinstance(fused, FusedCycle) else fused.compiled_step(ctl)
     try:
         if n > 0:
             fused.first()
@@ -360,6 +370,9 @@ def run_experiment(
                 fused.run(ctl, xi_d, xi_d_dot, k, min(n, k + every))
                 if progress is not None:
                     progress(k / n)
+        elif compiled is not None:  # blocks, each cycle's diagnostics kept by the compiled call, then logged
+            assert isinstance(fused, FusedCycle)
+            _run_logged_blocks(fused, ctl, compiled.name, writer, ref_table, every, progress)
         else:  # a cycle at a time: each cycle's record needs the controller's output and diagnostics
             for k in range(n):
                 out = step(State(q_now[k], mu[k], float(t_sample[k, 0])), _Ref(xi_d[k], xi_d_dot[k]), dt)
@@ -413,6 +426,56 @@ def run_experiment(
         "true": compute_metrics(arr["t"], arr["xi_tilde_true"], arr["mu_ref"], exp.transient_s),
     }
     return RunResult(exp, arr, metrics, wall, log_path, cpu)
+
+
+def _run_logged_blocks(
+    fused: FusedCycle,
+    ctl,
+    name: str,
+    writer: FlightLogWriter,
+    ref_table,
+    every: int,
+    progress: Callable[[float], None] | None,
+) -> None:
+    """The run's cycles in blocks of ``every``: ``fused.run`` keeps each cycle's diagnostics (the compiled step
+    ``name``'s, ``DIAGNOSTICS[name]``), then ``writer.write_cycles`` logs the block (what the per-cycle loop of
+    `run_experiment` writes, cycle by cycle)."""
+    n, dt = fused.n, fused.dt
+    layout, size = DIAGNOSTICS[name], diagnostics_size(name)
+    buf = np.empty((min(every, n), size))
+    t_cycles = np.arange(n) * dt  # as k * dt
+    cycle_ids = np.arange(n)
+    for k0 in range(0, n, every):
+        k1 = min(n, k0 + every)
+        m = k1 - k0
+        fused.run(ctl, ref_table.xi_d, ref_table.xi_d_dot, k0, k1, buf)
+        diag, at = {}, 0
+        for key, shape in layout:
+            width = math.prod(shape)
+            diag[key] = buf[:m, at : at + width].reshape(m, *shape)
+            at += width
+        t = t_cycles[k0:k1]
+        writer.write_cycles(
+            CycleBlock(
+                cycle=cycle_ids[k0:k1],
+                t=t,
+                state="tracking",
+                phase=ref_table.phase[k0:k1],
+                xi_d=ref_table.xi_d[k0:k1],
+                xi_d_dot=ref_table.xi_d_dot[k0:k1],
+                xi=fused.xi[k0:k1],
+                xi_tilde=fused.xi_tilde[k0:k1],
+                q=fused.q[k0:k1],
+                mu=fused.mu[k0:k1],
+                mu_c=fused.mu_c[k0:k1],
+                mu_ref=fused.mu_ref[k0:k1],
+                diag=diag,
+                xi_true=fused.xi_true[k0:k1],
+                telemetry_age_s=t - fused.t_sample[k0:k1, 0],
+            )
+        )
+        if progress is not None:
+            progress(k0 / n)
 
 
 def _experiment_dict(exp: Experiment) -> dict:

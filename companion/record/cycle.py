@@ -202,6 +202,90 @@ class CycleRecord:
                 _check_shape(self, name, (3,))
 
 
+@dataclass(slots=True)
+class CycleBlock:
+    """Consecutive cycles as arrays, one row per cycle: the `CycleRecord` fields of each, stacked.
+
+    What ``FlightLogWriter.write_cycles`` logs in one call (the lockstep loop's blocks of cycles, run in one
+    compiled call): the same messages as `CycleRecord` ``record(i)`` written one by one.
+
+    Attributes
+    ----------
+    cycle : ndarray, shape (m,), int
+    t : ndarray, shape (m,)
+        [s] since the start of the run (control clock).
+    state, phase : str or sequence of m str
+        One for every row, or one per row.
+    xi_d, xi_d_dot, xi, xi_tilde : ndarray, shape (m, 3)
+        [m], [m/s], ENU (`CycleRecord`).
+    q, mu, mu_c, mu_ref : ndarray, shape (m, 7)
+        [m, rad], [m/s, rad/s].
+    diag : dict of str -> ndarray, shape (m, ...)
+        Each diagnostic of each row, e.g. ``gad`` (m, 7, 25).
+    xi_true, xi_tilt : ndarray, shape (m, 3), optional
+        None: absent in every row.
+    lateness_s, compute_s, io_s, telemetry_age_s : float or ndarray, shape (m,)
+        [s]; a float: the same in every row.
+    """
+
+    cycle: np.ndarray
+    t: np.ndarray
+    state: Any
+    phase: Any
+    xi_d: np.ndarray
+    xi_d_dot: np.ndarray
+    xi: np.ndarray
+    xi_tilde: np.ndarray
+    q: np.ndarray
+    mu: np.ndarray
+    mu_c: np.ndarray
+    mu_ref: np.ndarray
+    diag: dict[str, np.ndarray] = field(default_factory=dict)
+    xi_true: np.ndarray | None = None
+    xi_tilt: np.ndarray | None = None
+    lateness_s: Any = 0.0
+    compute_s: Any = 0.0
+    io_s: Any = 0.0
+    telemetry_age_s: Any = 0.0
+
+    def __len__(self) -> int:
+        return len(self.cycle)
+
+    def label(self, name: str, i: int) -> str:
+        """``state`` or ``phase`` (``name``) of row ``i``."""
+        value = getattr(self, name)
+        return value if isinstance(value, str) else str(value[i])
+
+    def scalar(self, name: str, i: int) -> float:
+        """A timing scalar (``lateness_s`` ...) of row ``i``."""
+        value = getattr(self, name)
+        return float(value) if np.ndim(value) == 0 else float(value[i])
+
+    def record(self, i: int) -> CycleRecord:
+        """Row ``i`` as a `CycleRecord` (views of the block's arrays)."""
+        return CycleRecord(
+            cycle=int(self.cycle[i]),
+            t=float(self.t[i]),
+            state=self.label("state", i),
+            phase=self.label("phase", i),
+            xi_d=self.xi_d[i],
+            xi_d_dot=self.xi_d_dot[i],
+            xi=self.xi[i],
+            xi_tilde=self.xi_tilde[i],
+            q=self.q[i],
+            mu=self.mu[i],
+            mu_c=self.mu_c[i],
+            mu_ref=self.mu_ref[i],
+            diag={k: v[i] for k, v in self.diag.items()},
+            xi_true=None if self.xi_true is None else self.xi_true[i],
+            xi_tilt=None if self.xi_tilt is None else self.xi_tilt[i],
+            lateness_s=self.scalar("lateness_s", i),
+            compute_s=self.scalar("compute_s", i),
+            io_s=self.scalar("io_s", i),
+            telemetry_age_s=self.scalar("telemetry_age_s", i),
+        )
+
+
 _FLAT_FIELDS = tuple(name for name in CycleRecord.__dataclass_fields__ if name != "diag")
 _flat_values = operator.attrgetter(*_FLAT_FIELDS)
 

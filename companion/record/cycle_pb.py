@@ -256,6 +256,106 @@ def encode_cycle(record: Any, diag: bool = True) -> bytes:
     return b"".join(parts)
 
 
+def _rows(a: Any, m: int, dtype: str = "<f8") -> np.ndarray:
+    """``a`` (m, ...) as contiguous little-endian rows of bytes, shape (m, bytes per row)."""
+    return np.ascontiguousarray(a, dtype=dtype).reshape(m, -1).view(np.uint8)
+
+
+def _usual(block: Any, m: int) -> bool:
+    """The block's vectors have the usual shapes (the fixed layout of `_LAYOUTS`) and its scalars one per row."""
+    for name, _number, n in VECTORS:
+        if np.shape(getattr(block, name)) != (m, n):
+            return False
+    for name, _number, n in OPTIONAL:
+        value = getattr(block, name)
+        if value is not None and np.shape(value) != (m, n):
+            return False
+    if np.shape(block.cycle) != (m,) or np.shape(block.t) != (m,):
+        return False
+    return all(np.ndim(getattr(block, name)) == 0 or np.shape(getattr(block, name)) == (m,) for name, _n in SCALARS)
+
+
+def encode_cycles(block: Any, diag: Any = True) -> list[bytes]:
+    """`encode_cycle` of every row of a ``CycleBlock`` (``companion.record.CycleBlock``), byte for byte, in bulk.
+
+    Every message of the block has the fixed layout (`FIXED_SIZE` and the optional vectors, `_LAYOUTS`), then
+    its state and phase, then the same diagnostic entries: numpy builds all of them as one byte matrix per
+    (state, phase, with diagnostics) group, without Python per field or per cycle. A block of other shapes is
+    encoded a row at a time (`encode_cycle` of ``block.record(i)``).
+
+    Parameters
+    ----------
+    block : CycleBlock
+        ``m`` cycles.
+    diag : bool or ndarray of bool, shape (m,)
+        Which rows get their diagnostics (``encode_cycle``'s ``diag``).
+
+    Returns
+    -------
+    list of bytes
+        ``m`` ``companion.Cycle`` messages, in row order.
+    """
+    m = len(block)
+    with_diag = np.broadcast_to(np.asarray(diag, dtype=bool), (m,))
+    if m == 0:
+        return []
+    if not _usual(block, m):
+        return [encode_cycle(block.record(i), bool(with_diag[i])) for i in range(m)]
+    optional = tuple(getattr(block, name) for name, _number, _n in OPTIONAL)
+    dtype, headers, size = _LAYOUTS[(optional[0] is not None, optional[1] is not None)]
+    fields = dtype.fields
+    assert fields is not None
+    fixed = np.empty((m, size), np.uint8)
+    for offset, byte in headers:
+        fixed[:, offset] = byte
+    for name in dtype.names or ():
+        value = getattr(block, name)
+        if name in _SCALAR_NUMBERS.values() and np.ndim(value) == 0:
+            value = np.full(m, _as_float(value))
+        rows = _rows(value, m, "<i8" if name == "cycle" else "<f8")
+        at = fields[name][1]
+        fixed[:, at : at + rows.shape[1]] = rows
+    entries = []  # the diagnostic entries: (prefix, values as bytes (m, 8 k))
+    for name, value in block.diag.items():
+        a = np.asarray(value, dtype=_F8N)
+        shape = a.shape[1:]
+        prefix = _diag_prefixes.get((name, shape))
+        entries.append((prefix if prefix is not None else _diag_prefix(name, shape), _rows(a, m)))
+    diag_size = sum(len(prefix) + values.shape[1] for prefix, values in entries)
+    # rows grouped by their (state, phase, with diagnostics): one byte matrix per group
+    state, phase = (v if isinstance(v, str) or len(set(v)) > 1 else str(v[0]) for v in (block.state, block.phase))
+    if isinstance(state, str) and isinstance(phase, str):
+        labels = [_label(state, phase)] * m
+    else:
+        labels = [_label(block.label("state", i), block.label("phase", i)) for i in range(m)]
+    groups: dict[tuple[bytes, bool], list[int]] = {}
+    for i, (label, has) in enumerate(zip(labels, (with_diag & bool(entries)).tolist(), strict=True)):
+        groups.setdefault((label, has), []).append(i)
+    out: list[bytes] = [b""] * m
+    for (label, has), members in groups.items():
+        everyone = len(members) == m
+        pick: Any = slice(None) if everyone else np.array(members)
+        width = size + len(label) + (diag_size if has else 0)
+        buf = np.empty((len(members), width), np.uint8)
+        buf[:, :size] = fixed[pick]
+        buf[:, size : size + len(label)] = np.frombuffer(label, np.uint8)
+        at = size + len(label)
+        if has:
+            for prefix, values in entries:
+                buf[:, at : at + len(prefix)] = np.frombuffer(prefix, np.uint8)
+                at += len(prefix)
+                buf[:, at : at + values.shape[1]] = values[pick]
+                at += values.shape[1]
+        data = buf.tobytes()
+        messages = [data[j : j + width] for j in range(0, len(data), width)]
+        if everyone:
+            return messages
+        for i, message in zip(members, messages, strict=True):
+            out[i] = message
+    return out
+
+
+# --------------------------------------------------------------------------- decoding
 # --------------------------------------------------------------------------- decoding
 
 
@@ -535,5 +635,6 @@ __all__ = [
     "cycle_columns",
     "decode_cycle",
     "encode_cycle",
+    "encode_cycles",
     "is_binary",
 ]

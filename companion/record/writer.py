@@ -77,6 +77,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any, cast
 
+import numpy as np
 from mcap import writer as _mcap_writer
 from mcap.writer import CompressionType, Writer
 
@@ -90,6 +91,7 @@ from .cycle import (
     META_JSON_SCHEMA,
     SCHEMA_VERSION,
     SERVO_HEALTH_JSON_SCHEMA,
+    CycleBlock,
     CycleRecord,
     EventRecord,
     ServoHealth,
@@ -469,6 +471,69 @@ class FlightLogWriter:
             self._queue.put_nowait(record)
         except queue.Full:
             self._queue_full += 1
+
+    def write_cycles(self, block: CycleBlock) -> None:
+        """Log the cycles of ``block`` in one call: the same messages, in the same order, as `write_cycle` of each
+        of its rows (``block.record(i)``), the Foxglove mirror's included.
+
+        Blocking mode with binary cycles encodes the whole block at once (``cycle_pb.encode_cycles``); otherwise
+        (a queue, JSON cycles, a tap, a failed file) the rows go through `write_cycle` one by one. The flush
+        check runs once per block.
+        """
+        if self._closed:
+            raise RuntimeError(f"flight log {self.path} is closed")
+        m = len(block)
+        if m == 0:
+            return
+        t = np.asarray(block.t, dtype=float)
+        if not (self.blocking and self._binary and self.tap is None and self.failure is None) or not bool(
+            np.all(np.abs(t) < 1e9)  # time stamps in int64 (else Python's ints, a record at a time)
+        ):
+            for i in range(m):
+                self.write_cycle(block.record(i))
+            return
+        every = self._diag_every
+        messages = cycle_pb.encode_cycles(block, np.asarray(block.cycle) % every == 0 if every > 0 else False)
+        stamps = np.maximum(0, self.start_epoch_ns + np.round(t * 1e9).astype(np.int64)).tolist()
+        fox = self._fox
+        due: list[int] = []
+        if fox is not None:  # the cycles FoxgloveEmitter.due takes, without asking it per cycle
+            slots = np.floor(t * fox.rate_hz + 1e-6)
+            before = np.maximum.accumulate(np.concatenate(([float(fox._slot)], slots[:-1])))
+            due = np.flatnonzero(slots > before).tolist()
+        with self._lock:
+            self._last_state = block.label("state", m - 1)
+            channel_id = self._channel[TOPIC_CYCLE]
+            add, leveled = getattr(self._mcap, "add_messages", None) or self._add_messages, self._leveled
+            start = 0
+            for i in [*due, m]:  # the cycles up to each mirrored one, then its /tf and /scene
+                stop = min(i + 1, m)
+                sequence = self._sequence[channel_id]
+                if leveled is not None:  # a full chunk is compressed inside add_message: at our level
+                    leveled.set_level(self._zstd_level)
+                try:
+                    add(channel_id, stamps[start:stop], messages[start:stop], sequence)
+                finally:
+                    if leveled is not None:
+                        leveled.set_level(None)
+                if stop > start:
+                    self._sequence[channel_id] = sequence + stop - start
+                    self.cycles_written += stop - start
+                    self._dirty = True
+                    self._t_end = max(self._t_end, float(t[start:stop].max()))
+                start = stop
+                if i < m and fox is not None:
+                    record = {"t": float(t[i]), "q": block.q[i], "xi_d": block.xi_d[i], "xi": block.xi[i]}
+                    mirrored = fox.messages(record)
+                    if mirrored:
+                        self._add_all(mirrored, record["t"])
+            if time.monotonic() >= self._next_flush:
+                self._flush()
+
+    def _add_messages(self, channel_id: int, log_times: list[int], datas: list[bytes], sequence: int) -> None:
+        """``LeanWriter.add_messages`` with any mcap writer (one ``add_message`` each)."""
+        for i, (stamp, data) in enumerate(zip(log_times, datas, strict=True)):
+            self._mcap.add_message(channel_id, stamp, data, stamp, sequence + i)
 
     @property
     def dropped(self) -> int:

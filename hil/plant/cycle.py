@@ -27,10 +27,13 @@ import math
 import numpy as np
 
 from companion.control.kernels import (
+    DIAGNOSTICS,
+    O_DIAG,
     O_MUC,
     O_MUREF,
     O_XI,
     O_XIT,
+    CompiledStep,
     step_inverse_dynamics,
     step_kinematic,
     step_lsmc,
@@ -303,13 +306,16 @@ def control_step(ctl_id, par, st, q, mu, xi_d, xi_d_dot, t, dt, out):
 
 
 @njit(cache=True, error_model="numpy")
-def cycles(k0, k1, ctl_id, c_par, c_st, c_out, xi_d, xi_d_dot, winds, t_io, dt, hstep, n_sub, scheme, predict, *tail):
+def cycles(
+    k0, k1, ctl_id, c_par, c_st, c_out, diag, xi_d, xi_d_dot, winds, t_io, dt, hstep, n_sub, scheme, predict, *tail
+):
     """Cycles ``k0 .. k1 - 1`` of a lockstep run on the model plant, controller included: for each,
     :func:`control_step` ``ctl_id`` on row ``k`` and the reference, then :func:`cycle`.
 
-    ``c_par``, ``c_st``, ``c_out``: ``CompiledStep.par``, ``.state``, ``.buf``; ``xi_d``, ``xi_d_dot`` (n, 3) the
-    reference table; ``winds`` (k1 - k0, 3) each cycle's ENU wind [m/s]; ``t_io`` (1,) the plant time [s], updated;
-    ``dt`` .. ``predict`` and ``tail`` (``cst`` .. ``rows``) as :func:`cycle`.
+    ``c_par``, ``c_st``, ``c_out``: ``CompiledStep.par``, ``.state``, ``.buf``; ``diag`` (k1 - k0, m): each cycle's
+    first ``m`` diagnostics (``c_out[O_DIAG:O_DIAG + m]``, for the log; ``m = 0``: none kept); ``xi_d``, ``xi_d_dot``
+    (n, 3) the reference table; ``winds`` (k1 - k0, 3) each cycle's ENU wind [m/s]; ``t_io`` (1,) the plant time [s],
+    updated; ``dt`` .. ``predict`` and ``tail`` (``cst`` .. ``rows``) as :func:`cycle`.
 
     Returns
     -------
@@ -321,6 +327,8 @@ def cycles(k0, k1, ctl_id, c_par, c_st, c_out, xi_d, xi_d_dot, winds, t_io, dt, 
     for k in range(k0, k1):
         q = rows[k, R_Q_NOW : R_Q_NOW + 7]
         control_step(ctl_id, c_par, c_st, q, rows[k, R_MU : R_MU + 7], xi_d[k], xi_d_dot[k], rows[k, R_T], dt, c_out)
+        for i in range(diag.shape[1]):
+            diag[k - k0, i] = c_out[O_DIAG + i]
         code = cycle(
             k,
             t_io[0],
@@ -364,6 +372,14 @@ def cycle_constants(timing, sig, quant, geometry, cst=None) -> np.ndarray:
     for off, a in ((C_TIMING, np.reshape(timing, -1)), (C_SIG, sig), (C_QUANT, quant), (C_GEOM, geometry)):
         cst[off : off + len(a)] = a
     return cst
+
+
+_NO_DIAG = np.empty((0, 0))  # cycles' diag when no diagnostics are kept
+
+
+def diagnostics_size(name: str) -> int:
+    """Number of diagnostic values of the compiled step ``name`` (``DIAGNOSTICS[name]``, flattened, in order)."""
+    return sum(math.prod(shape) for _key, shape in DIAGNOSTICS[name])
 
 
 class CycleRows:
@@ -493,14 +509,44 @@ class FusedCycle(CycleRows):
         )
         self._sens_args()
 
-    def run(self, ctl, xi_d: np.ndarray, xi_d_dot: np.ndarray, k0: int, k1: int) -> None:
-        """Cycles ``k0 .. k1 - 1`` as :meth:`CycleRows.run`, in one compiled call (:func:`cycles`, the same numbers)
-        when ``ctl`` runs a compiled step (``Controller._compiled``)."""
+    @staticmethod
+    def compiled_step(ctl) -> CompiledStep | None:
+        """``ctl``'s compiled step (``Controller._compiled``) if :func:`cycles` can run it, else None."""
         step = getattr(ctl, "_compiled", None)
-        ctl_id = None if step is None else CONTROL_IDS.get(step.name)
-        if step is None or ctl_id is None:
+        return step if step is not None and step.name in CONTROL_IDS else None
+
+    def run(
+        self, ctl, xi_d: np.ndarray, xi_d_dot: np.ndarray, k0: int, k1: int, diag: np.ndarray | None = None
+    ) -> None:
+        """Cycles ``k0 .. k1 - 1`` as :meth:`CycleRows.run`, in one compiled call (:func:`cycles`, the same numbers)
+        when ``ctl`` runs a compiled step (:meth:`compiled_step`).
+
+        Parameters
+        ----------
+        diag : ndarray, shape (k1 - k0, m), optional
+            Filled with each cycle's diagnostics: ``CompiledStep.buf[O_DIAG:O_DIAG + m]`` after its step (the
+            layout of ``companion.control.kernels.DIAGNOSTICS``); needs a compiled step.
+        """
+        step = self.compiled_step(ctl)
+        if step is None:
+            if diag is not None:
+                raise ValueError("FusedCycle.run: diag needs a compiled control step")
             super().run(ctl, xi_d, xi_d_dot, k0, k1)
             return
+        ctl_id = CONTROL_IDS[step.name]
+        if diag is None:
+            diag = _NO_DIAG
+        elif (
+            diag.ndim != 2
+            or diag.shape[0] < k1 - k0
+            or diag.shape[1] > diagnostics_size(step.name)
+            or diag.dtype != np.float64
+            or not diag.flags.c_contiguous
+        ):
+            raise ValueError(
+                f"FusedCycle.run: diag must be C-contiguous float64, >= {k1 - k0} rows of <= "
+                f"{diagnostics_size(step.name)} values"
+            )
         p, dt = self.plant, self.dt
         winds = np.empty((k1 - k0, 3))  # each cycle's wind ahead (nothing else reads the plant's wind meanwhile)
         for j in range(k1 - k0):
@@ -516,6 +562,7 @@ class FusedCycle(CycleRows):
                 step.par,
                 step.state,
                 step.buf,
+                diag[k - k0 :],
                 xi_d,
                 xi_d_dot,
                 winds[k - k0 :],
