@@ -2,10 +2,13 @@
 
 One run per compensator of the paper's lemniscate (default conditions: wind,
 mismatch, sensors), without the log (blocks of cycles in one compiled call,
-controller included: ``hil.plant.cycle.cycles``), with the MCAP log (a cycle
-at a time: ``Controller.step``, ``FusedCycle.finish``, the record), and the
-Python loop without the log (``CycleRows.run``, the same numbers), side by
-side in one run; the share of the compiled blocks that is the kernel; the
+controller included: ``hil.plant.cycle.cycles``), with the MCAP log in blocks
+(the same compiled blocks keeping each cycle's diagnostics, then
+``FlightLogWriter.write_cycles``), with the log a cycle at a time (the path
+before: ``Controller.step``, ``FusedCycle.finish``, a ``CycleRecord`` and
+``write_cycle`` per cycle; ``run_experiment(log_per_cycle=True)``, the same
+file), and the Python loop without the log (``CycleRows.run``, the same
+numbers), side by side in one run; the share of the compiled blocks that is the kernel; the
 per-cycle split of the Python loop (controller ``step``, the compiled plant
 cycle ``FusedCycle.finish``, the loop's own overhead), the same loop with a
 trivial controller (a constant output), and the plant alone (``Plant.step`` +
@@ -70,12 +73,15 @@ class _Constant:
         return self._out
 
 
-def _best_speed(exp: Experiment, repeats: int, log_dir: Path | None = None) -> tuple[float, float]:
-    """Best (wall, CPU) speed of ``repeats`` runs [simulated s per s]."""
+def _best_speed(
+    exp: Experiment, repeats: int, log_dir: Path | None = None, per_cycle: bool = False
+) -> tuple[float, float]:
+    """Best (wall, CPU) speed of ``repeats`` runs [simulated s per s]; with a log in ``log_dir``, written in blocks
+    or (``per_cycle``) a cycle at a time."""
     wall = cpu = 0.0
     for i in range(repeats):
         log = None if log_dir is None else log_dir / f"{exp.compensator}-{i}.mcap"
-        res = run_experiment(exp, log_path=log)
+        res = run_experiment(exp, log_path=log, log_per_cycle=per_cycle)
         wall, cpu = max(wall, res.speed), max(cpu, res.cpu_speed)
     return wall, cpu
 
@@ -91,7 +97,7 @@ def loadavg() -> str:
 def _python_loop_speed(exp: Experiment, repeats: int) -> tuple[float, float]:
     """Best (wall, CPU) speed of the Python loop (``CycleRows.run``: a cycle at a time), no log."""
     run = FusedCycle.run
-    FusedCycle.run = CycleRows.run  # type: ignore[method-assign]
+    FusedCycle.run = CycleRows.run  # type: ignore[method-assign,assignment]
     try:
         return _best_speed(exp, repeats)
     finally:
@@ -124,7 +130,7 @@ def _split(exp: Experiment, controller=None) -> tuple[float, float, float, float
         return ctl
 
     class TimedCycle(FusedCycle):
-        run = CycleRows.run  # the Python loop: controller and plant cycle called one by one
+        run = CycleRows.run  # type: ignore[assignment]  # the Python loop: controller and plant cycle called one by one
 
         def __init__(self, *args) -> None:
             super().__init__(*args)
@@ -200,26 +206,34 @@ def main() -> None:
         "without the log, per cycle, wall [us]"
     )
     print(
-        f"{'compensator':18s} {'no log':>15s} {'with log':>15s} {'Python loop':>15s}  {'kernel':>6s} {'total':>6s}  "
-        f"{'controller':>10s} {'plant':>6s} {'loop':>5s} {'total':>6s}"
+        f"{'compensator':18s} {'no log':>15s} {'log, blocks':>15s} {'log, per cycle':>15s} {'Python loop':>15s}  "
+        f"{'kernel':>6s} {'total':>6s}  {'controller':>10s} {'plant':>6s} {'loop':>5s} {'total':>6s}"
     )
+    gain: dict[str, tuple[float, float]] = {}
     with tempfile.TemporaryDirectory() as tmp:
         for name, exp in exps.items():
             a = _best_speed(exp, args.repeats)
             b = _best_speed(exp, args.repeats, Path(tmp))
+            old = _best_speed(exp, args.repeats, Path(tmp), per_cycle=True)
             c = _python_loop_speed(exp, args.repeats)
             kern, ktot = _kernel_share(exp)
             ctl, plant, loop, total = _split(exp)
+            gain[name] = (b[0] / old[0], b[1] / old[1])
             print(
-                f"{name:18s} {a[0]:5.0f}x ({a[1]:4.0f}x) {b[0]:5.0f}x ({b[1]:4.0f}x) {c[0]:5.0f}x ({c[1]:4.0f}x)  "
-                f"{kern:6.1f} {ktot:6.1f}  {ctl:10.1f} {plant:6.1f} {loop:5.1f} {total:6.1f}"
+                f"{name:18s} {a[0]:5.0f}x ({a[1]:4.0f}x) {b[0]:5.0f}x ({b[1]:4.0f}x) {old[0]:5.0f}x ({old[1]:4.0f}x) "
+                f"{c[0]:5.0f}x ({c[1]:4.0f}x)  {kern:6.1f} {ktot:6.1f}  {ctl:10.1f} {plant:6.1f} {loop:5.1f} "
+                f"{total:6.1f}"
             )
     exp = exps["lsmc"]
     triv = _trivial_speed(exp, args.repeats)
     ctl, plant, loop, total = _split(exp, controller=_Constant())
     print(
-        f"{'trivial controller':18s} {triv[0]:5.0f}x ({triv[1]:4.0f}x) {'':15s} {'':15s}  {'':13s}  "
+        f"{'trivial controller':18s} {triv[0]:5.0f}x ({triv[1]:4.0f}x) {'':15s} {'':15s} {'':15s}  {'':13s}  "
         f"{ctl:10.1f} {plant:6.1f} {loop:5.1f} {total:6.1f}  (a constant output: loop + plant alone)"
+    )
+    print(
+        "log in blocks / log per cycle, same run (wall, CPU): "
+        + ", ".join(f"{name} {w:.2f}x ({c:.2f}x)" for name, (w, c) in gain.items())
     )
     step_speed, fused_speed = _plant_alone(exp, args.repeats)
     print(f"plant alone (CPU): Plant.step + Plant.measure {step_speed:.0f}x, the fused cycle kernel {fused_speed:.0f}x")

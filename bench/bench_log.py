@@ -13,7 +13,10 @@ chunks, and mcap's own ``Writer.add_message`` (the writer now uses
 ``companion.record.mcap_fast.LeanWriter``: same bytes, fewer Python calls; ``"mcap_writer"`` rows
 put mcap's back, for comparison). "last session's" is the encoding before the binary cycle
 (``cycle_encoding="json"``: a JSON cycle and a ``/companion/diag`` message) with the Foxglove
-``/scene`` carrying the vehicle and arm in every message (now once a second).
+``/scene`` carrying the vehicle and arm in every message (now once a second). The "in blocks" rows write the
+same records as ``CycleBlock`` arrays of 125 cycles with ``FlightLogWriter.write_cycles`` (the lockstep's
+path with the log: the same file byte for byte, ``tests/test_log_blocks.py``); the arrays are stacked before
+the clock starts, as the lockstep's compiled blocks hand them over.
 
 Usage: python bench/bench_log.py [--cycles N] [--repeats R] [--quick]
 """
@@ -31,7 +34,7 @@ from typing import Any
 import numpy as np
 from mcap.writer import CompressionType, Writer
 
-from companion.record import CycleRecord, FlightLogWriter
+from companion.record import CycleBlock, CycleRecord, FlightLogWriter
 from companion.record import writer as log_writer
 from companion.record.foxglove import FoxgloveEmitter
 
@@ -55,6 +58,8 @@ def options(quick: bool) -> dict[str, dict[str, Any]]:
     out: dict[str, dict[str, Any]] = {
         TODAY: today | {"reference_mirror": True, "mcap_writer": True},
         f"new (defaults: {compression}, {chunk_kib} KiB)": {},
+        "new, in blocks of 125 (write_cycles)": {"blocks": 125},
+        "new, in blocks of 125, no Foxglove mirror": {"blocks": 125, "foxglove_hz": 0},
         "new, mcap's own add_message": {"mcap_writer": True},
         "last session's: JSON cycle + diag, arm in every /scene": {
             "cycle_encoding": "json",
@@ -82,9 +87,40 @@ def options(quick: bool) -> dict[str, dict[str, Any]]:
     return out
 
 
+def stack(records: list[CycleRecord]) -> CycleBlock:
+    """``records`` (the same shapes and diagnostics, ``xi_true`` and ``xi_tilt`` in all or none) as one `CycleBlock`."""
+
+    def rows(name: str) -> np.ndarray:
+        return np.array([getattr(r, name) for r in records])
+
+    first = records[0]
+    return CycleBlock(
+        cycle=rows("cycle"),
+        t=rows("t"),
+        state=[r.state for r in records],
+        phase=[r.phase for r in records],
+        **{name: rows(name) for name in ("xi_d", "xi_d_dot", "xi", "xi_tilde", "q", "mu", "mu_c", "mu_ref")},
+        diag={key: np.array([r.diag[key] for r in records]) for key in first.diag},
+        xi_true=None if first.xi_true is None else rows("xi_true"),
+        xi_tilt=None if first.xi_tilt is None else rows("xi_tilt"),
+        **{name: rows(name) for name in ("lateness_s", "compute_s", "io_s", "telemetry_age_s")},
+    )
+
+
+_stacked: dict[tuple[int, int], list[CycleBlock]] = {}
+
+
 def write(path: Path, records: list[CycleRecord], kwargs: dict[str, Any]) -> float:
-    """CPU seconds of this thread writing ``records`` to ``path``."""
+    """CPU seconds of this thread writing ``records`` to ``path`` (``kwargs["blocks"]``: in blocks of that many)."""
     kwargs = dict(kwargs)
+    size = kwargs.pop("blocks", 0)
+    blocks = None
+    if size:
+        blocks = _stacked.get((id(records), size))
+        if blocks is None:
+            blocks = _stacked[(id(records), size)] = [
+                stack(records[i : i + size]) for i in range(0, len(records), size)
+            ]
     reference = kwargs.pop("reference_mirror", False)
     mcap_own = kwargs.pop("mcap_writer", False)
     arm_every_s = kwargs.pop("foxglove_arm_every_s", None)
@@ -101,8 +137,12 @@ def write(path: Path, records: list[CycleRecord], kwargs: dict[str, Any]) -> flo
     if reference and w._fox is not None:  # the Foxglove messages of the readable reference (today's)
         w._fox = FoxgloveEmitter(w.start_epoch_ns, rate_hz=w._fox.rate_hz, reference=True, arm_every_s=0)
     with w:
-        for rec in records:
-            w.write_cycle(rec)
+        if blocks is not None:
+            for block in blocks:
+                w.write_cycles(block)
+        else:
+            for rec in records:
+                w.write_cycle(rec)
     return time.thread_time() - t0
 
 
@@ -159,6 +199,12 @@ def main() -> None:
     print(
         f"new defaults / wave 1's: CPU {ratio[new]:.2f}x (median of {args.repeats} rounds; target <= 0.33), "
         f"bytes {size[new] / base_size:.2f}x ({size[new] / n:.0f} against {base_size / n:.0f} B/cycle)"
+    )
+    blocks = next(label for label in opts if label.startswith("new, in blocks of 125 ("))
+    per_round = np.median(np.array(cpu[blocks]) / np.array(cpu[new]))
+    print(
+        f"in blocks / a cycle at a time (the same file): CPU {per_round:.2f}x (median of {args.repeats} rounds), "
+        f"{ratio[blocks]:.2f}x of wave 1's; bytes {size[blocks] / size[new]:.2f}x"
     )
 
 
