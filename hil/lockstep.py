@@ -39,6 +39,10 @@ from hil.plant.stepcycle import StepCycle
 from hil.sensors import SensorConfig
 from hil.wind import FROM_WIND, WindConfig
 
+LOG_BLOCK = 1000
+"""Most cycles `run_experiment` logs in one block (one compiled call, one ``FlightLogWriter.write_cycles``): bounds
+the block's buffers (~2 kB a cycle with the LSMC's diagnostics)."""
+
 PAPER_XI0 = (-1.30, -0.05, 1.70)
 """The paper's initial end-effector position, in the trajectory's reference frame [m]."""
 
@@ -437,16 +441,17 @@ def _run_logged_blocks(
     every: int,
     progress: Callable[[float], None] | None,
 ) -> None:
-    """The run's cycles in blocks of ``every``: ``fused.run`` keeps each cycle's diagnostics (the compiled step
-    ``name``'s, ``DIAGNOSTICS[name]``), then ``writer.write_cycles`` logs the block (what the per-cycle loop of
-    `run_experiment` writes, cycle by cycle)."""
+    """The run's cycles in blocks of ``every`` (at most `LOG_BLOCK`): ``fused.run`` keeps each cycle's diagnostics
+    (the compiled step ``name``'s, ``DIAGNOSTICS[name]``), then ``writer.write_cycles`` logs the block (what the
+    per-cycle loop of `run_experiment` writes, cycle by cycle); ``progress`` every ``every`` cycles."""
     n, dt = fused.n, fused.dt
     layout, size = DIAGNOSTICS[name], diagnostics_size(name)
-    buf = np.empty((min(every, n), size))
+    block = min(every, LOG_BLOCK)
+    buf = np.empty((min(block, n), size))
     t_cycles = np.arange(n) * dt  # as k * dt
     cycle_ids = np.arange(n)
-    for k0 in range(0, n, every):
-        k1 = min(n, k0 + every)
+    for k0 in range(0, n, block):
+        k1 = min(n, k0 + block)
         m = k1 - k0
         fused.run(ctl, ref_table.xi_d, ref_table.xi_d_dot, k0, k1, buf)
         diag, at = {}, 0
@@ -474,8 +479,8 @@ def _run_logged_blocks(
                 telemetry_age_s=t - fused.t_sample[k0:k1, 0],
             )
         )
-        if progress is not None:
-            progress(k0 / n)
+        if progress is not None and (k0 // every != k1 // every or k1 == n):
+            progress(k1 / n)
 
 
 def _experiment_dict(exp: Experiment) -> dict:

@@ -141,3 +141,13 @@ def test_a_controller_without_a_compiled_step_logs_a_cycle_at_a_time(tmp_path, m
     log = read_log(tmp_path / "run.mcap")
     assert np.array_equal(log.arrays()["mu_ref"], res.arrays["mu_ref"]) and len(log.cycles) == 100
     assert all(c["diag"].keys() == {"mu_tilde", "sigma"} for c in log.cycles)
+
+
+def test_blocks_shorter_than_the_progress_step_log_the_same(tmp_path, same_clock, monkeypatch):
+    exp = Experiment(compensator="lsmc", time_scale=5.0, duration_s=4.0)  # progress every 8 cycles
+    run_experiment(exp, log_path=tmp_path / "cycles.mcap", log_per_cycle=True)
+    monkeypatch.setattr(lockstep, "LOG_BLOCK", 3)
+    done: list[float] = []
+    run_experiment(exp, log_path=tmp_path / "blocks.mcap", progress=done.append)
+    assert (tmp_path / "blocks.mcap").read_bytes() == (tmp_path / "cycles.mcap").read_bytes()
+    assert 45 <= len(done) <= 60 and done == sorted(done) and done[-1] == 1.0
