@@ -47,6 +47,12 @@ wave-1 log's CPU), zstd 1 0.36x for 9 % fewer bytes than lz4, no compression
 3, see `_LeveledZstd`). ``CHUNK_SIZE``: 256 KiB, as cheap as 1 MiB or 4 MiB
 and close to what the runtime's 1 s flushes close anyway (~250 kB at 100 Hz).
 
+Blocks of cycles: `FlightLogWriter.write_cycles` logs a `CycleBlock` (the cycles of a block as arrays, as the
+lockstep's compiled blocks leave them) in one call, the same messages in the same order as `write_cycle` of
+each row, the Foxglove mirror's included (``tests/test_log_blocks.py`` holds the files byte for byte): the
+messages are built by numpy (``cycle_pb.encode_cycles``) and added one chunk at a time
+(``mcap_fast.LeanWriter.add_messages``). ``bench/bench_log.py``: ~0.6x of the CPU of a cycle at a time.
+
 A file that cannot be written (disk full, I/O error: any ``OSError``) does not stop
 the run: the writer sets `FlightLogWriter.failure` (one line) at once, stops writing
 to that file, and from then on counts the records it no longer writes (the live-view
