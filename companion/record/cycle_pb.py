@@ -356,7 +356,6 @@ def encode_cycles(block: Any, diag: Any = True) -> list[bytes]:
 
 
 # --------------------------------------------------------------------------- decoding
-# --------------------------------------------------------------------------- decoding
 
 
 def is_binary(data: bytes) -> bool:
