@@ -130,32 +130,34 @@ def _lean_file(calls, chunk_size: int, batched: bool) -> bytes:
     assert w.lean
     w.start(library="test")
     schema = w.register_schema("x", "jsonschema", b"{}")
-    channels = [w.register_channel(f"/c{k}", "json", schema) for k in range(2)]
-    for channel, stamps, datas, sequence in calls:
+    channels = [w.register_channel(f"/c{k}", "json", schema) for k in range(3)]
+    for messages in calls:
+        messages = [(channels[c], stamp, data, sequence) for c, stamp, data, sequence in messages]
         if batched:
-            w.add_messages(channels[channel], stamps, datas, sequence)
+            w.add_messages(messages)
         else:
-            for i, (stamp, data) in enumerate(zip(stamps, datas, strict=True)):
-                w.add_message(channels[channel], stamp, data, stamp, sequence + i)
+            for channel, stamp, data, sequence in messages:
+                w.add_message(channel, stamp, data, stamp, sequence)
     w.finish()
     return buf.getvalue()
 
 
 def test_add_messages_writes_the_bytes_of_add_message_one_by_one():
     rng = np.random.default_rng(2)
-    calls, seq = [], [0, 0]
-    for k in range(300):  # runs of messages on alternating channels, stamps not monotonic, chunks closing mid-run
-        channel, n = k % 2, int(rng.integers(0, 12))
-        stamps = [int(1e9 + k * 1e8 + j * 1e6 + rng.integers(-5e7, 5e7)) for j in range(n)]
-        calls.append((channel, stamps, [rng.bytes(int(rng.integers(0, 3000))) for _ in range(n)], seq[channel]))
-        seq[channel] += n
+    calls, seq = [], [0, 0, 0]
+    for k in range(300):  # runs of messages on mixed channels, stamps not monotonic, chunks closing mid-run
+        messages = []
+        for j in range(int(rng.integers(0, 12))):
+            channel = int(rng.integers(0, 3)) if k % 3 else 0
+            stamp = int(1e9 + k * 1e8 + j * 1e6 + rng.integers(-5e7, 5e7))
+            messages.append((channel, stamp, rng.bytes(int(rng.integers(0, 3000))), seq[channel]))
+            seq[channel] += 1
+        calls.append(messages)
     batched = _lean_file(calls, 32 << 10, batched=True)
     assert batched == _lean_file(calls, 32 << 10, batched=False)
     reader = make_reader(io.BytesIO(batched), validate_crcs=True)
     assert reader.get_summary().statistics.chunk_count > 20
     assert sum(1 for _ in reader.iter_messages()) == sum(seq)
-    with pytest.raises(ValueError, match="log times"):
-        LeanWriter(io.BytesIO()).add_messages(1, [1, 2], [b"x"])
 
 
 def _write(path, blocks, per_cycle: bool, **options) -> None:

@@ -106,60 +106,51 @@ class LeanWriter(Writer):
         if buf.tell() > self._chunk_size:
             self._Writer__finalize_chunk()  # type: ignore[attr-defined]
 
-    def add_messages(self, channel_id: int, log_times: list[int], datas: list[bytes], sequence: int = 0) -> None:
-        """`add_message` of each ``(log_times[i], datas[i])`` on one channel, in order (publish time = log time,
-        sequence numbers ``sequence + i``): the same bytes, chunks closed after the same messages, with one
-        write per chunk instead of two per message.
+    def add_messages(self, messages: list[tuple[int, int, bytes, int]]) -> None:
+        """`add_message` of each ``(channel_id, log_time, data, sequence)`` in order (publish time = log time): the
+        same bytes, chunks closed after the same messages, one write per chunk instead of two per message.
 
         Parameters
         ----------
-        channel_id : int
-        log_times : list of int
-            [ns], as `add_message`'s.
-        datas : list of bytes
-            The messages, as many as ``log_times``.
-        sequence : int
-            The first message's sequence number.
+        messages : list of (int, int, bytes, int)
+            Channel id, log time [ns], data, sequence number, as `add_message`'s.
         """
-        n = len(datas)
-        if len(log_times) != n:
-            raise ValueError(f"add_messages: {len(log_times)} log times for {n} messages")
         if not self.lean:
-            for i in range(n):
-                super().add_message(channel_id, log_times[i], datas[i], log_times[i], sequence + i)
+            for channel_id, stamp, data, sequence in messages:
+                super().add_message(channel_id, stamp, data, stamp, sequence)
             return
+        n = len(messages)
         if n == 0:
             return
         stats = self._stats
         assert stats is not None
-        first = stats.message_count == 0
-        _widen(stats, first, min(log_times))
-        _widen(stats, False, max(log_times))
-        stats.channel_message_counts[channel_id] += n
+        stamps = [message[1] for message in messages]
+        _widen(stats, stats.message_count == 0, min(stamps))
+        _widen(stats, False, max(stamps))
         stats.message_count += n
-        pack, limit = _HEAD.pack, self._chunk_size
+        counts, pack, limit = stats.channel_message_counts, _HEAD.pack, self._chunk_size
         assert limit is not None
         i = 0
         while i < n:
             builder = self._Writer__chunk_builder  # type: ignore[attr-defined]
             buf = builder.record_writer._buffer  # a new one after each chunk
-            index = builder.message_indices.get(channel_id)
-            if index is None:
-                index = builder.message_indices[channel_id] = _LeanIndex(channel_id=channel_id, records=[])
-            records, parts = index.records, []
+            indices, parts = builder.message_indices, []
             at, start = buf.tell(), i
             while i < n:  # up to the message after which add_message would close the chunk
-                data, stamp = datas[i], log_times[i]
-                records.append((stamp, at))
-                parts.append(pack(_OPCODE_MESSAGE, _FIXED + len(data), channel_id, sequence + i, stamp, stamp))
+                channel_id, stamp, data, sequence = messages[i]
+                index = indices.get(channel_id)
+                if index is None:
+                    index = indices[channel_id] = _LeanIndex(channel_id=channel_id, records=[])
+                index.records.append((stamp, at))
+                counts[channel_id] += 1
+                parts.append(pack(_OPCODE_MESSAGE, _FIXED + len(data), channel_id, sequence, stamp, stamp))
                 parts.append(data)
                 at += _HEAD.size + len(data)
                 i += 1
                 if at > limit:
                     break
-            stamps = log_times[start:i]
-            _widen(builder, builder.num_messages == 0, min(stamps))
-            _widen(builder, False, max(stamps))
+            _widen(builder, builder.num_messages == 0, min(stamps[start:i]))
+            _widen(builder, False, max(stamps[start:i]))
             builder.num_messages += i - start
             buf.write(b"".join(parts))
             if at > limit:

@@ -71,6 +71,7 @@ from __future__ import annotations
 import collections
 import contextlib
 import errno
+import itertools
 import math
 import os
 import platform
@@ -509,37 +510,46 @@ class FlightLogWriter:
             due = np.flatnonzero(slots > before).tolist()
         with self._lock:
             self._last_state = block.label("state", m - 1)
-            channel_id = self._channel[TOPIC_CYCLE]
-            add, leveled = getattr(self._mcap, "add_messages", None) or self._add_messages, self._leveled
+            channels, sequences = self._channel, self._sequence
+            channel_id = channels[TOPIC_CYCLE]
+            first = sequences[channel_id]
+            items: list[tuple[int, int, bytes, int]] = []  # the block's messages in order, the mirror's among them
             start = 0
             for i in [*due, m]:  # the cycles up to each mirrored one, then its /tf and /scene
                 stop = min(i + 1, m)
-                sequence = self._sequence[channel_id]
-                if leveled is not None:  # a full chunk is compressed inside add_message: at our level
-                    leveled.set_level(self._zstd_level)
-                try:
-                    add(channel_id, stamps[start:stop], messages[start:stop], sequence)
-                finally:
-                    if leveled is not None:
-                        leveled.set_level(None)
-                if stop > start:
-                    self._sequence[channel_id] = sequence + stop - start
-                    self.cycles_written += stop - start
-                    self._dirty = True
-                    self._t_end = max(self._t_end, float(t[start:stop].max()))
+                items += zip(
+                    itertools.repeat(channel_id, stop - start),
+                    stamps[start:stop],
+                    messages[start:stop],
+                    range(first + start, first + stop),
+                    strict=True,
+                )
                 start = stop
                 if i < m and fox is not None:
                     record = {"t": float(t[i]), "q": block.q[i], "xi_d": block.xi_d[i], "xi": block.xi[i]}
-                    mirrored = fox.messages(record)
-                    if mirrored:
-                        self._add_all(mirrored, record["t"])
+                    for topic, data in fox.messages(record):
+                        mirror = channels[topic]
+                        items.append((mirror, stamps[i], data, sequences[mirror]))
+                        sequences[mirror] += 1
+            leveled = self._leveled
+            if leveled is not None:  # a full chunk is compressed inside add_messages: at our level
+                leveled.set_level(self._zstd_level)
+            try:
+                add = getattr(self._mcap, "add_messages", None)
+                if add is not None:
+                    add(items)
+                else:  # mcap's own writer (bench_log's comparison)
+                    for channel, stamp, data, sequence in items:
+                        self._mcap.add_message(channel, stamp, data, stamp, sequence)
+            finally:
+                if leveled is not None:
+                    leveled.set_level(None)
+            sequences[channel_id] = first + m
+            self.cycles_written += m
+            self._dirty = True
+            self._t_end = max(self._t_end, float(t.max()))
             if time.monotonic() >= self._next_flush:
                 self._flush()
-
-    def _add_messages(self, channel_id: int, log_times: list[int], datas: list[bytes], sequence: int) -> None:
-        """``LeanWriter.add_messages`` with any mcap writer (one ``add_message`` each)."""
-        for i, (stamp, data) in enumerate(zip(log_times, datas, strict=True)):
-            self._mcap.add_message(channel_id, stamp, data, stamp, sequence + i)
 
     @property
     def dropped(self) -> int:
