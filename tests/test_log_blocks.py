@@ -158,6 +158,23 @@ def test_add_messages_writes_the_bytes_of_add_message_one_by_one():
     reader = make_reader(io.BytesIO(batched), validate_crcs=True)
     assert reader.get_summary().statistics.chunk_count > 20
     assert sum(1 for _ in reader.iter_messages()) == sum(seq)
+    # without the internals it needs (here: chunking off) it is mcap's own add_message, message by message
+    files = []
+    for cls in (LeanWriter, Writer):
+        out = io.BytesIO()
+        w = cls(out, use_chunking=False)
+        w.start(library="test")
+        channel = w.register_channel("/c", "json", w.register_schema("x", "jsonschema", b"{}"))
+        messages = [(channel, 100 - k, bytes([k]) * k, k) for k in range(40)]
+        if cls is LeanWriter:
+            assert not w.lean
+            w.add_messages(messages)
+        else:
+            for c, stamp, data, sequence in messages:
+                w.add_message(c, stamp, data, stamp, sequence)
+        w.finish()
+        files.append(out.getvalue())
+    assert files[0] == files[1]
 
 
 def _write(path, blocks, per_cycle: bool, **options) -> None:

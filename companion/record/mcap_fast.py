@@ -6,7 +6,8 @@ measured at 5-8 us per message on the 2-vCPU development VM: with two or three m
 cycle, most of the log's CPU. `LeanWriter.add_message` packs the record's head in one
 ``struct.pack`` and updates the same statistics and chunk index as the original, so the file is byte
 for byte the one mcap writes (``tests/test_log_encoding.py`` compares them, chunk boundaries and
-summary included).
+summary included). `LeanWriter.add_messages` adds many messages (a block of lockstep cycles and their
+Foxglove mirror, ``FlightLogWriter.write_cycles``) with one write per chunk, the same bytes again.
 
 It reaches into the writer's private state (``Writer.__chunk_builder``, ``__statistics``,
 ``__chunk_size``; mcap 1.2-1.6 have the same layout). When an installed mcap lacks any of it,
