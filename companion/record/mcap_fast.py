@@ -6,7 +6,8 @@ measured at 5-8 us per message on the 2-vCPU development VM: with two or three m
 cycle, most of the log's CPU. `LeanWriter.add_message` packs the record's head in one
 ``struct.pack`` and updates the same statistics and chunk index as the original, so the file is byte
 for byte the one mcap writes (``tests/test_log_encoding.py`` compares them, chunk boundaries and
-summary included).
+summary included). `LeanWriter.add_messages` adds many messages (a block of lockstep cycles and their
+Foxglove mirror, ``FlightLogWriter.write_cycles``) with one write per chunk, the same bytes again.
 
 It reaches into the writer's private state (``Writer.__chunk_builder``, ``__statistics``,
 ``__chunk_size``; mcap 1.2-1.6 have the same layout). When an installed mcap lacks any of it,
@@ -105,6 +106,56 @@ class LeanWriter(Writer):
         buf.write(data)
         if buf.tell() > self._chunk_size:
             self._Writer__finalize_chunk()  # type: ignore[attr-defined]
+
+    def add_messages(self, messages: list[tuple[int, int, bytes, int]]) -> None:
+        """`add_message` of each ``(channel_id, log_time, data, sequence)`` in order (publish time = log time): the
+        same bytes, chunks closed after the same messages, one write per chunk instead of two per message.
+
+        Parameters
+        ----------
+        messages : list of (int, int, bytes, int)
+            Channel id, log time [ns], data, sequence number, as `add_message`'s.
+        """
+        if not self.lean:
+            for channel_id, stamp, data, sequence in messages:
+                super().add_message(channel_id, stamp, data, stamp, sequence)
+            return
+        n = len(messages)
+        if n == 0:
+            return
+        stats = self._stats
+        assert stats is not None
+        stamps = [message[1] for message in messages]
+        _widen(stats, stats.message_count == 0, min(stamps))
+        _widen(stats, False, max(stamps))
+        stats.message_count += n
+        counts, pack, limit = stats.channel_message_counts, _HEAD.pack, self._chunk_size
+        assert limit is not None
+        i = 0
+        while i < n:
+            builder = self._Writer__chunk_builder  # type: ignore[attr-defined]
+            buf = builder.record_writer._buffer  # a new one after each chunk
+            indices, parts = builder.message_indices, []
+            at, start = buf.tell(), i
+            while i < n:  # up to the message after which add_message would close the chunk
+                channel_id, stamp, data, sequence = messages[i]
+                index = indices.get(channel_id)
+                if index is None:
+                    index = indices[channel_id] = _LeanIndex(channel_id=channel_id, records=[])
+                index.records.append((stamp, at))
+                counts[channel_id] += 1
+                parts.append(pack(_OPCODE_MESSAGE, _FIXED + len(data), channel_id, sequence, stamp, stamp))
+                parts.append(data)
+                at += _HEAD.size + len(data)
+                i += 1
+                if at > limit:
+                    break
+            _widen(builder, builder.num_messages == 0, min(stamps[start:i]))
+            _widen(builder, False, max(stamps[start:i]))
+            builder.num_messages += i - start
+            buf.write(b"".join(parts))
+            if at > limit:
+                self._Writer__finalize_chunk()  # type: ignore[attr-defined]
 
 
 __all__ = ["LeanWriter"]

@@ -47,6 +47,12 @@ wave-1 log's CPU), zstd 1 0.36x for 9 % fewer bytes than lz4, no compression
 3, see `_LeveledZstd`). ``CHUNK_SIZE``: 256 KiB, as cheap as 1 MiB or 4 MiB
 and close to what the runtime's 1 s flushes close anyway (~250 kB at 100 Hz).
 
+Blocks of cycles: `FlightLogWriter.write_cycles` logs a `CycleBlock` (the cycles of a block as arrays, as the
+lockstep's compiled blocks leave them) in one call, the same messages in the same order as `write_cycle` of
+each row, the Foxglove mirror's included (``tests/test_log_blocks.py`` holds the files byte for byte): the
+messages are built by numpy (``cycle_pb.encode_cycles``) and added one chunk at a time
+(``mcap_fast.LeanWriter.add_messages``). ``bench/bench_log.py``: ~0.6x of the CPU of a cycle at a time.
+
 A file that cannot be written (disk full, I/O error: any ``OSError``) does not stop
 the run: the writer sets `FlightLogWriter.failure` (one line) at once, stops writing
 to that file, and from then on counts the records it no longer writes (the live-view
@@ -65,6 +71,7 @@ from __future__ import annotations
 import collections
 import contextlib
 import errno
+import itertools
 import math
 import os
 import platform
@@ -77,6 +84,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any, cast
 
+import numpy as np
 from mcap import writer as _mcap_writer
 from mcap.writer import CompressionType, Writer
 
@@ -90,6 +98,7 @@ from .cycle import (
     META_JSON_SCHEMA,
     SCHEMA_VERSION,
     SERVO_HEALTH_JSON_SCHEMA,
+    CycleBlock,
     CycleRecord,
     EventRecord,
     ServoHealth,
@@ -469,6 +478,78 @@ class FlightLogWriter:
             self._queue.put_nowait(record)
         except queue.Full:
             self._queue_full += 1
+
+    def write_cycles(self, block: CycleBlock) -> None:
+        """Log the cycles of ``block`` in one call: the same messages, in the same order, as `write_cycle` of each
+        of its rows (``block.record(i)``), the Foxglove mirror's included.
+
+        Blocking mode with binary cycles encodes the whole block at once (``cycle_pb.encode_cycles``); otherwise
+        (a queue, JSON cycles, a tap, a failed file) the rows go through `write_cycle` one by one. The flush
+        check runs once per block.
+        """
+        if self._closed:
+            raise RuntimeError(f"flight log {self.path} is closed")
+        m = len(block)
+        if m == 0:
+            return
+        t = np.asarray(block.t, dtype=float)
+        if not (self.blocking and self._binary and self.tap is None and self.failure is None) or not bool(
+            np.all(np.abs(t) < 1e9)  # time stamps in int64 (else Python's ints, a record at a time)
+        ):
+            for i in range(m):
+                self.write_cycle(block.record(i))
+            return
+        every = self._diag_every
+        messages = cycle_pb.encode_cycles(block, np.asarray(block.cycle) % every == 0 if every > 0 else False)
+        stamps = np.maximum(0, self.start_epoch_ns + np.round(t * 1e9).astype(np.int64)).tolist()
+        fox = self._fox
+        due: list[int] = []
+        if fox is not None:  # the cycles FoxgloveEmitter.due takes, without asking it per cycle
+            slots = np.floor(t * fox.rate_hz + 1e-6)
+            before = np.maximum.accumulate(np.concatenate(([float(fox._slot)], slots[:-1])))
+            due = np.flatnonzero(slots > before).tolist()
+        with self._lock:
+            self._last_state = block.label("state", m - 1)
+            channels, sequences = self._channel, self._sequence
+            channel_id = channels[TOPIC_CYCLE]
+            first = sequences[channel_id]
+            items: list[tuple[int, int, bytes, int]] = []  # the block's messages in order, the mirror's among them
+            start = 0
+            for i in [*due, m]:  # the cycles up to each mirrored one, then its /tf and /scene
+                stop = min(i + 1, m)
+                items += zip(
+                    itertools.repeat(channel_id, stop - start),
+                    stamps[start:stop],
+                    messages[start:stop],
+                    range(first + start, first + stop),
+                    strict=True,
+                )
+                start = stop
+                if i < m and fox is not None:
+                    record = {"t": float(t[i]), "q": block.q[i], "xi_d": block.xi_d[i], "xi": block.xi[i]}
+                    for topic, data in fox.messages(record):
+                        mirror = channels[topic]
+                        items.append((mirror, stamps[i], data, sequences[mirror]))
+                        sequences[mirror] += 1
+            leveled = self._leveled
+            if leveled is not None:  # a full chunk is compressed inside add_messages: at our level
+                leveled.set_level(self._zstd_level)
+            try:
+                add = getattr(self._mcap, "add_messages", None)
+                if add is not None:
+                    add(items)
+                else:  # mcap's own writer (bench_log's comparison)
+                    for channel, stamp, data, sequence in items:
+                        self._mcap.add_message(channel, stamp, data, stamp, sequence)
+            finally:
+                if leveled is not None:
+                    leveled.set_level(None)
+            sequences[channel_id] = first + m
+            self.cycles_written += m
+            self._dirty = True
+            self._t_end = max(self._t_end, float(t.max()))
+            if time.monotonic() >= self._next_flush:
+                self._flush()
 
     @property
     def dropped(self) -> int:
