@@ -28,7 +28,7 @@ import numpy as np
 
 from companion.arrays import FloatArray
 from companion.control.types import ControlOutput, State
-from companion.model.jit import HAVE_NUMBA, NUMBA_VERSION, bits_float, float_bits, kernel
+from companion.model.jit import HAVE_NUMBA, NUMBA_VERSION, bits_float, float_bits, fma_inline_kernel, fma_kernel
 from companion.model.kernels import GEOM_SIZE, forward_kinematics_k, jacobian_k, terms_k
 
 # ---------------------------------------------------------------- layouts
@@ -98,12 +98,18 @@ W_ED = W_A + 9  # mu_tilde_dot of the surface
 W_EDD = W_ED + 7  # mu_tilde_ddot
 W_X = W_EDD + 7  # filtered mu (LSMC) or the acceleration of the model feed-forward (SMC)
 W_MUT = W_X + 7  # mu_tilde (LSMC)
+# LSMC: the flat loops of the memberships and the Dombi norms run two or four independent streams per
+# iteration (more instructions in flight than one exp-log chain gives), so their lengths are padded:
+# 70 to 72 (2 x 36), 175 to 176 (4 x 44); the padding holds harmless values
+N_MEM = 72
+N_PAIR = 176
 W_Z2 = W_MUT + 7  # LSMC: squared distances of the scaled s (35), then s_dot (35), to the class centres
-W_MEM = W_Z2 + 70  # their memberships (mad)
-W_R = W_MEM + 70  # ((1 - m) / m)^p of each membership, the Dombi norms' shared powers
-W_PA = W_R + 70  # the membership of s in each of the 7 x 25 class pairs
-W_PB = W_PA + 175  # that of s_dot
-W_M = W_PB + 175  # M (7, 7)
+W_MEM = W_Z2 + N_MEM  # their memberships (mad)
+W_R = W_MEM + N_MEM  # ((1 - m) / m)^p of each membership, the Dombi norms' shared powers
+W_PA = W_R + N_MEM  # the membership of s in each of the 7 x 25 class pairs
+W_PB = W_PA + N_PAIR  # that of s_dot
+W_SUM = W_PB + N_PAIR  # r_a + r_b of each pair, then its GAD
+W_M = W_SUM + N_PAIR  # M (7, 7)
 W_C = W_M + 49  # C mu
 W_G = W_C + 7  # G
 WORK_SIZE = W_G + 7
@@ -324,7 +330,7 @@ _P = (
 )
 
 
-@kernel
+@fma_kernel
 def log_k(x: float) -> float:
     """``math.log(x)`` for x >= 0 (fdlibm's e_log.c, without its branches): -inf at 0, nan below 0 or at nan."""
     small = x < 2.2250738585072014e-308  # subnormal (or 0): scaled by 2^54 first
@@ -348,7 +354,7 @@ def log_k(x: float) -> float:
     return y if x >= 0.0 else math.nan
 
 
-@kernel
+@fma_kernel
 def exp_k(x: float) -> float:
     """``math.exp(x)`` (fdlibm's e_exp.c, without its branches); 0 below -1100, inf above 709.79, nan at nan."""
     y = min(max(x, -1100.0), 709.79) if x == x else 0.0  # (nan: returned at the end)
@@ -367,7 +373,21 @@ def exp_k(x: float) -> float:
     return e if x == x else x
 
 
-@kernel
+@fma_inline_kernel
+def dombi_gad_k(a: float, b: float, r_sum: float, alpha: float, inv_p: float) -> float:
+    """``companion.control.lamda.gad`` of one class pair with Dombi norms (p != 1), from ``r_sum = r_a + r_b``.
+
+    ``r_a = ((1 - a) / a)^p`` and ``r_b`` alike; T's and S's roots are both ``ab r_sum^(1/p)``.
+    """
+    ab = a * b
+    ab1 = (1.0 - a) * (1.0 - b)
+    root = ab * exp_k(inv_p * log_k(r_sum))
+    tn = ab / max(ab + root, _TINY)
+    sn = 1.0 - ab1 / max(ab1 + root, _TINY)
+    return alpha * tn + (1.0 - alpha) * sn
+
+
+@fma_kernel
 def saturate_k(par: FloatArray, mu: FloatArray) -> None:
     """``companion.control.types.VelocityLimits.saturate`` in place on ``mu`` (shape (7,))."""
     for i in range(7):
@@ -384,7 +404,7 @@ def saturate_k(par: FloatArray, mu: FloatArray) -> None:
         mu[i] = min(max(mu[i], -lim), lim)
 
 
-@kernel
+@fma_kernel
 def kinematic_k(
     par: FloatArray,
     q: FloatArray,
@@ -444,7 +464,7 @@ def kinematic_k(
     saturate_k(par, mu_c)
 
 
-@kernel
+@fma_kernel
 def sample_dt_k(st: FloatArray, t: float, dt: float) -> float:
     """``Controller.step``'s sample time: ``dt`` at the first step, else ``t - t_previous``, >= 0."""
     dt_sample = dt if st[S_T] == 0.0 else t - st[S_T + 1]
@@ -453,7 +473,7 @@ def sample_dt_k(st: FloatArray, t: float, dt: float) -> float:
     return max(dt_sample, 0.0)
 
 
-@kernel
+@fma_kernel
 def dirty_derivative_k(st: FloatArray, off: int, tau: float, x: FloatArray, dt: float, y: FloatArray) -> None:
     """``companion.control.filters.DirtyDerivative.step``; its state at ``st[off : off + 15]``, output into ``y``."""
     if st[off] == 0.0 or dt <= 0.0:
@@ -471,7 +491,7 @@ def dirty_derivative_k(st: FloatArray, off: int, tau: float, x: FloatArray, dt: 
         y[i] = yi
 
 
-@kernel
+@fma_kernel
 def low_pass_k(st: FloatArray, off: int, tau: float, x: FloatArray, dt: float, y: FloatArray) -> None:
     """``companion.control.filters.LowPass.step``; its state at ``st[off : off + 8]``, output into ``y``."""
     if st[off] == 0.0 or tau == 0.0:
@@ -485,7 +505,7 @@ def low_pass_k(st: FloatArray, off: int, tau: float, x: FloatArray, dt: float, y
         y[i] = st[off + 1 + i]
 
 
-@kernel
+@fma_kernel
 def surface_k(
     par: FloatArray,
     st: FloatArray,
@@ -512,7 +532,7 @@ def surface_k(
         s_dot[i] = lp * e_d[i] + li * mu_tilde[i] + ld * e_dd[i]
 
 
-@kernel
+@fma_kernel
 def model_feedforward_k(
     pi: FloatArray, g: float, q: FloatArray, mu: FloatArray, accel: FloatArray, mu_ref: FloatArray, work: FloatArray
 ) -> None:
@@ -529,7 +549,7 @@ def model_feedforward_k(
         mu_ref[i] = acc + c[i] + G[i]
 
 
-@kernel
+@fma_kernel
 def _work(out: FloatArray, n_diag: int) -> FloatArray:
     """The temporaries at the end of a step's ``out`` (``O_DIAG + n_diag`` outputs first); checks its length."""
     if out.shape[0] != O_DIAG + n_diag + WORK_SIZE:
@@ -540,7 +560,7 @@ def _work(out: FloatArray, n_diag: int) -> FloatArray:
 # ---------------------------------------------------------------- one compiled step per compensator
 
 
-@kernel
+@fma_kernel
 def step_kinematic(
     par: FloatArray,
     st: FloatArray,
@@ -560,7 +580,7 @@ def step_kinematic(
     saturate_k(par, out[O_MUREF : O_MUREF + 7])
 
 
-@kernel
+@fma_kernel
 def step_inverse_dynamics(
     par: FloatArray,
     st: FloatArray,
@@ -590,7 +610,7 @@ def step_inverse_dynamics(
     saturate_k(par, mu_ref)
 
 
-@kernel
+@fma_kernel
 def step_smc(
     par: FloatArray,
     st: FloatArray,
@@ -630,7 +650,7 @@ def step_smc(
     saturate_k(par, mu_ref)
 
 
-@kernel
+@fma_kernel
 def step_lsmc(
     par: FloatArray,
     st: FloatArray,
@@ -675,13 +695,16 @@ def step_lsmc(
             z = (o_sd - centre) / sigma
             z2[35 + 5 * i + k] = z * z
     # memberships (mad), and for Dombi r = ((1 - m) / m)^p with log m = -z^2 / 2: flat loops, vectorised
-    m = work[W_MEM : W_MEM + 70]
-    r = work[W_R : W_R + 70]
-    for j in range(70):
+    z2[70] = z2[71] = 1.0  # padding
+    m = work[W_MEM : W_MEM + N_MEM]
+    r = work[W_R : W_R + N_MEM]
+    h2 = N_MEM // 2
+    for j in range(h2):
         m[j] = exp_k(-0.5 * z2[j])
+        m[j + h2] = exp_k(-0.5 * z2[j + h2])
     # the pairs, flat: membership of s in a[j], of s_dot in b[j], j = 25 i + 5 (class of s) + (class of s_dot)
-    pa = work[W_PA : W_PA + 175]
-    pb = work[W_PB : W_PB + 175]
+    pa = work[W_PA : W_PA + N_PAIR]
+    pb = work[W_PB : W_PB + N_PAIR]
     for i in range(7):
         for a_ in range(5):
             for b_ in range(5):
@@ -695,22 +718,25 @@ def step_lsmc(
             sn = 1.0 - (1.0 - a) * (1.0 - b) / max(1.0 - ab, _TINY)
             gads[j] = alpha * tn + (1.0 - alpha) * sn
     else:
-        for j in range(70):
+        for j in range(h2):
             r[j] = exp_k(p * (log_k(1.0 - m[j]) + 0.5 * z2[j]))
+            r[j + h2] = exp_k(p * (log_k(1.0 - m[j + h2]) + 0.5 * z2[j + h2]))
         # dombi_t's (b (1-a))^p + (a (1-b))^p is (ab)^p (r_a + r_b), and dombi_s = 1 - T(1-a, 1-b) has the
         # same sum: one root per class pair, (sum)^(1/p) = ab (r_a + r_b)^(1/p)
+        g = work[W_SUM : W_SUM + N_PAIR]
         for i in range(7):
             for a_ in range(5):
                 for b_ in range(5):
-                    gads[25 * i + 5 * a_ + b_] = r[5 * i + a_] + r[35 + 5 * i + b_]
-        for j in range(175):
-            a, b = pa[j], pb[j]
-            ab = a * b
-            ab1 = (1.0 - a) * (1.0 - b)
-            root = ab * exp_k(inv_p * log_k(gads[j]))
-            tn = ab / max(ab + root, _TINY)
-            sn = 1.0 - ab1 / max(ab1 + root, _TINY)
-            gads[j] = alpha * tn + (1.0 - alpha) * sn
+                    g[25 * i + 5 * a_ + b_] = r[5 * i + a_] + r[35 + 5 * i + b_]
+        pa[175] = pb[175] = 0.5  # padding
+        g[175] = 1.0
+        q4 = N_PAIR // 4
+        for j in range(q4):
+            g[j] = dombi_gad_k(pa[j], pb[j], g[j], alpha, inv_p)
+            g[j + q4] = dombi_gad_k(pa[j + q4], pb[j + q4], g[j + q4], alpha, inv_p)
+            g[j + 2 * q4] = dombi_gad_k(pa[j + 2 * q4], pb[j + 2 * q4], g[j + 2 * q4], alpha, inv_p)
+            g[j + 3 * q4] = dombi_gad_k(pa[j + 3 * q4], pb[j + 3 * q4], g[j + 3 * q4], alpha, inv_p)
+        gads[:] = g[:175]
     for i in range(7):
         acc_c = 0.0
         for k in range(5):

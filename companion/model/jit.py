@@ -25,6 +25,13 @@ except ImportError:  # pragma: no cover - exercised in a subprocess without numb
     NUMBA_VERSION = ""
 
 
+def _njit(f: F, **options: Any) -> F:
+    if not HAVE_NUMBA:
+        return f
+    out: F = cast(F, numba.njit(cache=True, error_model="numpy", **options)(f))
+    return out
+
+
 def kernel(f: F) -> F:
     """Compile ``f`` with ``numba.njit(cache=True, error_model="numpy")``; unchanged without numba.
 
@@ -33,10 +40,37 @@ def kernel(f: F) -> F:
     f : callable
         A function numba's nopython mode can compile.
     """
-    if not HAVE_NUMBA:
-        return f
-    out: F = cast(F, numba.njit(cache=True, error_model="numpy")(f))
-    return out
+    return _njit(f)
+
+
+def fma_kernel(f: F) -> F:
+    """As `kernel`, and ``fastmath={"contract"}``: ``a * b + c`` may become one fused multiply-add.
+
+    The only fast-math flag: a contraction rounds once instead of twice (never less accurate, and the
+    ordering, NaN and infinity semantics stay IEEE's), which shortens the polynomial chains of the
+    LSMC's exp and log. Results may differ from the uncontracted ones by an ulp (well inside the
+    1e-12 the kernels are held to).
+
+    Parameters
+    ----------
+    f : callable
+        A function numba's nopython mode can compile.
+    """
+    return _njit(f, fastmath={"contract"})
+
+
+def fma_inline_kernel(f: F) -> F:
+    """As `fma_kernel`, and inlined into its callers by numba (``inline="always"``).
+
+    For a helper called inside a loop that must vectorise: LLVM does not inline a helper that is
+    itself a few inlined exp and log long, and a call in the loop body keeps the loop scalar.
+
+    Parameters
+    ----------
+    f : callable
+        A function numba's nopython mode can compile.
+    """
+    return _njit(f, fastmath={"contract"}, inline="always")
 
 
 def float_bits(x: float) -> int:
@@ -106,4 +140,4 @@ if HAVE_NUMBA:
         return impl
 
 
-__all__ = ["HAVE_NUMBA", "NUMBA_VERSION", "bits_float", "float_bits", "kernel"]
+__all__ = ["HAVE_NUMBA", "NUMBA_VERSION", "bits_float", "float_bits", "fma_inline_kernel", "fma_kernel", "kernel"]
