@@ -10,11 +10,12 @@ Data layout (flat float64 vectors, so that a call crosses the Python/numba bound
 arguments and no allocation):
 
 - ``par``: parameters, written once by ``pack_*`` from the readable objects (``P_*`` offsets);
-- ``st``: the filters' and integrators' state, zero after reset (``S_*`` offsets);
+- ``st`` (``STATE_SIZE`` long): the filters' and integrators' state, zero after reset (``S_*`` offsets),
+  then from ``S_WORK`` the step's temporaries (``WORK_SIZE`` of them, ``W_*``: a step allocates nothing,
+  and they stay in the caches between cycles, in the one array a controller keeps);
 - the cycle's inputs ``q``, ``mu`` (shape (7,)), ``xi_d``, ``xi_d_dot`` (shape (3,)), ``t``, ``dt``;
 - ``out`` (written by the kernel, ``OUT_SIZE[name]`` long): ``[mu_ref (7), mu_c (7), xi (3), xi_tilde (3),
-  diagnostics..., work]`` (``O_*``; the last ``WORK_SIZE`` entries hold the step's temporaries, ``W_*``,
-  so a step allocates nothing). ``CompiledStep.step`` passes a new array per call (the ``ControlOutput``
+  diagnostics...]`` (``O_*``). ``CompiledStep.step`` passes a new array per call (the ``ControlOutput``
   of a cycle holds views of it); the loop's ``CompiledStep.run`` reuses one buffer.
 """
 
@@ -85,11 +86,12 @@ S_D2 = S_D1 + 15
 S_DMUC = S_D2 + 15
 S_INT = S_DMUC + 15
 S_LP = S_INT + 7
-STATE_SIZE = S_LP + 8
+S_WORK = S_LP + 8
+"""First temporary of a step in ``st`` (``W_*`` count from here)."""
 
 O_MUREF, O_MUC, O_XI, O_XIT, O_DIAG = 0, 7, 14, 17, 20
 
-# work: the kernels' temporaries, the last WORK_SIZE entries of ``out`` (no allocation inside a step)
+# work: the kernels' temporaries, ``st[S_WORK:]`` (no allocation inside a step); nothing carries over a cycle
 W_J = 0  # Jacobian (3, 7)
 W_MU0 = W_J + 21  # mu_0 of the kinematic controller
 W_RHS = W_MU0 + 7  # right-hand side of the 3x3 solve
@@ -113,6 +115,8 @@ W_M = W_SUM + N_PAIR  # M (7, 7)
 W_C = W_M + 49  # C mu
 W_G = W_C + 7  # G
 WORK_SIZE = W_G + 7
+STATE_SIZE = S_WORK + WORK_SIZE
+"""Length of ``st``: the state, then the temporaries."""
 
 DIAGNOSTICS: dict[str, tuple[tuple[str, tuple[int, ...]], ...]] = {
     "kinematic": (),
@@ -123,9 +127,9 @@ DIAGNOSTICS: dict[str, tuple[tuple[str, tuple[int, ...]], ...]] = {
 """Diagnostics of each compensator's step, in the order of ``out`` after ``O_DIAG``: name, shape."""
 
 OUT_SIZE: dict[str, int] = {
-    name: O_DIAG + sum(math.prod(shape) for _, shape in diag) + WORK_SIZE for name, diag in DIAGNOSTICS.items()
+    name: O_DIAG + sum(math.prod(shape) for _, shape in diag) for name, diag in DIAGNOSTICS.items()
 }
-"""Length of each step's ``out``: outputs, diagnostics, then ``WORK_SIZE`` of temporaries."""
+"""Length of each step's ``out``: outputs, then diagnostics."""
 
 _TINY = 1e-300  # as companion.control.lamda
 
@@ -550,11 +554,11 @@ def model_feedforward_k(
 
 
 @fma_kernel
-def _work(out: FloatArray, n_diag: int) -> FloatArray:
-    """The temporaries at the end of a step's ``out`` (``O_DIAG + n_diag`` outputs first); checks its length."""
-    if out.shape[0] != O_DIAG + n_diag + WORK_SIZE:
-        raise ValueError("control step: out must have OUT_SIZE entries")
-    return out[O_DIAG + n_diag :]
+def _work(st: FloatArray, out: FloatArray, n_diag: int) -> FloatArray:
+    """The temporaries at the end of ``st``; checks the lengths of ``st`` and ``out`` (``O_DIAG + n_diag``)."""
+    if st.shape[0] != STATE_SIZE or out.shape[0] != O_DIAG + n_diag:
+        raise ValueError("control step: st must have STATE_SIZE entries, out OUT_SIZE")
+    return st[S_WORK:]
 
 
 # ---------------------------------------------------------------- one compiled step per compensator
@@ -573,7 +577,7 @@ def step_kinematic(
     out: FloatArray,
 ) -> None:
     """``Controller.step`` with ``companion.control.compensators.KinematicOnly``."""
-    work = _work(out, 0)
+    work = _work(st, out, 0)
     kinematic_k(par, q, mu, xi_d, xi_d_dot, out, work)
     sample_dt_k(st, t, dt)
     out[O_MUREF : O_MUREF + 7] = out[O_MUC : O_MUC + 7]
@@ -593,7 +597,7 @@ def step_inverse_dynamics(
     out: FloatArray,
 ) -> None:
     """``Controller.step`` with ``companion.control.compensators.InverseDynamics.step``."""
-    work = _work(out, 14)
+    work = _work(st, out, 14)
     kinematic_k(par, q, mu, xi_d, xi_d_dot, out, work)
     h = sample_dt_k(st, t, dt)
     mu_c = out[O_MUC : O_MUC + 7]
@@ -623,7 +627,7 @@ def step_smc(
     out: FloatArray,
 ) -> None:
     """``Controller.step`` with ``companion.control.compensators.SlidingMode.step``."""
-    work = _work(out, 21)
+    work = _work(st, out, 21)
     kinematic_k(par, q, mu, xi_d, xi_d_dot, out, work)
     h = sample_dt_k(st, t, dt)
     mu_c = out[O_MUC : O_MUC + 7]
@@ -664,7 +668,7 @@ def step_lsmc(
 ) -> None:
     """``Controller.step`` with ``companion.control.compensators.LSMC.step`` (and ``companion.control.lamda``:
     ``mad``, ``gad`` / ``dombi_t`` / ``dombi_s``, ``LamdaContinuous``, ``LamdaDiscontinuous``)."""
-    work = _work(out, 203)
+    work = _work(st, out, 203)
     kinematic_k(par, q, mu, xi_d, xi_d_dot, out, work)
     h = sample_dt_k(st, t, dt)
     mu_c = out[O_MUC : O_MUC + 7]
@@ -684,7 +688,7 @@ def step_lsmc(
     hamacher = p == 1.0
     inv_p = 1.0 / p
     # squared distances to the class centres: s of channel i at [5 i + k], s_dot at [35 + 5 i + k]
-    z2 = work[W_Z2 : W_Z2 + 70]
+    z2 = work[W_Z2 : W_Z2 + N_MEM]
     for i in range(7):
         o_s = min(max(par[P_L_K2 + i] * s[i], -1.0), 1.0)
         o_sd = min(max(par[P_L_KCL + i] * s_dot[i], -1.0), 1.0)
@@ -801,7 +805,7 @@ class CompiledStep:
         self.state = np.zeros(STATE_SIZE)
         self.size = OUT_SIZE[name]
         self.buf = np.zeros(self.size)
-        """``run``'s output: ``[mu_ref, mu_c, xi, xi_tilde, diagnostics, work]`` (``O_*``, ``WORK_SIZE``)."""
+        """``run``'s output: ``[mu_ref, mu_c, xi, xi_tilde, diagnostics]`` (``O_*``)."""
         self._mu_ref = self.buf[O_MUREF:O_MUC]
         self._valid = False  # buf holds the newest run's output (warm() overwrites it)
         self._scratch = np.zeros(STATE_SIZE)  # warm()'s copy of the state
@@ -818,7 +822,7 @@ class CompiledStep:
             else:
                 self._matrices.append((key, slice(k, k + n), shape))
             k += n
-        self._n_out = k  # outputs and diagnostics, before the work
+        self._n_out = k  # outputs and diagnostics
 
     def reset(self) -> None:
         """Zero the filters, integrators and the previous sample time."""
