@@ -17,6 +17,12 @@ Ratios printed (issue 14):
 - each compiled step (LSMC, inverse dynamics, SMC, kinematic) against its readable numpy step:
   target <= 10 %.
 
+And what ``lsmc/run`` is made of, in the same rounds: the LSMC kernel alone (called from a numba
+loop, no Python in between), the exp and log it computes alone (the same counts on a step's own
+values: 72 exp for the memberships, 72 exp + log for the Dombi powers, 176 exp + log for the
+roots), the call of an empty compiled function with the step's 9 arguments (crossing from Python
+into numba), and the kernel called from Python without the ``Controller``/``CompiledStep`` layers.
+
 With ``--in-loop S`` (``--no-warm``: without the loop's ``Controller.warm`` in its spin): also
 ``Controller.run`` (the loop's call of the step) inside the real 100 Hz loop (the App against the
 simulated links, tracking with LSMC, as ``bench/bench_loop.py`` runs it) for S seconds, p50 and p99,
@@ -45,6 +51,45 @@ from companion.control.lamda import GAMMA_CONTINUOUS, GAMMA_DISCONTINUOUS
 from companion.model import ModelParams
 from companion.model.jit import HAVE_NUMBA, NUMBA_VERSION
 from companion.trajectory import Lemniscate
+
+if HAVE_NUMBA:
+    import numba
+
+    from companion.control import kernels as ck
+
+    # not cached (cache=True would keep a copy of step_lsmc that an edit of the kernels does not refresh)
+    @numba.njit
+    def _empty_step(par, st, q, mu, xi_d, xi_d_dot, t, dt, out):
+        """A compiled step with nothing inside: the cost of the call from Python (9 arguments)."""
+
+    @numba.njit
+    def _steps_in_numba(par, st, qs, mus, xds, xdds, ts, dt, out):
+        """``step_lsmc`` on each row, from a numba loop: the kernel without any call from Python."""
+        for i in range(qs.shape[0]):
+            ck.step_lsmc(par, st, qs[i], mus[i], xds[i], xdds[i], ts[i], dt, out)
+
+    @numba.njit(fastmath={"contract"})
+    def _lsmc_exp_log(st, p, reps, y):
+        """The LSMC step's exp and log alone (``st`` after a Dombi step: its z2, m and r), ``reps`` times."""
+        w = st[ck.S_WORK :]
+        z2 = w[ck.W_Z2 : ck.W_Z2 + ck.N_MEM]
+        m = w[ck.W_MEM : ck.W_MEM + ck.N_MEM]
+        r = w[ck.W_R : ck.W_R + ck.N_MEM]
+        sums = y[2 * ck.N_MEM + ck.N_PAIR :]  # r_a + r_b of each pair, as the step lays them out
+        for i in range(7):
+            for a in range(5):
+                for b in range(5):
+                    sums[25 * i + 5 * a + b] = r[5 * i + a] + r[35 + 5 * i + b]
+        sums[175] = 1.0
+        inv_p = 1.0 / p
+        for _ in range(reps):
+            for j in range(ck.N_MEM):
+                y[j] = ck.exp_k(-0.5 * z2[j])
+            for j in range(ck.N_MEM):
+                y[ck.N_MEM + j] = ck.exp_k(p * (ck.log_k(1.0 - m[j]) + 0.5 * z2[j]))
+            for j in range(ck.N_PAIR):
+                y[2 * ck.N_MEM + j] = ck.exp_k(inv_p * ck.log_k(sums[j]))
+
 
 BUDGET_S = 0.010  # one cycle at 100 Hz
 NAIVE_TARGET = 0.01
@@ -161,7 +206,23 @@ def bench(n: int, rounds: int = 10) -> dict[str, np.ndarray]:
     for s, r in zip(states[:200], refs[:200], strict=True):
         fast.run(s.q, s.mu, s.t, r, 0.01)
     fast.reset()
-    out_ns: dict[str, list[int]] = {k: [] for k in [*ctls, "lsmc/naive", "lsmc/run", "lsmc/output"]}
+    floor = ("floor/numba", "floor/exp_log", "floor/empty_call", "floor/kernel")
+    out_ns: dict[str, list[int]] = {k: [] for k in [*ctls, "lsmc/naive", "lsmc/run", "lsmc/output", *floor]}
+    k_st = np.zeros(0)
+    if HAVE_NUMBA:  # the floor's arrays: the kernel's own par, a state and an output of its own
+        fk = fast._compiled
+        assert fk is not None
+        k_par, k_st, k_out = fk.par, np.zeros_like(fk.state), np.zeros_like(fk.buf)
+        rows = [
+            np.array(col)
+            for col in zip(*[(s.q, s.mu, r.xi_d, r.xi_d_dot) for s, r in zip(states, refs, strict=True)], strict=True)
+        ]
+        ts = np.array([s.t for s in states])
+        _steps_in_numba(k_par, k_st, *(a[:10] for a in rows), ts[:10], 0.01, k_out)
+        y = np.zeros(2 * ck.N_MEM + 2 * ck.N_PAIR)
+        _lsmc_exp_log(k_st, float(g.p), 1, y)
+        _empty_step(k_par, k_st, states[0].q, states[0].mu, refs[0].xi_d, refs[0].xi_d_dot, 0.0, 0.01, k_out)
+        k_st[:] = 0.0
     per_round = max(1, n // rounds)
     gc.disable()
     try:
@@ -180,9 +241,33 @@ def bench(n: int, rounds: int = 10) -> dict[str, np.ndarray]:
                 t2 = clock()
                 out_ns["lsmc/run"].append(t1 - t0)
                 out_ns["lsmc/output"].append(t2 - t1)
+            if HAVE_NUMBA:
+                sl = slice(chunk.start, chunk.stop)
+                st0 = k_st.copy()
+                best_k = best_e = 1 << 62  # each the best of 3 passes over the round's inputs (a mean each)
+                for _ in range(3):
+                    k_st[:] = st0
+                    t0 = clock()
+                    _steps_in_numba(k_par, k_st, *(a[sl] for a in rows), ts[sl], 0.01, k_out)
+                    best_k = min(best_k, clock() - t0)
+                    t0 = clock()
+                    _lsmc_exp_log(k_st, float(g.p), len(chunk), y)
+                    best_e = min(best_e, clock() - t0)
+                out_ns["floor/numba"].append(best_k // len(chunk))
+                out_ns["floor/exp_log"].append(best_e // len(chunk))
+                k_st[:] = st0  # the same states again, called from Python
+                for i in chunk:
+                    s, r = states[i], refs[i]
+                    t0 = clock()
+                    _empty_step(k_par, k_st, s.q, s.mu, r.xi_d, r.xi_d_dot, s.t, 0.01, k_out)
+                    t1 = clock()
+                    ck.step_lsmc(k_par, k_st, s.q, s.mu, r.xi_d, r.xi_d_dot, s.t, 0.01, k_out)
+                    t2 = clock()
+                    out_ns["floor/empty_call"].append(t1 - t0)
+                    out_ns["floor/kernel"].append(t2 - t1)
     finally:
         gc.enable()
-    return {k: np.array(v) * 1e-9 for k, v in out_ns.items()}
+    return {k: np.array(v) * 1e-9 for k, v in out_ns.items() if v}
 
 
 def in_loop(seconds: float, warm_up: bool = True, touch: bool = False) -> dict[str, Any]:
@@ -326,6 +411,19 @@ def main() -> None:
     for name in COMPENSATORS:
         r = med[f"{name}/compiled"] / med[f"{name}/numpy"]
         print(f"  {name:17s} compiled / numpy  {r:7.4f}  target <= {NUMPY_TARGET:.2f}: {_verdict(r, NUMPY_TARGET)}")
+    if "floor/numba" in med:
+        naive = med["lsmc/naive"]
+        print(f"what lsmc/run is made of (medians, us; / naive LAMDA; the 1 % target is {naive * 1e4:.2f} us here):")
+        parts = [
+            ("lsmc kernel alone (numba loop, best of 3)", med["floor/numba"]),
+            ("  its exp and log alone (best of 3)", med["floor/exp_log"]),
+            ("empty 9-argument compiled call", med["floor/empty_call"]),
+            ("lsmc kernel called from Python", med["floor/kernel"]),
+            ("lsmc/run (Controller.run)", med["lsmc/run"]),
+        ]
+        for label, v in parts:
+            print(f"  {label:40s} {v * 1e6:7.2f} us  {v / naive:7.4f}")
+        print(f"  load {_loadavg()}")
     if args.in_loop > 0:
         lp = in_loop(args.in_loop, not args.no_warm, args.touch)
         ratio = lp["loop_p50"] / lp["tight_p50"]
