@@ -823,6 +823,7 @@ class CompiledStep:
                 self._matrices.append((key, slice(k, k + n), shape))
             k += n
         self._n_out = k  # outputs and diagnostics
+        self._heads = (slice(O_MUREF, O_MUC), slice(O_MUC, O_XI), slice(O_XI, O_XIT), slice(O_XIT, O_DIAG))
 
     def reset(self) -> None:
         """Zero the filters, integrators and the previous sample time."""
@@ -896,7 +897,8 @@ class CompiledStep:
         diag = {key: out[sl] for key, sl in self._vectors}
         for key, sl, shape in self._matrices:
             diag[key] = out[sl].reshape(shape)
-        return ControlOutput(out[O_MUREF:O_MUC], out[O_MUC:O_XI], out[O_XI:O_XIT], out[O_XIT:O_DIAG], diag)
+        mu_ref, mu_c, xi, xi_tilde = self._heads
+        return ControlOutput(out[mu_ref], out[mu_c], out[xi], out[xi_tilde], diag)
 
     def step(self, state: State, ref: _RefLike, dt: float) -> ControlOutput:
         """One cycle, as ``Controller.step`` (a new output array per call).
@@ -911,7 +913,12 @@ class CompiledStep:
             Time since the previous step [s] (first step only).
         """
         out = np.empty(self.size)
-        self._last = self._call((state.q, state.mu, ref.xi_d, ref.xi_d_dot, state.t, dt), out)
+        args = (state.q, state.mu, ref.xi_d, ref.xi_d_dot, state.t, dt)
+        try:  # _call's first attempt, inlined (as in run)
+            self.fn(self.par, self.state, *args, out)
+        except TypeError:
+            args = self._call(args, out)
+        self._last = args
         self._valid = False
         return self._output(out)
 
