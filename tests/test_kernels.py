@@ -174,6 +174,25 @@ def test_the_loops_fast_path_gives_what_step_gives(name, compiled):
 
 
 @needs_numba
+@pytest.mark.parametrize("variant", ["kinematic", "inverse_dynamics", "smc", "lsmc", "lsmc-paper", "lsmc-dombi-bare"])
+def test_a_step_reads_none_of_the_last_steps_temporaries(variant):
+    # the temporaries (and the padding of the LSMC's flat loops) live at the end of st, kept between cycles:
+    # a step must write each before reading it. With them set to NaN before every step, bit for bit the same
+    from companion.control import kernels as ck
+
+    name, gains = VARIANTS[variant]
+    a, _ = pair(name, gains)
+    b, _ = pair(name, gains)
+    assert a._compiled is not None and b._compiled is not None
+    for k, (state, ref) in enumerate(random_inputs(300, seed=13)):
+        b._compiled.state[ck.S_WORK :] = np.nan
+        oa, ob = a.step(state, ref, 0.01), b.step(state, ref, 0.01)
+        assert max(compare(ob, oa).values()) == 0.0, k
+        assert np.all(np.isfinite(oa.mu_ref)), k
+    assert np.isnan(a._compiled.state[ck.S_WORK :]).sum() == 0
+
+
+@needs_numba
 def test_warm_leaves_the_fast_path_state_alone_but_spends_its_output():
     a, b = make_controller("lsmc"), make_controller("lsmc")
     for k, (state, ref) in enumerate(random_inputs(100, seed=5)):
