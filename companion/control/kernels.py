@@ -687,6 +687,7 @@ def step_lsmc(
     zeta_c, zeta_d = par[P_L_ZETA_C], par[P_L_ZETA_D]
     hamacher = p == 1.0
     inv_p = 1.0 / p
+    inv_sigma = 1.0 / sigma  # a product, not 70 divisions (z within an ulp of lamda.mad's)
     # squared distances to the class centres: s of channel i at [5 i + k], s_dot at [35 + 5 i + k]
     z2 = work[W_Z2 : W_Z2 + N_MEM]
     for i in range(7):
@@ -694,18 +695,27 @@ def step_lsmc(
         o_sd = min(max(par[P_L_KCL + i] * s_dot[i], -1.0), 1.0)
         for k in range(5):
             centre = par[P_L_CENTRES + k]
-            z = (o_s - centre) / sigma
+            z = (o_s - centre) * inv_sigma
             z2[5 * i + k] = z * z
-            z = (o_sd - centre) / sigma
+            z = (o_sd - centre) * inv_sigma
             z2[35 + 5 * i + k] = z * z
     # memberships (mad), and for Dombi r = ((1 - m) / m)^p with log m = -z^2 / 2: flat loops, vectorised
     z2[70] = z2[71] = 1.0  # padding
     m = work[W_MEM : W_MEM + N_MEM]
     r = work[W_R : W_R + N_MEM]
     h2 = N_MEM // 2
-    for j in range(h2):
-        m[j] = exp_k(-0.5 * z2[j])
-        m[j + h2] = exp_k(-0.5 * z2[j + h2])
+    if hamacher:
+        for j in range(h2):
+            m[j] = exp_k(-0.5 * z2[j])
+            m[j + h2] = exp_k(-0.5 * z2[j + h2])
+    else:  # the same loop gives r
+        for j in range(h2):
+            m_a = exp_k(-0.5 * z2[j])
+            m_b = exp_k(-0.5 * z2[j + h2])
+            m[j] = m_a
+            m[j + h2] = m_b
+            r[j] = exp_k(p * (log_k(1.0 - m_a) + 0.5 * z2[j]))
+            r[j + h2] = exp_k(p * (log_k(1.0 - m_b) + 0.5 * z2[j + h2]))
     # the pairs, flat: membership of s in a[j], of s_dot in b[j], j = 25 i + 5 (class of s) + (class of s_dot)
     pa = work[W_PA : W_PA + N_PAIR]
     pb = work[W_PB : W_PB + N_PAIR]
@@ -722,9 +732,6 @@ def step_lsmc(
             sn = 1.0 - (1.0 - a) * (1.0 - b) / max(1.0 - ab, _TINY)
             gads[j] = alpha * tn + (1.0 - alpha) * sn
     else:
-        for j in range(h2):
-            r[j] = exp_k(p * (log_k(1.0 - m[j]) + 0.5 * z2[j]))
-            r[j + h2] = exp_k(p * (log_k(1.0 - m[j + h2]) + 0.5 * z2[j + h2]))
         # dombi_t's (b (1-a))^p + (a (1-b))^p is (ab)^p (r_a + r_b), and dombi_s = 1 - T(1-a, 1-b) has the
         # same sum: one root per class pair, (sum)^(1/p) = ab (r_a + r_b)^(1/p)
         g = work[W_SUM : W_SUM + N_PAIR]
