@@ -2,6 +2,7 @@
 
 import errno
 import math
+import os
 import time
 
 import dynamixel_sdk.port_handler as sdk_port_handler
@@ -437,3 +438,121 @@ def test_round_trip_time_at_1_mbps():
     finally:
         lk.close()
         b.stop()
+
+
+# ---------------------------------------------------------------- the per-cycle packet path (no SDK packet code)
+
+
+class _CapturePort:
+    """Stands in for a PortHandler: keeps what the SDK's txPacket writes."""
+
+    is_using = False
+    tx_time_per_byte = 0.01
+
+    def __init__(self):
+        self.sent = []
+
+    def clearPort(self):
+        pass
+
+    def writePort(self, packet):
+        self.sent.append(bytes(packet))
+        return len(packet)
+
+    def setPacketTimeout(self, n):
+        pass
+
+
+def test_packets_equal_the_sdks():
+    import dynamixel_sdk
+
+    from companion.links import arm_dynamixel as ad
+
+    ph = dynamixel_sdk.PacketHandler(2.0)
+    rng = np.random.default_rng(0)
+    for start, length in ((128, 8), (126, 21), (98, 1)):
+        port = _CapturePort()
+        g = dynamixel_sdk.GroupSyncRead(port, ph, start, length)
+        for i in IDS:
+            g.addParam(i)
+        assert g.txPacket() == dynamixel_sdk.COMM_SUCCESS
+        assert ad.sync_read_packet(start, length, IDS) == port.sent[-1]
+    for _ in range(300):
+        values = [int(v) for v in rng.integers(-1023, 1024, 3)]
+        if rng.random() < 0.2:  # every byte pattern, stuffing included (FF FF FD inside the values)
+            values = [int(v) for v in rng.integers(-(2**31), 2**31, 3)]
+        port = _CapturePort()
+        g = dynamixel_sdk.GroupSyncWrite(port, ph, 104, 4)
+        for i, v in zip(IDS, values, strict=True):
+            g.addParam(i, su.int32_to_bytes(v))
+        assert g.txPacket() == dynamixel_sdk.COMM_SUCCESS
+        assert ad.sync_write_packet(104, IDS, values) == port.sent[-1], values
+    # FF FF FD inside the values: the protocol inserts an FD (the emulator, written from the e-manual, agrees).
+    # dynamixel-sdk 4.1.0 would send it unstuffed: its txPacket drops addStuffing's result when the length grows.
+    stuffed = [0x00FDFFFF, -1, 0]
+    params = bytes([104, 0, 4, 0]) + b"".join(
+        bytes([i]) + (v & 0xFFFFFFFF).to_bytes(4, "little") for i, v in zip(IDS, stuffed, strict=True)
+    )
+    want = db.instruction_packet(0xFE, db.INST_SYNC_WRITE, params)
+    assert ad.sync_write_packet(104, IDS, stuffed) == want
+    assert len(want) == 30 and db.parse_packet(want)[2] == params
+    assert ad.crc16(b"\xff\xff\xfd\x00\x01\x03\x00\x01") == ph.updateCRC(
+        0, list(b"\xff\xff\xfd\x00\x01\x03\x00\x01"), 8
+    )
+
+
+def test_take_status_by_the_sdks_rules():
+    from companion.links import arm_dynamixel as ad
+
+    a = db.build_packet(1, bytes([db.INST_STATUS, 0x80]) + bytes([0xFF, 0xFF, 0xFD, 0x00, 5, 6, 7, 8]))  # stuffed
+    b = db.build_packet(2, bytes([db.INST_STATUS, 0]) + bytes(range(8)))
+    c = db.build_packet(3, bytes([db.INST_STATUS, 0]) + bytes(range(8)), corrupt_crc=True)
+    buf = bytearray(b"\x00\xff\xfe" + a + b"\xff\xff\xfd\x01" + b + c[:-3])
+    assert ad.take_status(buf) == ("ok", 1, 0x80, bytes([0xFF, 0xFF, 0xFD, 0x00, 5, 6, 7, 8]))
+    assert ad.take_status(buf) == ("ok", 2, 0, bytes(range(8)))  # FF FF FD 01: a bad reserved byte, skipped
+    assert ad.take_status(buf)[0] == "need"  # c is not complete yet
+    buf += c[-3:]
+    assert ad.take_status(buf)[:2] == ("corrupt", 3)
+    assert ad.take_status(buf)[0] == "need" and not buf
+
+
+def test_scalar_units_equal_the_array_ones():
+    rng = np.random.default_rng(1)
+    dq = np.concatenate(
+        [
+            rng.normal(0, 3, 2000),
+            (np.arange(-50, 50) + 0.5) * su.RAD_S_PER_VELOCITY_UNIT,  # halves: round half to even
+            [np.nan, np.inf, -np.inf, 0.0, -0.0, 1e12, -1e12],
+        ]
+    )
+    for d in (1, -1):
+        for lim in (0, 200, 1023):
+            want = su.rad_s_to_velocity_units(dq, d, lim)
+            got = [su.goal_velocity_unit(float(x), d, lim) for x in dq]
+            assert got == want.tolist()
+    ticks = rng.integers(-(2**31), 2**31, 500)
+    vel = rng.integers(-1023, 1024, 500)
+    for off, d in ((math.pi, 1), (0.5, -1)):
+        q, w = zip(*(su.present_to_joint(int(t), int(v), off, d) for t, v in zip(ticks, vel, strict=True)), strict=True)
+        assert np.array_equal(np.array(q), su.ticks_to_joint(ticks, off, d))
+        assert np.array_equal(np.array(w), su.velocity_units_to_rad_s(vel, d))
+
+
+def test_a_late_answer_of_another_length_is_not_taken(bus, link):
+    # a 21-byte answer (a health read's) from servo 1 that reaches the port after the position request went out
+    link.configure(on_ground=True)
+    s0 = link.read()
+    assert s0.ok
+    late = db.build_packet(1, bytes([db.INST_STATUS, 0]) + bytes(range(21)))
+    injected = []
+
+    def plant(b, now):
+        if not injected:
+            injected.append(now)
+            os.write(b._master, late)
+
+    bus.plant = plant
+    s = link.read()
+    bus.plant = None
+    assert injected
+    assert s.ok and np.allclose(s.q, s0.q)

@@ -18,7 +18,12 @@ What one control cycle costs on the bus (1 Mbps, Return Delay Time 0)
     Sync Read of Present Velocity + Present Position (addr. 128..135, 8 bytes: a 17-byte request
     and three 19-byte status packets), about 1 ms of bus time in all. A servo that does not
     answer costs the SDK's timeout: bytes x 10 / baud + 2 x LATENCY_TIMER + 2 ms, ~4.6 ms with
-    ``latency_timer_ms = 1``.
+    ``latency_timer_ms = 1``. The byte budget (10 bits a byte): 103 bytes = 1.03 ms a cycle, so
+    400 Hz (2.5 ms) uses 41 % of a 1 Mbps bus and fits; the health read (2 Hz: 17 + 3 x 32 bytes,
+    and 17 + 3 x 12 for the Bus Watchdog, 1.66 ms) adds 0.3 %. The bus itself stops fitting above
+    ~480 Hz at 1 Mbps (the config refuses a cycle whose bus time is over half the period); 2 Mbps
+    halves and 4 Mbps quarters every figure. The read waits at least its 0.74 ms of bus time
+    (request + three status packets), plus the adapter's USB latency on real hardware.
 
 dynamixel-sdk 4.1.0 behaviour this module works around (read in its sources)
     - ``port_handler.LATENCY_TIMER`` (16 ms) is a module global read at call time by
@@ -32,9 +37,17 @@ dynamixel-sdk 4.1.0 behaviour this module works around (read in its sources)
       answer.
     - ``GroupSyncRead.rxPacket`` drops every status packet's error byte (the hardware-error
       alert bit is lost), discards packets of other IDs while waiting for the next one and
-      stops at the first missing servo without saying which. We send the request with
-      ``GroupSyncRead.txPacket`` and collect the status packets with
-      ``PacketHandler.rxPacket`` ourselves, by ID.
+      stops at the first missing servo without saying which. The per-cycle Sync Read and Sync
+      Write therefore do not go through the SDK's packet code at all: the packets are built
+      here (``sync_read_packet`` once at start, ``sync_write_packet`` per cycle; tests hold them
+      equal to the SDK's) and the status packets are parsed here by the SDK's own rules
+      (``take_status``), by ID. The SDK's Python per byte (a 256-entry CRC table rebuilt in every
+      ``updateCRC``, a 1024-element list per ``addStuffing``, one wake-up per status packet) cost
+      ~0.25 ms a Sync Write and ~0.4 ms a Sync Read of control-thread CPU on the 2-vCPU VM,
+      ~40 % of a 400 Hz cycle with the bus time. Set-up, pings and single items still use the SDK.
+    - dynamixel-sdk 4.1.0's ``txPacket`` ignores ``addStuffing``'s result when stuffing makes
+      the packet longer, so it would send a packet containing FF FF FD unstuffed; ours stuffs
+      (a Goal Velocity within +-1023 never contains that sequence).
     - ``fastSyncRead`` (there is no GroupFastSyncRead class) is not used: it needs newer servo
       firmware, skips byte-unstuffing (a reply containing FF FF FD is misread), drops the
       per-servo error bytes and turns one silent servo into a corrupt packet for all three.
@@ -50,15 +63,16 @@ import errno
 import math
 import os
 import select
+import struct
 import threading
 import time
 from pathlib import Path
-from typing import Any, cast
+from typing import cast
 
 import dynamixel_sdk
 import dynamixel_sdk.port_handler as _sdk_port_handler
 import numpy as np
-from dynamixel_sdk import COMM_RX_CORRUPT, COMM_RX_TIMEOUT, COMM_SUCCESS, GroupSyncRead, GroupSyncWrite
+from dynamixel_sdk import COMM_RX_CORRUPT, COMM_RX_TIMEOUT, COMM_SUCCESS
 
 from companion.links import servo_units as su
 from companion.links.base import ArmLinkError, ArmSample, ServoHealthSample
@@ -113,9 +127,139 @@ _HEALTH_START = ADDR_PRESENT_CURRENT
 _HEALTH_LEN = ADDR_PRESENT_TEMPERATURE + 1 - ADDR_PRESENT_CURRENT  # 126..146: 21 bytes
 _HW_REREAD_S = 1.0  # while the alert bit stays set, re-read Hardware Error Status this often
 _ALERT_UNKNOWN = 0x80  # hardware_error value when the alert bit is set but addr. 70 could not be read
-_PKT_ID, _PKT_ERROR, _PKT_PARAM = 4, 8, 9  # status packet: ID, error byte, first data byte
+_VEL_POS = struct.Struct("<ii")  # Present Velocity, Present Position (signed, little-endian)
 _RETRIES = 3  # set-up reads/writes and pings are repeated after a lost answer (not the hot path): up to
 # ~20 ms of a busy host (measured in CI: two answers in a row lost while configuring an emulated servo)
+
+
+_HEADER = b"\xff\xff\xfd\x00"
+_BROADCAST_ID = 0xFE
+_INST_STATUS = 0x55
+_INST_SYNC_READ = 0x82
+_INST_SYNC_WRITE = 0x83
+_STATUS_MIN_LEN = 11  # header 4, ID, LEN 2, INST, ERR, CRC 2
+_RX_MAX_LEN = 1024  # the SDK's RXPACKET_MAX_LEN
+
+_CRC_TABLE = []
+for _i in range(256):
+    _c = _i << 8
+    for _ in range(8):
+        _c = ((_c << 1) ^ 0x8005) if _c & 0x8000 else (_c << 1)
+    _CRC_TABLE.append(_c & 0xFFFF)
+del _i, _c
+
+
+def crc16(data: bytes | bytearray | memoryview, crc: int = 0) -> int:
+    """Protocol 2.0 CRC-16 (polynomial 0x8005, initial 0, MSB first): the SDK's ``updateCRC`` on bytes.
+
+    The SDK rebuilds its 256-entry table in every call; this one is built once.
+    """
+    table = _CRC_TABLE
+    for b in data:
+        crc = ((crc << 8) ^ table[((crc >> 8) ^ b) & 0xFF]) & 0xFFFF
+    return crc
+
+
+def _stuff(prefix: bytes, body: bytes) -> bytes:
+    """Protocol 2.0 byte stuffing of INST + params: FD after every FF FF FD (looking back into ``prefix``)."""
+    if b"\xff\xff\xfd" not in prefix[-2:] + body:
+        return body
+    ctx = bytearray(prefix[-2:])
+    out = bytearray()
+    for b in body:
+        out.append(b)
+        if b == 0xFD and ctx[-1] == 0xFF and ctx[-2] == 0xFF:
+            out.append(0xFD)
+        ctx.append(b)
+    return bytes(out)
+
+
+def instruction_packet(dxl_id: int, inst: int, params: bytes) -> bytes:
+    """A complete Protocol 2.0 instruction packet, as the SDK's ``txPacket`` builds it (stuffed, CRC).
+
+    Parameters
+    ----------
+    dxl_id : int
+        Servo ID or 0xFE (broadcast, as Sync Read/Write are sent).
+    inst : int
+        Instruction byte.
+    params : bytes
+        Parameters, unstuffed.
+    """
+    prefix = _HEADER + bytes((dxl_id,))
+    body = _stuff(prefix + b"\x00\x00", bytes((inst,)) + params)
+    n = len(body) + 2
+    pkt = prefix + bytes((n & 0xFF, n >> 8)) + body
+    crc = crc16(pkt)
+    return pkt + bytes((crc & 0xFF, crc >> 8))
+
+
+def sync_read_packet(start: int, length: int, ids: tuple[int, ...]) -> bytes:
+    """The Sync Read request of ``length`` bytes from ``start`` for ``ids`` (``GroupSyncRead.txPacket``'s)."""
+    return instruction_packet(_BROADCAST_ID, _INST_SYNC_READ, struct.pack("<HH", start, length) + bytes(ids))
+
+
+def sync_write_packet(start: int, ids: tuple[int, ...], values: list[int]) -> bytes:
+    """The Sync Write of one signed 4-byte item at ``start`` (``GroupSyncWrite.txPacket``'s packet).
+
+    Parameters
+    ----------
+    start : int
+        Address of the item (104: Goal Velocity).
+    ids : tuple of int
+    values : list of int
+        Signed 32-bit value for each servo, in the order of ``ids``.
+    """
+    params = bytearray(struct.pack("<HH", start, 4))
+    for i, v in zip(ids, values, strict=True):
+        params.append(i)
+        params += struct.pack("<i", v)
+    return instruction_packet(_BROADCAST_ID, _INST_SYNC_WRITE, bytes(params))
+
+
+def _unstuff(body: bytes | bytearray) -> bytes:
+    """Undo `_stuff` on INST + params (the FD after FF FF FD is dropped), as the SDK's ``removeStuffing``."""
+    body = bytes(body)
+    if b"\xff\xff\xfd\xfd" not in body:
+        return body
+    return body.replace(b"\xff\xff\xfd\xfd", b"\xff\xff\xfd")
+
+
+def take_status(buf: bytearray, max_id: int = 0xFC) -> tuple[str, int, int, bytes]:
+    """Take the first status packet out of ``buf`` (received bytes), by the SDK's ``rxPacket`` rules.
+
+    Bytes before a header, and a header whose reserved byte, ID, LEN or instruction cannot be a status
+    packet's, are dropped one at a time, as the SDK does.
+
+    Returns
+    -------
+    tuple (kind, id, error, params)
+        ``kind`` is ``"ok"`` (``params`` unstuffed), ``"corrupt"`` (a whole packet with a wrong CRC: ``id`` as
+        read) or ``"need"`` (no complete packet yet; nothing more to take).
+    """
+    while True:
+        i = buf.find(b"\xff\xff\xfd")
+        while i >= 0 and i + 3 < len(buf) and buf[i + 3] == 0xFD:  # FF FF FD FD is stuffing, not a header
+            i = buf.find(b"\xff\xff\xfd", i + 1)
+        if i < 0:
+            del buf[: max(0, len(buf) - 2)]
+            return "need", 0, 0, b""
+        del buf[:i]
+        if len(buf) < _STATUS_MIN_LEN:
+            return "need", 0, 0, b""
+        n = buf[5] | (buf[6] << 8)
+        if buf[3] != 0 or buf[4] > max_id or n < 4 or n > _RX_MAX_LEN or buf[7] != _INST_STATUS:
+            del buf[:1]
+            continue
+        if len(buf) < 7 + n:
+            return "need", 0, 0, b""
+        pkt = bytes(buf[: 7 + n])
+        del buf[: 7 + n]
+        dxl_id = pkt[4]
+        if crc16(memoryview(pkt)[:-2]) != pkt[-2] | (pkt[-1] << 8):
+            return "corrupt", dxl_id, 0, b""
+        body = _unstuff(pkt[7:-2])  # INST, ERR, params
+        return "ok", dxl_id, body[1], body[2:]
 
 
 def set_sdk_latency_timer(ms: float) -> None:
@@ -230,10 +374,13 @@ class DynamixelArmLink:
         self._watchdog_units = su.bus_watchdog_units(cfg.bus_watchdog_ms)
         self._ph = dynamixel_sdk.PacketHandler(2.0)
         self._port: _PortHandler | None = None
-        self._gsr: GroupSyncRead | None = None
-        self._gsr_health: GroupSyncRead | None = None
-        self._gsr_watchdog: GroupSyncRead | None = None
-        self._gsw: Any = None  # GroupSyncWrite (untyped SDK) once open
+        self._req_read = sync_read_packet(_READ_START, _READ_LEN, self.ids)
+        self._req_health = sync_read_packet(_HEALTH_START, _HEALTH_LEN, self.ids)
+        self._req_watchdog = sync_read_packet(ADDR_BUS_WATCHDOG, 1, self.ids)
+        self._offsets_f = [float(x) for x in self._offsets]
+        self._dirs_i = [int(x) for x in self._dirs]
+        self._q_min_f = [float(x) for x in self._q_min]
+        self._q_max_f = [float(x) for x in self._q_max]
         self._lock = threading.Lock()
         self.warnings: list[str] = []
         self.model_numbers: dict[int, int] = {}
@@ -241,7 +388,7 @@ class DynamixelArmLink:
         self.watchdog_expiries = 0
         self.last_health_error = ""
         self.last_goal_units = np.zeros(3, dtype=np.int64)
-        self._q_last = np.full(3, np.nan)
+        self._q_last = [math.nan] * 3
         self._hw = [0, 0, 0]
         self._hw_t = [-math.inf] * 3
         self._notes: list[str] = []
@@ -286,43 +433,83 @@ class DynamixelArmLink:
         if result != COMM_SUCCESS or error & 0x7F:
             raise ArmLinkError(f"servo {dxl_id}: writing {what} (addr. {addr}) failed: {self._reason(result, error)}")
 
-    def _sync_read(self, group: GroupSyncRead, length: int) -> tuple[dict[int, tuple[int, list]], dict[int, str]]:
-        """One Sync Read: request through the SDK, status packets collected by ID.
+    def _sync_read(self, request: bytes, length: int) -> tuple[dict[int, tuple[int, bytes]], dict[int, str]]:
+        """One Sync Read: the prepared ``request`` sent, the status packets collected by ID.
+
+        The bytes go to and come from the port's file descriptor directly (not through the SDK's
+        per-byte Python packet code: ~0.4 ms a cycle on the 2-vCPU VM). Input left over from an
+        earlier request is dropped first, as the SDK's ``txPacket`` does. The control thread then
+        sleeps until the whole answer can have arrived at the bus rate (request and status bytes x
+        10 / baud: it cannot be complete earlier) and reads everything there is; it waits in
+        ``select`` only for what is still missing, up to the SDK's own timeout (status bytes x byte
+        time + 2 x LATENCY_TIMER + 2 ms). So a good cycle wakes the thread once or twice, not once
+        per packet.
 
         Returns ``(answers, failures)``: ``answers[id] = (error byte, data)``; ``failures[id]`` the
         reason for every listed servo without a good status packet.
         """
         port = cast(_PortHandler, self._port)  # open: every caller checked
-        result = group.txPacket()
-        if result != COMM_SUCCESS:
-            return {}, {i: self._ph.getTxRxResult(result) for i in self.ids}
-        answers: dict[int, tuple[int, list]] = {}
+        fd = port.ser.fd
+        n_ids = len(self.ids)
+        status_bytes = n_ids * (_STATUS_MIN_LEN + length)
+        clock = time.monotonic
+        port.clearPort()
+        self._write_all(request)
+        t0 = clock()
+        t_end = t0 + (port.tx_time_per_byte * status_bytes + 2.0 * _sdk_port_handler.LATENCY_TIMER + 2.0) * 1e-3
+        t_earliest = t0 + (len(request) + status_bytes) * port.tx_time_per_byte * 1e-3
+        answers: dict[int, tuple[int, bytes]] = {}
         corrupt: set[int] = set()
-        for _ in range(3 * len(self.ids) + 3):
-            if len(answers) == len(self.ids):
+        buf = bytearray()
+        ids = self.ids
+        wait = t_earliest - t0
+        if wait > 0:
+            time.sleep(wait)
+        ready: list = []
+        while len(answers) < n_ids:
+            try:
+                chunk = os.read(fd, 4096)  # non-blocking (pyserial's fd), VMIN 0: b"" when nothing came
+            except BlockingIOError:
+                chunk = b""
+            if not chunk and ready:  # pyserial's test: readable, yet no data
+                raise OSError(errno.EIO, "the arm port reports data but returns none (device disconnected?)")
+            if chunk:
+                ready = []
+                buf += chunk
+                while True:
+                    kind, i, error, data = take_status(buf)
+                    if kind == "need":
+                        break
+                    if kind == "corrupt":  # bad CRC: the next may be fine
+                        if i in ids:
+                            corrupt.add(i)
+                        continue
+                    # a status packet of another length is a late answer to an earlier request
+                    # (a read that timed out): never take its bytes for this one's
+                    if i in ids and i not in answers and len(data) == length:
+                        answers[i] = (error, data)
+                continue
+            remaining = t_end - clock()
+            if remaining <= 0:
                 break
-            rx, result = self._ph.rxPacket(port, False)
-            if result == COMM_SUCCESS:
-                i = rx[_PKT_ID]
-                # a status packet of another length is a late answer to an earlier request
-                # (a read that timed out): never take its bytes for this one's
-                n_param = rx[5] + (rx[6] << 8) - 4  # LEN counts instruction, error and CRC
-                if i in self.ids and i not in answers and n_param == length:
-                    answers[i] = (rx[_PKT_ERROR], rx[_PKT_PARAM : _PKT_PARAM + length])
-                continue
-            if result == COMM_RX_CORRUPT and port.packet_timeout > 0:  # bad CRC: the next may be fine
-                if len(rx) > _PKT_ID and rx[_PKT_ID] in self.ids:
-                    corrupt.add(rx[_PKT_ID])
-                continue
-            break  # timed out (the SDK zeroes packet_timeout when it expires)
-        port.is_using = False
+            ready = select.select([fd], [], [], remaining)[0]
         failures = {}
-        for i in self.ids:
+        for i in ids:
             if i not in answers:
                 failures[i] = self._ph.getTxRxResult(COMM_RX_CORRUPT if i in corrupt else COMM_RX_TIMEOUT)
             elif answers[i][0] & 0x7F:
                 failures[i] = self._ph.getRxPacketError(answers[i][0] & 0x7F)
         return answers, failures
+
+    def _write_all(self, data: bytes) -> None:
+        """Write a packet to the port (pyserial's write finishes one the TX buffer did not take at once)."""
+        port = cast(_PortHandler, self._port)
+        try:
+            n = os.write(port.ser.fd, data)
+        except BlockingIOError:
+            n = 0
+        if n < len(data):
+            port.ser.write(data[n:])
 
     def _hardware_error(self, k: int, alert: bool, now: float) -> int:
         """Hardware Error Status of joint k, read when the alert bit is set (at most every 1 s)."""
@@ -387,15 +574,6 @@ class DynamixelArmLink:
             except ArmLinkError:
                 self._close_port()
                 raise
-            self._gsr = GroupSyncRead(p, self._ph, _READ_START, _READ_LEN)
-            self._gsr_health = GroupSyncRead(p, self._ph, _HEALTH_START, _HEALTH_LEN)
-            self._gsr_watchdog = GroupSyncRead(p, self._ph, ADDR_BUS_WATCHDOG, 1)
-            self._gsw = GroupSyncWrite(p, self._ph, ADDR_GOAL_VELOCITY, 4)
-            for i in self.ids:
-                self._gsr.addParam(i)
-                self._gsr_health.addParam(i)
-                self._gsr_watchdog.addParam(i)
-                self._gsw.addParam(i, [0, 0, 0, 0])
             w = ftdi_latency_warning(port, self._sysfs)
             if w:
                 self.warnings.append(w)
@@ -570,26 +748,29 @@ class DynamixelArmLink:
             self._lock.release()
 
     def _read(self) -> ArmSample:
-        answers, failures = self._sync_read(self._gsr, _READ_LEN)
-        q, dq = np.full(3, np.nan), np.full(3, np.nan)
+        answers, failures = self._sync_read(self._req_read, _READ_LEN)
+        nan = math.nan
+        q, dq = [nan, nan, nan], [nan, nan, nan]
         now = self._clock()
         hw = [0, 0, 0]
         for k, i in enumerate(self.ids):
             if i not in answers:
                 continue
             error, data = answers[i]
-            hw[k] = self._hardware_error(k, bool(error & 0x80), now)
+            if error & 0x80 or self._hw[k]:
+                hw[k] = self._hardware_error(k, bool(error & 0x80), now)
             if i in failures or len(data) < _READ_LEN:
                 continue
-            vel = su.int32_from_bytes(data[0:4])
-            pos = su.int32_from_bytes(data[4:8])
-            q[k] = su.ticks_to_joint(pos, self._offsets[k], self._dirs[k])
-            dq[k] = su.velocity_units_to_rad_s(vel, self._dirs[k])
+            vel, pos = _VEL_POS.unpack_from(data)
+            q[k], dq[k] = su.present_to_joint(pos, vel, self._offsets_f[k], self._dirs_i[k])
         ok = not failures
         if ok:
-            self._q_last = q.copy()
+            self._q_last = q
+        q_a, dq_a = np.array(q), np.array(dq)
         why = "; ".join(f"servo {i}: {r}" for i, r in failures.items())
-        return ArmSample(q, dq, self._clock(), ok=ok, error=why, hardware_error=cast(tuple[int, int, int], tuple(hw)))
+        return ArmSample(
+            q_a, dq_a, self._clock(), ok=ok, error=why, hardware_error=cast(tuple[int, int, int], tuple(hw))
+        )
 
     def write_velocity(self, dq: np.ndarray) -> bool:
         """One Sync Write of Goal Velocity for the three joints.
@@ -612,17 +793,17 @@ class DynamixelArmLink:
         if self._port is None or self._busy():
             return False
         try:
-            v = np.asarray(dq, dtype=float).reshape(3)
-            v = np.where(np.isfinite(v), v, 0.0)
             q = self._q_last
-            v = np.where(((q >= self._q_max) & (v > 0)) | ((q <= self._q_min) & (v < 0)), 0.0, v)
-            units = su.rad_s_to_velocity_units(v, self._dirs, self.velocity_limit_units)
-            for k, i in enumerate(self.ids):
-                self._gsw.changeParam(i, su.int32_to_bytes(int(units[k])))
-            ok = self._gsw.txPacket() == COMM_SUCCESS
-            if ok:
-                self.last_goal_units = units
-            return ok
+            q_min, q_max = self._q_min_f, self._q_max_f
+            units = []
+            for k, x in enumerate(np.asarray(dq, dtype=float).reshape(3).tolist()):
+                if not math.isfinite(x) or (q[k] >= q_max[k] and x > 0) or (q[k] <= q_min[k] and x < 0):
+                    x = 0.0
+                units.append(su.goal_velocity_unit(x, self._dirs_i[k], int(self.velocity_limit_units[k])))
+            self._port.clearPort()
+            self._write_all(sync_write_packet(ADDR_GOAL_VELOCITY, self.ids, units))
+            self.last_goal_units = np.array(units, dtype=np.int64)
+            return True
         except Exception:  # noqa: BLE001
             self._recover()
             return False
@@ -656,7 +837,7 @@ class DynamixelArmLink:
             self._lock.release()
 
     def _read_health(self) -> ServoHealthSample | None:
-        answers, failures = self._sync_read(self._gsr_health, _HEALTH_LEN)
+        answers, failures = self._sync_read(self._req_health, _HEALTH_LEN)
         if failures:
             self.last_health_error = "; ".join(f"servo {i}: {r}" for i, r in failures.items())
             return None
@@ -665,7 +846,7 @@ class DynamixelArmLink:
         for k, i in enumerate(self.ids):
             error, d = answers[i]
 
-            def b(addr: int, d: list[int] = d) -> int:
+            def b(addr: int, d: bytes = d) -> int:
                 return d[addr - _HEALTH_START]
 
             current.append(
@@ -677,7 +858,7 @@ class DynamixelArmLink:
             temp.append(float(su.temperature_to_celsius(b(ADDR_PRESENT_TEMPERATURE))))
             self._hw_t[k] = -math.inf  # the health check always re-reads a set alert
             hw.append(self._hardware_error(k, bool(error & 0x80), now))
-        wd_answers, wd_failures = self._sync_read(self._gsr_watchdog, 1)
+        wd_answers, wd_failures = self._sync_read(self._req_watchdog, 1)
         for i in self.ids:
             if i in wd_failures or su.to_signed(wd_answers[i][1][0], 8) >= 0:
                 continue

@@ -329,6 +329,57 @@ def rad_s_to_velocity_units(dq, direction=1, limit_units=None):
     return u if np.ndim(u) else int(u)
 
 
+def goal_velocity_unit(dq: float, direction: int, limit_units: int) -> int:
+    """`rad_s_to_velocity_units` of one joint on Python numbers: the same value, without numpy.
+
+    The arm link's per-cycle Sync Write uses it (three numpy calls on 3-element arrays cost ~40 us
+    a cycle; this ~1 us a joint).
+
+    Parameters
+    ----------
+    dq : float
+        Joint rate [rad/s]; NaN or +-inf give 0.
+    direction : int
+        +1 or -1 (the joint's direction).
+    limit_units : int
+        Velocity Limit (addr. 44) [units]: the result is clamped to +-limit.
+
+    Returns
+    -------
+    int
+        Signed Goal Velocity [0.229 rpm], rounded half to even as ``np.rint``.
+    """
+    x = direction * float(dq) / RAD_S_PER_VELOCITY_UNIT
+    if not math.isfinite(x):
+        return 0
+    u = round(min(max(x, -(2.0**31)), 2.0**31 - 1))
+    lim = abs(int(limit_units))
+    return -lim if u < -lim else lim if u > lim else u
+
+
+def present_to_joint(position_ticks: int, velocity_units: int, offset: float, direction: int) -> tuple[float, float]:
+    """`ticks_to_joint` and `velocity_units_to_rad_s` of one servo on Python numbers (bit for bit the same).
+
+    Parameters
+    ----------
+    position_ticks : int
+        Signed Present Position [ticks].
+    velocity_units : int
+        Signed Present Velocity [0.229 rpm].
+    offset : float
+        Servo angle at joint zero [rad].
+    direction : int
+        +1 or -1.
+
+    Returns
+    -------
+    tuple of float
+        Joint angle [rad] and joint rate [rad/s].
+    """
+    q = direction * (float(position_ticks) * RAD_PER_TICK - offset)
+    return q, direction * (velocity_units * RAD_S_PER_VELOCITY_UNIT)
+
+
 # --------------------------------------------------------------------------- health items
 
 
