@@ -556,3 +556,30 @@ def test_a_late_answer_of_another_length_is_not_taken(bus, link):
     bus.plant = None
     assert injected
     assert s.ok and np.allclose(s.q, s0.q)
+
+
+def test_health_registers_ride_on_the_cycle_read(bus, link):
+    from companion.links import arm_dynamixel as ad
+
+    link.configure(on_ground=True)
+    bus.servos[2].poke("present_temperature", 61)
+    n0 = len(bus.log)
+    s = link.read()  # the first read of a run is a wide one (126..146)
+    assert s.ok
+    sync_reads = [(p[0] | (p[1] << 8), p[2] | (p[3] << 8)) for _t, _i, inst, p in list(bus.log)[n0:] if inst == 0x82]
+    assert sync_reads == [(126, 21)]
+    n1 = len(bus.log)
+    assert link.read().ok  # the next one is the narrow position read
+    h = link.read_health()
+    reads = [(p[0] | (p[1] << 8), p[2] | (p[3] << 8)) for _t, _i, inst, p in list(bus.log)[n1:] if inst == 0x82]
+    assert reads == [(128, 8), (98, 1)]  # the health call read only the Bus Watchdog
+    assert h is not None and h.temperature_c[1] == 61.0 and h.t <= s.t
+    # a stash older than half a health period is not used: the call reads the registers itself
+    link._t_wide = time.monotonic()  # no wide read due
+    assert link.read().ok
+    link._health_stash = (time.monotonic() - ad.WIDE_READ_S - 0.01, link._health_stash)
+    n2 = len(bus.log)
+    bus.servos[2].poke("present_temperature", 62)
+    h2 = link.read_health()
+    reads = [(p[0] | (p[1] << 8), p[2] | (p[3] << 8)) for _t, _i, inst, p in list(bus.log)[n2:] if inst == 0x82]
+    assert reads == [(126, 21), (98, 1)] and h2.temperature_c[1] == 62.0

@@ -127,6 +127,8 @@ _HEALTH_START = ADDR_PRESENT_CURRENT
 _HEALTH_LEN = ADDR_PRESENT_TEMPERATURE + 1 - ADDR_PRESENT_CURRENT  # 126..146: 21 bytes
 _HW_REREAD_S = 1.0  # while the alert bit stays set, re-read Hardware Error Status this often
 _ALERT_UNKNOWN = 0x80  # hardware_error value when the alert bit is set but addr. 70 could not be read
+WIDE_READ_S = 0.1
+"""A cycle's `DynamixelArmLink.read` takes the health registers too (126..146) this often [s]."""
 _VEL_POS = struct.Struct("<ii")  # Present Velocity, Present Position (signed, little-endian)
 _RETRIES = 3  # set-up reads/writes and pings are repeated after a lost answer (not the hot path): up to
 # ~20 ms of a busy host (measured in CI: two answers in a row lost while configuring an emulated servo)
@@ -389,6 +391,9 @@ class DynamixelArmLink:
         self.last_health_error = ""
         self.last_goal_units = np.zeros(3, dtype=np.int64)
         self._q_last = [math.nan] * 3
+        self._wide_every_s = min(WIDE_READ_S, 0.5 / float(cfg.health_rate_hz))  # read_health's registers
+        self._t_wide = -math.inf
+        self._health_stash: tuple[float, tuple[list, list, list, list]] | None = None
         self._hw = [0, 0, 0]
         self._hw_t = [-math.inf] * 3
         self._notes: list[str] = []
@@ -734,24 +739,38 @@ class DynamixelArmLink:
             packet!"``. ``hardware_error`` holds Hardware Error Status (70) of a servo whose status
             packet carries the alert bit (0x80 if that register could not be read).
         """
-        nan = np.full(3, np.nan)
         if self._port is None:
-            return ArmSample(nan, nan.copy(), self._clock(), ok=False, error="arm bus: not open")
+            return ArmSample(np.full(3, np.nan), np.full(3, np.nan), self._clock(), ok=False, error="arm bus: not open")
         if self._busy():
-            return ArmSample(nan, nan.copy(), self._clock(), ok=False, error="arm bus: used by another thread")
+            return ArmSample(
+                np.full(3, np.nan), np.full(3, np.nan), self._clock(), ok=False, error="arm bus: used by another thread"
+            )
         try:
             return self._read()
         except Exception as err:  # noqa: BLE001 (read never raises)
             self._recover()
-            return ArmSample(nan, nan.copy(), self._clock(), ok=False, error=f"arm bus: {type(err).__name__}: {err}")
+            return ArmSample(
+                np.full(3, np.nan),
+                np.full(3, np.nan),
+                self._clock(),
+                ok=False,
+                error=f"arm bus: {type(err).__name__}: {err}",
+            )
         finally:
             self._lock.release()
 
     def _read(self) -> ArmSample:
-        answers, failures = self._sync_read(self._req_read, _READ_LEN)
+        now = self._clock()
+        wide = now - self._t_wide >= self._wide_every_s
+        if wide:  # Present Current .. Present Temperature: the position and velocity are inside (128..135)
+            answers, failures = self._sync_read(self._req_health, _HEALTH_LEN)
+            self._t_wide = now
+            at, length = ADDR_PRESENT_VELOCITY - _HEALTH_START, _HEALTH_LEN
+        else:
+            answers, failures = self._sync_read(self._req_read, _READ_LEN)
+            at, length = 0, _READ_LEN
         nan = math.nan
         q, dq = [nan, nan, nan], [nan, nan, nan]
-        now = self._clock()
         hw = [0, 0, 0]
         for k, i in enumerate(self.ids):
             if i not in answers:
@@ -759,13 +778,15 @@ class DynamixelArmLink:
             error, data = answers[i]
             if error & 0x80 or self._hw[k]:
                 hw[k] = self._hardware_error(k, bool(error & 0x80), now)
-            if i in failures or len(data) < _READ_LEN:
+            if i in failures or len(data) < length:
                 continue
-            vel, pos = _VEL_POS.unpack_from(data)
+            vel, pos = _VEL_POS.unpack_from(data, at)
             q[k], dq[k] = su.present_to_joint(pos, vel, self._offsets_f[k], self._dirs_i[k])
         ok = not failures
         if ok:
             self._q_last = q
+            if wide:
+                self._health_stash = (now, self._health_values(answers, now))
         q_a, dq_a = np.array(q), np.array(dq)
         why = "; ".join(f"servo {i}: {r}" for i, r in failures.items())
         return ArmSample(
@@ -815,7 +836,13 @@ class DynamixelArmLink:
 
         One Sync Read of 126..146 (Present Current .. Present Temperature, 21 bytes), one of the Bus
         Watchdog (98, 1 byte), and a read of Hardware Error Status (70) for a servo whose status
-        packet carries the alert bit: ~1.5 ms of bus at 1 Mbps. A Bus Watchdog found expired
+        packet carries the alert bit: ~1.7 ms of bus at 1 Mbps. The registers ride on the cycle's
+        `read` instead every `WIDE_READ_S` (that read takes 126..146, which holds Present Velocity and
+        Position: +0.39 ms of bus on one cycle); a call finds them at most that old and then only
+        reads the Bus Watchdog (0.53 ms of bus), which fits the idle time of a 400 Hz cycle. A
+        temperature or voltage is so checked at most ``1 / health_rate_hz + WIDE_READ_S`` after it
+        appeared (0.6 s at 2 Hz, 0.5 s with the read here); a hardware error is still seen by the
+        alert bit of every cycle's read. A Bus Watchdog found expired
         (latched: the servo stopped and ignores Goal Velocity) is re-armed (0, then the configured
         period), counted in ``watchdog_expiries`` and reported by ``drain_notes``.
 
@@ -836,12 +863,8 @@ class DynamixelArmLink:
         finally:
             self._lock.release()
 
-    def _read_health(self) -> ServoHealthSample | None:
-        answers, failures = self._sync_read(self._req_health, _HEALTH_LEN)
-        if failures:
-            self.last_health_error = "; ".join(f"servo {i}: {r}" for i, r in failures.items())
-            return None
-        now = self._clock()
+    def _health_values(self, answers: dict[int, tuple[int, bytes]], now: float) -> tuple[list, list, list, list]:
+        """Current [A], voltage [V], temperature [deg C] and hardware error of each servo from a 126..146 read."""
         temp, volt, current, hw = [], [], [], []
         for k, i in enumerate(self.ids):
             error, d = answers[i]
@@ -858,6 +881,19 @@ class DynamixelArmLink:
             temp.append(float(su.temperature_to_celsius(b(ADDR_PRESENT_TEMPERATURE))))
             self._hw_t[k] = -math.inf  # the health check always re-reads a set alert
             hw.append(self._hardware_error(k, bool(error & 0x80), now))
+        return current, volt, temp, hw
+
+    def _read_health(self) -> ServoHealthSample | None:
+        stash, self._health_stash = self._health_stash, None
+        if stash is not None and self._clock() - stash[0] <= self._wide_every_s:
+            t_regs, (current, volt, temp, hw) = stash
+        else:
+            answers, failures = self._sync_read(self._req_health, _HEALTH_LEN)
+            if failures:
+                self.last_health_error = "; ".join(f"servo {i}: {r}" for i, r in failures.items())
+                return None
+            t_regs = self._clock()
+            current, volt, temp, hw = self._health_values(answers, t_regs)
         wd_answers, wd_failures = self._sync_read(self._req_watchdog, 1)
         for i in self.ids:
             if i in wd_failures or su.to_signed(wd_answers[i][1][0], 8) >= 0:
@@ -875,7 +911,7 @@ class DynamixelArmLink:
                 self._notes.append(f"servo {i}: Bus Watchdog expired and could not be re-armed: {err}")
         self.last_health_error = ""
         return ServoHealthSample(
-            t=self._clock(),
+            t=t_regs,
             ids=self.ids,
             temperature_c=tuple(temp),
             voltage_v=tuple(volt),
