@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -23,6 +24,14 @@ from companion.links.flight_mavsdk import MavsdkFlightLink
 
 
 async def main(url: str, seconds: float, rate_hz: float, out: Path) -> int:
+    # The onboard process sends from its control thread on SCHED_FIFO 10 (or its sender thread on 9):
+    # the baseline sends at the control thread's priority, so that other work on the machine delays
+    # both alike (at normal priority the baseline's p99 grew 1.5 -> 4.5 ms under load, the onboard's not).
+    if hasattr(os, "sched_setscheduler"):
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
+        except (PermissionError, OSError):
+            print("bare sender: normal priority (SCHED_FIFO not permitted)", file=sys.stderr)
     link = MavsdkFlightLink(url, inline_send=True)
     if not await link.connect(timeout_s=20.0):
         print(f"bare sender: {link.last_error}", file=sys.stderr)

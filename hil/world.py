@@ -339,18 +339,23 @@ class World:
         dict
             ``plant_steps``, ``late_steps`` (more than one period behind), ``max_step_gap_s``
             (longest real time between two plant steps), ``bus_max_answer_s`` (longest time from
-            a request read to its answer written), ``bus_max_pause_s`` and ``bus_max_pause_at_s``
+            a request read to its answer written), ``bus_answer_late_p50_s`` / ``_p99_s`` (how long after
+            its last byte would have arrived on a real bus an answer was written), ``bus_max_pause_s`` and
+            ``bus_max_pause_at_s``
             (longest time the bus thread did not run while the servos were armed, and when,
             from ``start``), ``bus_goal_writes`` and ``bus_max_goal_gap_s`` (Sync Writes of Goal
             Velocity received, longest time between two).
         """
         gap, at = self.bus.max_loop_gap_s
+        late = np.array(self.bus.answer_late_s)
         return {
             "plant": self.cfg.plant_label,
             "plant_steps": self.steps,
             "late_steps": self.late_steps,
             "max_step_gap_s": self.max_step_gap_s,
             "bus_max_answer_s": self.bus.max_answer_delay_s,
+            "bus_answer_late_p50_s": float(np.percentile(late, 50)) if len(late) else float("nan"),
+            "bus_answer_late_p99_s": float(np.percentile(late, 99)) if len(late) else float("nan"),
             "bus_max_pause_s": gap,
             "bus_max_pause_at_s": at - self.t0_monotonic if gap > 0 else None,
             "bus_goal_writes": self.bus.goal_writes,

@@ -9,6 +9,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import math
+import os
 import threading
 import time
 
@@ -16,6 +17,7 @@ import numpy as np
 import pytest
 from px4_standin import Px4StandIn, free_udp_port
 
+from companion.links import flight_mavsdk as fm
 from companion.links.flight_mavsdk import MavsdkFlightLink
 
 TIMEOUT = 1.5  # command timeout of the links under test [s]
@@ -315,6 +317,15 @@ def test_send_velocity_while_a_slow_command_waits(inline_send):
                 f"{gaps.max() * 1e3:.1f} ms; link's own timing {link.send_timing()}"
             )
             assert gaps.max() < 0.05
+            if not inline_send:  # the sender thread runs on SCHED_FIFO where permitted, and says which
+                policy = os.sched_getscheduler(link._sender.native_id)
+                if "SCHED_FIFO priority" in link.sender_note:
+                    assert policy == os.SCHED_FIFO
+                    assert os.sched_getparam(link._sender.native_id).sched_priority == fm.SENDER_FIFO_PRIORITY
+                else:
+                    assert "normal priority" in link.sender_note and policy != os.SCHED_FIFO
+                if os.geteuid() == 0:
+                    assert policy == os.SCHED_FIFO
             # The failure this catches is a call queued behind the busy default executor: ~1-2 s
             # (DESIGN.md; the blockers sleep 2 s). Quiet, p99 is tens of microseconds, but a loaded CI
             # machine has put 4 ms in it (2026-12-17), so the bound is behavioural: p99 within one

@@ -49,6 +49,7 @@ import collections
 import json
 import logging
 import math
+import os
 import queue
 import re
 import threading
@@ -109,6 +110,25 @@ class _Message:
         self.fields = fields
 
 
+SENDER_FIFO_PRIORITY = 9
+"""SCHED_FIFO priority of the setpoint sender thread (the control thread asks for 10).
+
+At normal priority the thread that the control thread wakes for each setpoint waits behind any other
+process's work on a loaded machine. It only ever sleeps in its queue or sends one message.
+0 leaves the thread at normal priority."""
+
+
+def _try_fifo(priority: int) -> str:
+    """Put the calling thread on SCHED_FIFO ``priority`` if permitted; what happened, in words."""
+    if priority <= 0 or not hasattr(os, "sched_setscheduler"):
+        return "sender thread: normal priority"
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (PermissionError, OSError):
+        return "sender thread: normal priority (SCHED_FIFO not permitted)"
+    return f"sender thread SCHED_FIFO priority {priority}"
+
+
 def _set_if_pending(fut: asyncio.Future, value: Any) -> None:
     if not fut.done():
         fut.set_result(value)
@@ -143,6 +163,9 @@ class MavsdkFlightLink:
         sends is signed.
     signing_link_id : int
         Our link id in the signatures (0..255).
+    sender_priority : int or None
+        SCHED_FIFO priority of the sender thread (default `SENDER_FIFO_PRIORITY`, just below the
+        control thread's); None, or without CAP_SYS_NICE, normal priority (`sender_note` says which).
     """
 
     def __init__(
@@ -156,8 +179,11 @@ class MavsdkFlightLink:
         component_id: int = MAV_COMP_ID_ONBOARD_COMPUTER,
         signing_key: bytes | None = None,
         signing_link_id: int = 1,
+        sender_priority: int | None = None,
     ) -> None:
         self.url = url
+        self._sender_priority = SENDER_FIFO_PRIORITY if sender_priority is None else sender_priority
+        self.sender_note = ""
         self._signing_key = signing_key
         self._signing_link_id = int(signing_link_id)
         self.signing: Any = None  # the SigningProxy, while connected with a key
@@ -589,6 +615,7 @@ class MavsdkFlightLink:
 
     def _sender_main(self) -> None:
         """Sender thread: each queued setpoint once (only the newest if several wait), then the statuses."""
+        self.sender_note = _try_fifo(self._sender_priority)
         outbox = self._outbox
         while True:
             item = outbox.get()

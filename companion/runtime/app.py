@@ -490,7 +490,7 @@ class App:
                 f"shutdown complete: {after}",
                 {
                     "timing": loop.timing.summary(),
-                    "notes": loop.notes,
+                    "notes": loop.notes + [n for n in (getattr(self.flight, "sender_note", ""),) if n],
                     "arm_read_failures": loop.arm_read_failures,
                     "arm_read_failures_longest": loop.arm_read_failures_longest,
                 },
