@@ -52,6 +52,7 @@ from companion.record import read_log  # noqa: E402
 from hil.sitl import derived_config, dump_toml, steal_seconds  # noqa: E402
 from hil.world import World, WorldConfig, make_realtime  # noqa: E402
 
+BUS_BYTES_PER_CYCLE = 29 + 17 + 3 * 19  # Sync Write of Goal Velocity, Sync Read request, 3 status packets
 RATES = (100, 200, 250, 400)  # 500 Hz: the config refuses it at 1 Mbps (3 servos need ~1 ms of bus per cycle)
 
 
@@ -118,10 +119,11 @@ def fly(world: World, tmp: Path, rate_hz: int, track_s: float, inline: bool = Fa
     if tracking_at[0] is None:
         proc.kill()
         raise SystemExit("onboard process never tracked:\n" + "".join(lines[-30:]))
-    cpu0 = _cpu_s(proc.pid)
+    cpu0, wcpu0 = _cpu_s(proc.pid), _cpu_s(os.getpid())
     t_cpu0 = time.monotonic()
     time.sleep(track_s)
-    cpu = (_cpu_s(proc.pid) - cpu0) / (time.monotonic() - t_cpu0)
+    dt_cpu = time.monotonic() - t_cpu0
+    cpu, world_cpu = (_cpu_s(proc.pid) - cpu0) / dt_cpu, (_cpu_s(os.getpid()) - wcpu0) / dt_cpu
     t_stop = time.monotonic()
     proc.send_signal(signal.SIGTERM)
     proc.wait(60)
@@ -157,6 +159,8 @@ def fly(world: World, tmp: Path, rate_hz: int, track_s: float, inline: bool = Fa
         "inline": inline,
         "cycles": int(window.sum()),
         "lateness": a["lateness_s"][window],
+        "loop_compute": a["compute_s"][window],
+        "loop_io": a["io_s"][window],
         "telemetry_age": a["telemetry_age_s"][window],
         "from_read": np.array(from_read),
         "from_start": np.array(from_start),
@@ -164,6 +168,7 @@ def fly(world: World, tmp: Path, rate_hz: int, track_s: float, inline: bool = Fa
         "compute": np.array(compute),
         "matched": len(from_read),
         "cpu": cpu,
+        "world_cpu": world_cpu,
         "overruns": overruns,
         "read_failures": next(
             (e["detail"].get("arm_read_failures") for e in log.events if "timing" in (e.get("detail") or {})), None
@@ -260,7 +265,10 @@ def main() -> int:
         b99 = np.percentile(base, 99) if len(base) else float("nan")
         for (r, _st), what in zip(flights, ("sender thread", "inline"), strict=True):
             ratio = np.percentile(r["from_read"], 99) / b99 if len(r["from_read"]) else float("nan")
-            print(f"   {what}: arm read done -> arrival p99 = {ratio:.2f}x the bare send -> arrival p99 (target <= 2)")
+            print(
+                f"   {what}: arm read done -> arrival p99 = {ratio:.2f}x the bare send -> arrival p99 (target <= 2); "
+                f"load average {os.getloadavg()[0]:.2f}"
+            )
         for (r, st), what in zip(flights, ("sender thread", "inline"), strict=True):
             print(
                 f"   {what}: {r['cycles']} cycles, setpoints matched {r['matched']}, overruns {r['overruns']}, "
@@ -268,22 +276,35 @@ def main() -> int:
                 "world paused at most "
                 f"{max(st['max_step_gap_s'], st['bus_max_pause_s']) * 1e3:.0f} ms"
             )
-        runs = [flights[1][0]]
+        runs = [flights[1]]
         if not args.no_sweep:
-            runs += [one(rate, args.rate_seconds, inline=True)[0] for rate in RATES[1:]]
+            runs += [one(rate, args.rate_seconds, inline=True) for rate in RATES[1:]]
+        bus_s = BUS_BYTES_PER_CYCLE * 10 / cfg.arm.baud
         print(f"\n3. rates, {args.rate_seconds:g} s of tracking each, inline (100 Hz: the flight above)")
-        print("   rate   cycles  overruns  lateness p99 [ms]  start->arrival p99 [ms]  CPU")
+        print(
+            f"   arm bus per cycle: {BUS_BYTES_PER_CYCLE} bytes = {bus_s * 1e3:.2f} ms at {cfg.arm.baud} baud (10 bits "
+            f"a byte): {100 * bus_s * max(RATES):.0f} % of a {max(RATES)} Hz cycle, so it fits the wire; the "
+            f"rate the bus alone allows is {1 / bus_s:.0f} Hz"
+        )
+        print(
+            "   rate   cycles  overruns  lateness p99  start->arrival p99  CPU  CPU/cycle  loop compute p50/p99"
+            "  loop io p50/p99  servo answers late p50/p99  world CPU  [ms; CPU/cycle in us]"
+        )
         best = None
-        for r in runs:
+        for r, st in runs:
             p99 = np.percentile(r["lateness"], 99) * 1e3
             arr99 = np.percentile(r["from_start"], 99) * 1e3 if len(r["from_start"]) else float("nan")
+            c50, c99 = np.percentile(r["loop_compute"], [50, 99]) * 1e3
+            i50, i99 = np.percentile(r["loop_io"], [50, 99]) * 1e3
+            la50, la99 = st["bus_answer_late_p50_s"] * 1e3, st["bus_answer_late_p99_s"] * 1e3
             print(
-                f"   {r['rate_hz']:4d} {r['cycles']:8d} {r['overruns']!s:>9} {p99:18.3f} {arr99:24.3f} "
-                f"{100 * r['cpu']:4.0f}%"
+                f"   {r['rate_hz']:4d} {r['cycles']:8d} {r['overruns']!s:>9} {p99:13.3f} {arr99:19.3f} "
+                f"{100 * r['cpu']:4.0f}% {1e6 * r['cpu'] / r['rate_hz']:7.0f} us {c50:9.3f} {c99:7.3f} "
+                f"{i50:13.3f} {i99:7.3f} {la50:15.3f} {la99:7.3f} {100 * r['world_cpu']:8.0f}%"
             )
             if r["overruns"] == 0 and (best is None or r["rate_hz"] > best):
                 best = r["rate_hz"]
-        print(f"   highest rate with zero overruns: {best} Hz (target >= 400)")
+        print(f"   highest rate with zero overruns: {best} Hz (target >= 400); load average {os.getloadavg()[0]:.2f}")
     steal1 = steal_seconds()
     if steal0 is not None and steal1 is not None:
         print(

@@ -250,6 +250,8 @@ def crc16(data: bytes | bytearray, crc: int = 0) -> int:
 
 def _stuff(prefix: bytes, body: bytes) -> bytes:
     """Byte-stuff INST + params: after every FF FF FD (looking back into ``prefix``) insert FD."""
+    if b"\xff\xff\xfd" not in prefix[-2:] + body:  # nearly every packet: nothing to stuff
+        return bytes(body)
     ctx = bytearray(prefix)
     out = bytearray()
     for b in body:
@@ -262,6 +264,8 @@ def _stuff(prefix: bytes, body: bytes) -> bytes:
 
 def _unstuff(prefix: bytes, body: bytes) -> bytes:
     """Undo ``_stuff``: the FD that follows FF FF FD is dropped."""
+    if b"\xfd\xfd" not in body and not (body[:1] == b"\xfd" and prefix.endswith(b"\xff\xff\xfd")):
+        return bytes(body)  # no FD FD anywhere: nothing was stuffed
     out = bytearray(prefix)
     n0, i = len(prefix), 0
     while i < len(body):
