@@ -3,7 +3,8 @@
 Usage: python bench/_onboard_timed.py STAMPS.json run --config FILE
 
 Per ``send_velocity`` call it records (cycle start, arm read done, send), ``time.monotonic()``
-seconds, written to STAMPS.json when the process exits (the last 200000 calls).
+seconds, and per cycle (cycle start, the control thread's CPU time ``time.thread_time()``), written to
+STAMPS.json when the process exits (the last 200000 of each).
 """
 
 from __future__ import annotations
@@ -24,12 +25,14 @@ from companion.runtime.loop import ControlLoop
 
 _now = {"start": float("nan"), "read": float("nan")}
 _sends: collections.deque = collections.deque(maxlen=200_000)
+_cycles: collections.deque = collections.deque(maxlen=200_000)
 
 _cycle, _read, _send = ControlLoop._cycle, DynamixelArmLink.read, MavsdkFlightLink.send_velocity
 
 
 def _timed_cycle(self, *a, **k):
-    _now["start"] = time.monotonic()
+    _now["start"] = t = time.monotonic()
+    _cycles.append((t, time.thread_time()))  # the control thread's own CPU time, at each cycle start
     return _cycle(self, *a, **k)
 
 
@@ -47,5 +50,5 @@ def _timed_send(self, *a, **k):
 
 ControlLoop._cycle, DynamixelArmLink.read, MavsdkFlightLink.send_velocity = _timed_cycle, _timed_read, _timed_send
 _out = Path(sys.argv[1])
-atexit.register(lambda: _out.write_text(json.dumps({"send": list(_sends)})))
+atexit.register(lambda: _out.write_text(json.dumps({"send": list(_sends), "cycles": list(_cycles)})))
 sys.exit(main(sys.argv[2:]))

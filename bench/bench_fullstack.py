@@ -141,6 +141,10 @@ def fly(world: World, tmp: Path, rate_hz: int, track_s: float, inline: bool = Fa
     sends = np.array(st["send"])  # (cycle start, read done, send) monotonic [s], per send_velocity call
     arr = [(d["time_boot_ms"], d["t_monotonic"]) for _, d in list(world.autopilot.setpoint_arrivals)]
     by_ms: dict[int, float] = {ms: t for ms, t in arr}
+    cyc = np.array(st.get("cycles") or np.zeros((0, 2)), dtype=float).reshape(-1, 2)
+    in_w = cyc[(cyc[:, 0] >= t_mono[window][0]) & (cyc[:, 0] <= t_mono[window][-1])]
+    # the control thread's CPU per cycle over the window: its cycles, spin, idle work and waits
+    control_cpu_per_cycle = (in_w[-1, 1] - in_w[0, 1]) / (len(in_w) - 1) if len(in_w) > 1 else float("nan")
     from_read, from_start, from_send, compute = [], [], [], []
     t0w, t1w = t_mono[window][0], t_mono[window][-1]
     for start, read_done, send in sends:
@@ -169,6 +173,8 @@ def fly(world: World, tmp: Path, rate_hz: int, track_s: float, inline: bool = Fa
         "matched": len(from_read),
         "cpu": cpu,
         "world_cpu": world_cpu,
+        "control_cpu_per_cycle": control_cpu_per_cycle,
+        "before_overrun": _before_overruns(a, window, 1.0 / rate_hz),
         "overruns": overruns,
         "read_failures": next(
             (e["detail"].get("arm_read_failures") for e in log.events if "timing" in (e.get("detail") or {})), None
@@ -210,6 +216,22 @@ def _normal_priority() -> None:
 def _cpu_s(pid: int) -> float:
     f = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
     return (int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _before_overruns(a: dict, window: np.ndarray, period_s: float) -> dict:
+    """What the cycle before each overrun (a skipped deadline: a gap of >= 2 periods in the log) looked like."""
+    deadline = a["t"][window] - a["lateness_s"][window]  # an overrun skips at least one deadline
+    gap = np.flatnonzero(np.diff(deadline) > 1.5 * period_s)
+    io, comp, late = a["io_s"][window], a["compute_s"][window], a["lateness_s"][window]
+    if not len(gap):
+        return {"n": 0}
+    return {
+        "n": int(len(gap)),
+        "io_p50_s": float(np.median(io[gap])),
+        "compute_p50_s": float(np.median(comp[gap])),
+        "lateness_p50_s": float(np.median(late[gap])),
+        "io_over_period": int(np.sum(io[gap] + comp[gap] > period_s)),
+    }
 
 
 def main() -> int:
@@ -283,12 +305,12 @@ def main() -> int:
         print(f"\n3. rates, {args.rate_seconds:g} s of tracking each, inline (100 Hz: the flight above)")
         print(
             f"   arm bus per cycle: {BUS_BYTES_PER_CYCLE} bytes = {bus_s * 1e3:.2f} ms at {cfg.arm.baud} baud (10 bits "
-            f"a byte): {100 * bus_s * max(RATES):.0f} % of a {max(RATES)} Hz cycle, so it fits the wire; the "
-            f"rate the bus alone allows is {1 / bus_s:.0f} Hz"
+            f"a byte): {100 * bus_s * max(RATES):.0f} % of a {max(RATES)} Hz cycle, so it fits the wire (the bus "
+            f"is full at {1 / bus_s:.0f} Hz; the config refuses a rate whose bus time is over half its period)"
         )
         print(
             "   rate   cycles  overruns  lateness p99  start->arrival p99  CPU  CPU/cycle  loop compute p50/p99"
-            "  loop io p50/p99  servo answers late p50/p99  world CPU  [ms; CPU/cycle in us]"
+            "  loop io p50/p99  servo answers late p50/p99  world CPU  control thread CPU/cycle  [ms; CPU/cycle in us]"
         )
         best = None
         for r, st in runs:
@@ -300,8 +322,16 @@ def main() -> int:
             print(
                 f"   {r['rate_hz']:4d} {r['cycles']:8d} {r['overruns']!s:>9} {p99:13.3f} {arr99:19.3f} "
                 f"{100 * r['cpu']:4.0f}% {1e6 * r['cpu'] / r['rate_hz']:7.0f} us {c50:9.3f} {c99:7.3f} "
-                f"{i50:13.3f} {i99:7.3f} {la50:15.3f} {la99:7.3f} {100 * r['world_cpu']:8.0f}%"
+                f"{i50:13.3f} {i99:7.3f} {la50:15.3f} {la99:7.3f} {100 * r['world_cpu']:8.0f}% "
+                f"{1e6 * r['control_cpu_per_cycle']:15.0f} us"
             )
+            b = r["before_overrun"]
+            if b["n"]:
+                print(
+                    f"          the cycle before each of its {b['n']} skipped-deadline gaps: link I/O p50 "
+                    f"{b['io_p50_s'] * 1e3:.3f} ms, compute p50 {b['compute_p50_s'] * 1e3:.3f} ms, lateness p50 "
+                    f"{b['lateness_p50_s'] * 1e3:.3f} ms; I/O + compute over one period in {b['io_over_period']}"
+                )
             if r["overruns"] == 0 and (best is None or r["rate_hz"] > best):
                 best = r["rate_hz"]
         print(f"   highest rate with zero overruns: {best} Hz (target >= 400); load average {os.getloadavg()[0]:.2f}")
