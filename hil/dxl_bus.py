@@ -250,6 +250,8 @@ def crc16(data: bytes | bytearray, crc: int = 0) -> int:
 
 def _stuff(prefix: bytes, body: bytes) -> bytes:
     """Byte-stuff INST + params: after every FF FF FD (looking back into ``prefix``) insert FD."""
+    if b"\xff\xff\xfd" not in prefix[-2:] + body:  # nearly every packet: nothing to stuff
+        return bytes(body)
     ctx = bytearray(prefix)
     out = bytearray()
     for b in body:
@@ -262,6 +264,8 @@ def _stuff(prefix: bytes, body: bytes) -> bytes:
 
 def _unstuff(prefix: bytes, body: bytes) -> bytes:
     """Undo ``_stuff``: the FD that follows FF FF FD is dropped."""
+    if b"\xfd\xfd" not in body and not (body[:1] == b"\xfd" and prefix.endswith(b"\xff\xff\xfd")):
+        return bytes(body)  # no FD FD anywhere: nothing was stuffed
     out = bytearray(prefix)
     n0, i = len(prefix), 0
     while i < len(body):
@@ -646,6 +650,8 @@ class BusEmulator:
             sv.load_inertia = float(load_inertia)
         self.crc_errors = 0
         self.max_answer_delay_s = 0.0  # longest time from a request's bytes read to its answer written [s]
+        # how long after its last byte would have arrived on a real bus each answer was written [s] (timing only)
+        self.answer_late_s: collections.deque = collections.deque(maxlen=100_000)
         self.max_loop_gap_s = (0.0, 0.0)  # (longest time between two wake-ups of the bus thread [s], when)
         self.goal_writes = 0  # SYNC WRITEs of Goal Velocity (104) received
         self.max_goal_gap_s = 0.0  # longest time between two of them [s]
@@ -810,7 +816,10 @@ class BusEmulator:
             except OSError:
                 return
         if replies:
-            self.max_answer_delay_s = max(self.max_answer_delay_s, time.monotonic() - t_arrival)
+            done = time.monotonic()
+            self.max_answer_delay_s = max(self.max_answer_delay_s, done - t_arrival)
+            if self.timing:
+                self.answer_late_s.append(done - t)
         self._bus_free = t
 
     def _hears(self, s: EmulatedServo) -> bool:
