@@ -62,7 +62,7 @@ import collections
 import math
 import threading
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -344,7 +344,14 @@ def _world_to_body(w: np.ndarray, psi: float) -> tuple[float, float, float, floa
 
 
 def _copy_sample(s: VehicleSample) -> VehicleSample:
-    return replace(s, position=s.position.copy(), velocity=s.velocity.copy())
+    """A copy of ``s`` with its own arrays (its fields copied as they are: ``dataclasses.replace`` re-runs
+    ``__init__``, several times slower per read)."""
+    out = object.__new__(VehicleSample)
+    d = out.__dict__
+    d.update(s.__dict__)
+    d["position"] = s.position.copy()
+    d["velocity"] = s.velocity.copy()
+    return out
 
 
 class SimFlightLink:
@@ -645,7 +652,7 @@ class SimArmLink:
                 ok=False,
                 error=f"servo {self.cfg.ids[1]}: no status packet (simulated)",
             )
-        if self.offset_reported_at is None and np.any(self.joint_offset):
+        if self.offset_reported_at is None and self.joint_offset.any():
             self.offset_reported_at = now
         hw = self.health.get("hardware_error", 0)
         if hw and self.health_reported_at is None:

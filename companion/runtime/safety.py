@@ -222,10 +222,11 @@ def nonfinite_fields(**values) -> tuple[str, ...]:
 
 def joint_limit_violation(limits: SafetyLimits, q: np.ndarray) -> str:
     """The first joint outside its software limits, as a reason ("" if none)."""
+    x = _floats(q)
     for j in range(3):
-        if not limits.joint_min[j] <= q[j] <= limits.joint_max[j]:
+        if not limits.joint_min[j] <= x[j] <= limits.joint_max[j]:
             return (
-                f"joint limit: joint {j + 1} at {q[j]:.3f} rad, allowed "
+                f"joint limit: joint {j + 1} at {x[j]:.3f} rad, allowed "
                 f"{limits.joint_min[j]:.3f}..{limits.joint_max[j]:.3f} rad"
             )
     return ""
@@ -235,13 +236,19 @@ def geofence_violation(limits: SafetyLimits, vehicle: np.ndarray, ee: np.ndarray
     """Vehicle or end-effector outside the geofence box, as a reason ("" if inside)."""
     lo, hi = limits.fence_min, limits.fence_max
     for name, p in (("vehicle", vehicle), ("end-effector", ee)):
+        x = _floats(p)
         for i, axis in enumerate("xyz"):
-            if not lo[i] <= p[i] <= hi[i]:
+            if not lo[i] <= x[i] <= hi[i]:
                 return (
-                    f"geofence: {name} {axis} = {p[i]:.2f} m outside "
+                    f"geofence: {name} {axis} = {x[i]:.2f} m outside "
                     f"{lo[i]:g}..{hi[i]:g} m (position {np.round(p, 2).tolist()} m from take-off)"
                 )
     return ""
+
+
+def _floats(x) -> list[float]:
+    """An array (or sequence) as a list of Python floats: the checks compare floats, no numpy call per element."""
+    return x.tolist() if isinstance(x, np.ndarray) else [float(c) for c in x]
 
 
 def fence_clamp(
@@ -267,16 +274,18 @@ def fence_clamp(
     ndarray, shape (4,)
         ``cmd`` itself when nothing is clamped, else a new array [m/s, rad/s].
     """
-    east, north = body_to_world(q[3], cmd[0], cmd[1])
-    w = np.array([east, north, cmd[2]])
-    p = q[0:3]
-    out_hi = (p >= fence_max - margin) & (w > 0)
-    out_lo = (p <= fence_min + margin) & (w < 0)
-    if not (out_hi.any() or out_lo.any()):
+    c, x, lo, hi = _floats(cmd), _floats(q), _floats(fence_min), _floats(fence_max)
+    east, north = body_to_world(x[3], c[0], c[1])
+    w = [east, north, c[2]]
+    clamped = False
+    for i in range(3):
+        if (x[i] >= hi[i] - margin and w[i] > 0) or (x[i] <= lo[i] + margin and w[i] < 0):
+            w[i] = 0.0
+            clamped = True
+    if not clamped:
         return cmd
-    w[out_hi | out_lo] = 0.0
-    forward, left = world_to_body(q[3], w[0], w[1])
-    return np.array([forward, left, w[2], cmd[3]])
+    forward, left = world_to_body(x[3], w[0], w[1])
+    return np.array([forward, left, w[2], c[3]])
 
 
 def hardware_error_alarm(ids, hardware_error) -> str:

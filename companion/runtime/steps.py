@@ -270,7 +270,6 @@ class Commander:
             The controller's output (None outside tracking, and with ``lazy``).
         """
         out = None
-        mu_ref = np.zeros(7)
         if state == OpState.TRACKING:
             if entered_tracking or self.mission is None:
                 self.mission = self.new_mission()
@@ -285,6 +284,7 @@ class Commander:
             # only removes components: stays saturated
             mu_ref[0:4] = safety.fence_clamp(mu_ref[0:4], q, self.fence_min, self.fence_max)
         else:
+            mu_ref = np.zeros(7)
             if self.last_state == OpState.TRACKING:
                 self.controller.reset()
             if state in (OpState.READY, OpState.LANDED) and torque_on:
@@ -313,19 +313,22 @@ def assemble_state(v: VehicleSample, a: ArmSample, home: np.ndarray) -> tuple[np
     q, mu : ndarray, shape (7,)
         [m, rad] and [m/s, rad/s].
     """
-    q = np.empty(7)
-    mu = np.empty(7)
-    q[0:3] = v.position - home
-    q[3] = v.yaw
-    q[4:7] = a.q
-    vx, vy, vz = v.velocity
-    if math.isfinite(v.yaw):
-        mu[0], mu[1] = world_to_body(v.yaw, vx, vy)
+    q, mu = _state_lists(v, a, home)
+    return np.array(q), np.array(mu)
+
+
+def _state_lists(v: VehicleSample, a: ArmSample, home: np.ndarray) -> tuple[list[float], list[float]]:
+    """`assemble_state` as two lists of 7 Python floats (the same operations, no numpy call per element)."""
+    px, py, pz = v.position.tolist()
+    hx, hy, hz = home.tolist()
+    vx, vy, vz = v.velocity.tolist()
+    yaw = float(v.yaw)
+    if math.isfinite(yaw):
+        u, w = world_to_body(yaw, vx, vy)
     else:
-        mu[0] = mu[1] = math.nan
-    mu[2] = vz
-    mu[3] = v.yaw_rate
-    mu[4:7] = a.dq
+        u = w = math.nan
+    q = [px - hx, py - hy, pz - hz, yaw, *a.q.tolist()]
+    mu = [u, w, vz, float(v.yaw_rate), *a.dq.tolist()]
     return q, mu
 
 
@@ -356,11 +359,14 @@ def measured_state(
     xi : ndarray, shape (3,)
         ``forward_kinematics(p, q)`` [m], ENU.
     """
-    q, mu = assemble_state(v, a, home)
-    if np.all(np.isfinite(q)) and np.all(np.isfinite(mu)):
-        q = predict_q(q, mu, age_position, age_attitude)
-    elif np.isinf(q).any():  # math.cos(inf) raises (it killed the control thread): inf counts as NaN
-        q = np.where(np.isinf(q), np.nan, q)
+    ql, mul = _state_lists(v, a, home)
+    mu = np.array(mul)
+    if all(map(math.isfinite, ql)) and all(map(math.isfinite, mul)):
+        q = predict_q(np.array(ql), mu, age_position, age_attitude)
+    elif any(map(math.isinf, ql)):  # math.cos(inf) raises (it killed the control thread): inf counts as NaN
+        q = np.array([math.nan if math.isinf(x) else x for x in ql])
+    else:
+        q = np.array(ql)
     return q, mu, forward_kinematics(p, q)
 
 
