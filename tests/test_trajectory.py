@@ -155,6 +155,39 @@ def test_reference_arrays_are_read_only_and_checked():
         Reference(np.zeros(3), np.zeros(3), np.zeros(3), "flying")
 
 
+def test_reference_owning_takes_fresh_arrays_read_only_and_checks_like_the_constructor():
+    p, v, a = np.array([1.0, 2.0, 3.0]), np.zeros(3), np.ones(3)
+    ref = Reference.owning(p, v, a, "approach")
+    assert ref.xi_d is p and ref.phase == "approach"  # no copy of a fresh float64 array
+    for name in ("xi_d", "xi_d_dot", "xi_d_ddot"):
+        assert np.array_equal(getattr(ref, name), getattr(Reference(p, v, a, "approach"), name))
+    with pytest.raises(ValueError):
+        ref.xi_d_ddot[0] = 0.0
+    base = np.arange(6.0)
+    kept = Reference.owning(base[:3], v, a, "track")  # a view is copied: its base stays writeable, the copy apart
+    base[0] = 5.0
+    assert kept.xi_d[0] == 0.0 and not kept.xi_d.flags.writeable
+    assert Reference.owning(np.array([1, 2, 3]), v, a, "track").xi_d.dtype == np.float64
+    with pytest.raises(ValueError, match="xi_d_dot: must have shape"):
+        Reference.owning(np.zeros(3), np.zeros(2), np.zeros(3), "track")
+    with pytest.raises(ValueError, match="phase: unknown 'flying'"):
+        Reference.owning(np.zeros(3), np.zeros(3), np.zeros(3), "flying")
+
+
+def test_lemniscate_sample_is_sample_many_bit_for_bit():
+    rng = np.random.default_rng(7)
+    for traj in (
+        Lemniscate(time_scale=5.0),
+        Lemniscate(amplitude_x=-1.3, omega_z=0.7, z_offset=-0.2, origin=(1, -2, 3)),
+    ):
+        t = rng.uniform(-50.0, 500.0, 300)
+        tab = traj.sample_many(t)
+        for k in range(len(t)):
+            r = traj.sample(float(t[k]))
+            for name in ("xi_d", "xi_d_dot", "xi_d_ddot"):
+                assert np.array_equal(getattr(r, name), getattr(tab, name)[k]), (name, t[k])
+
+
 # ------------------------------------------------------------ mission
 
 XI_START = np.array([-1.3, -0.05, 1.7])  # the paper's initial end-effector position

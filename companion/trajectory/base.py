@@ -60,6 +60,37 @@ class Reference:
         if self.phase not in PHASES:
             raise ValueError(f"phase: unknown {self.phase!r}, allowed: {', '.join(PHASES)}")
 
+    @classmethod
+    def owning(cls, xi_d: FloatArray, xi_d_dot: FloatArray, xi_d_ddot: FloatArray, phase: str) -> Reference:
+        """A reference that takes ``xi_d``, ``xi_d_dot``, ``xi_d_ddot`` as they are (no copy), made read-only.
+
+        For a trajectory's own freshly computed float64 arrays of shape (3,) [m, m/s, m/s^2] (once a
+        control cycle: the copies and checks of the constructor cost more than the sample itself); the
+        checks run only on what is cheap to check (the shapes and the phase). Anything else: the constructor.
+
+        Parameters
+        ----------
+        xi_d, xi_d_dot, xi_d_ddot : ndarray, shape (3,)
+            Desired position [m], velocity [m/s], acceleration [m/s^2], ENU; float64 arrays that own
+            their data are taken as they are, anything else is copied.
+        phase : str
+            One of ``PHASES``.
+
+        Returns
+        -------
+        Reference
+        """
+        if xi_d.shape != (3,) or xi_d_dot.shape != (3,) or xi_d_ddot.shape != (3,) or phase not in PHASES:
+            return cls(xi_d, xi_d_dot, xi_d_ddot, phase)
+        ref = object.__new__(cls)
+        for name, a in (("xi_d", xi_d), ("xi_d_dot", xi_d_dot), ("xi_d_ddot", xi_d_ddot)):
+            if a.dtype != np.float64 or not a.flags.owndata:
+                a = np.array(a, dtype=float)
+            a.flags.writeable = False
+            object.__setattr__(ref, name, a)
+        object.__setattr__(ref, "phase", phase)
+        return ref
+
 
 @dataclass(frozen=True)
 class ReferenceTable:

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -51,6 +51,8 @@ class Lemniscate(Trajectory):
     time_scale: float = 1.0
     origin: tuple[float, float, float] = (0.0, 0.0, 2.0)
     duration: float | None = None  # type: ignore[assignment]  # a float once __post_init__ has run
+    _k: tuple[FloatArray, ...] = field(init=False, repr=False, compare=False)
+    """``A``, ``w k``, ``A w k``, ``-(w k)^2``, the origin and ``[0, 0, z_offset]``, formed in `__post_init__`."""
 
     def __post_init__(self) -> None:
         validate(self, amplitude_x=finite, amplitude_y=finite, amplitude_z=finite)
@@ -60,10 +62,32 @@ class Lemniscate(Trajectory):
             slowest = min(self.omega_x, self.omega_y, self.omega_z)
             object.__setattr__(self, "duration", 2.0 * math.pi / slowest / self.time_scale)
         validate(self, duration=duration)
+        # the constant factors of `_eval`, formed in its order of operations (the same bits)
+        w, k = np.array([self.omega_x, self.omega_y, self.omega_z]), self.time_scale
+        amp = np.array([self.amplitude_x, self.amplitude_y, self.amplitude_z])
+        origin = np.asarray(self.origin, dtype=float)
+        object.__setattr__(
+            self, "_k", (amp, w * k, amp * w * k, -((w * k) ** 2), origin, np.array([0.0, 0.0, self.z_offset]))
+        )
 
     def sample(self, t: float) -> Reference:
-        pos, vel, acc = self._eval(t)
-        return Reference(pos, vel, acc, "track")
+        # `_eval` at one time, its products on Python floats (IEEE products and sums, the same bits as
+        # numpy's element-wise ones; the cosines and sines stay numpy's, as in ``sample_many``)
+        amp, wk, awk, neg_wk2, origin, z = self._k
+        wkt = wk * t
+        c, s = np.cos(wkt).tolist(), np.sin(wkt).tolist()
+        ax, ay, az = amp.tolist()
+        vx, vy, vz = awk.tolist()
+        kx, ky, kz = neg_wk2.tolist()
+        ox, oy, oz = origin.tolist()
+        zx, zy, zz = z.tolist()
+        px, py, pz = ax * c[0], ay * s[1], az * s[2]
+        return Reference.owning(
+            np.array([px + ox + zx, py + oy + zy, pz + oz + zz]),
+            np.array([vx * -s[0], vy * c[1], vz * c[2]]),
+            np.array([kx * px, ky * py, kz * pz]),
+            "track",
+        )
 
     def sample_many(self, t: ArrayLike) -> ReferenceTable:
         """``sample`` at every time of ``t`` (N,), vectorised; the same bits as ``sample`` per row.
@@ -83,14 +107,14 @@ class Lemniscate(Trajectory):
 
     def _eval(self, t: float | FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
         """Position, velocity, acceleration at ``t``: a float (shape (3,) each) or a column (N, 1) ((N, 3))."""
-        k = self.time_scale
-        amp = np.array([self.amplitude_x, self.amplitude_y, self.amplitude_z])
-        w = np.array([self.omega_x, self.omega_y, self.omega_z])
-        c, s = np.cos(w * k * t), np.sin(w * k * t)
+        # w k t, A, A w k, -(w k)^2, origin and the z offset: formed once in __post_init__
+        amp, wk, awk, neg_wk2, origin, z = self._k
+        wkt = wk * t
+        c, s = np.cos(wkt), np.sin(wkt)
         # Section 4; its printed derivatives are misprinted (DESIGN.md errata): these are the
         # analytic derivatives of the stated positions. x is a cosine, y and z are sines.
         pos = amp * np.where(_COS_X, c, s)
-        vel = amp * w * k * np.where(_COS_X, -s, c)
-        acc = -((w * k) ** 2) * pos
-        pos = pos + np.asarray(self.origin) + [0.0, 0.0, self.z_offset]
+        vel = awk * np.where(_COS_X, -s, c)
+        acc = neg_wk2 * pos
+        pos = pos + origin + z
         return pos, vel, acc

@@ -85,6 +85,8 @@ class Mission:
             distance = float(np.linalg.norm(self._first - self._from))
             if distance >= _MIN_DISTANCE:
                 self._t_approach = _PEAK * distance / self.approach_speed
+        # the approach line's start and direction, as Python floats for `_approach_sample`
+        self._line = (self._from.tolist(), (self._first - self._from).tolist())
 
     @property
     def phase_times(self) -> tuple[float, float, float]:
@@ -165,5 +167,11 @@ class Mission:
         s = tau**3 * (10.0 - 15.0 * tau + 6.0 * tau**2)
         ds = 30.0 * tau**2 * (1.0 - tau) ** 2 / T
         dds = 60.0 * tau * (1.0 - tau) * (1.0 - 2.0 * tau) / T**2
-        d = self._first - self._from
-        return Reference(self._from + s * d, ds * d, dds * d, "approach")
+        # self._from + s d, ds d, dds d on floats (the same bits as the element-wise numpy products)
+        (fx, fy, fz), (dx, dy, dz) = self._line
+        return Reference.owning(
+            np.array([fx + s * dx, fy + s * dy, fz + s * dz]),
+            np.array([ds * dx, ds * dy, ds * dz]),
+            np.array([dds * dx, dds * dy, dds * dz]),
+            "approach",
+        )
