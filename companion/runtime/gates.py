@@ -224,10 +224,17 @@ def joint_check(
     fastest = lim.joint_rate_max_rad_s * dt + lim.joint_margin_rad
     qp, dqp, dqc, qn = _vec(q_prev), _vec(dq_prev), _vec(dq_cmd), _vec(q)
     assert qp is not None and dqp is not None and qn is not None
+    isfinite = math.isfinite
     for j in range(3):
         step = qn[j] - qp[j]
-        preds = (dqp[j],) if dqc is None else (dqp[j], dqc[j])
-        innov = min((abs(step - u * dt) for u in preds if math.isfinite(u)), default=abs(step))
+        # min over the finite predictions (the measured, then the commanded rate) of |step - u dt|, else |step|
+        u = dqp[j]
+        innov = abs(step - u * dt) if isfinite(u) else None
+        if dqc is not None and isfinite(dqc[j]):
+            e = abs(step - dqc[j] * dt)
+            innov = e if innov is None or e < innov else innov
+        if innov is None:
+            innov = abs(step)
         if abs(step) > fastest or innov > smooth:
             bound = min(fastest, smooth + abs(step) - innov)
             return (
@@ -249,7 +256,10 @@ def future_reason(what: str, age_s: float, lim: GateLimits) -> str:
 
 def _finite(*xs) -> bool:
     """Every array in ``xs`` finite (one sum of Python floats each)."""
-    return all(math.isfinite(sum(x.tolist())) for x in xs)
+    for x in xs:
+        if not math.isfinite(sum(x.tolist())):
+            return False
+    return True
 
 
 # ------------------------------------------------------------------------------------ the vehicle
@@ -367,10 +377,12 @@ class VehicleGate:
 
         new_pos = self.pos is None or v.t_position != self.pos.t_position
         new_att = self.att is None or v.t_attitude != self.att.t_attitude
+        pos_ok = new_pos and _finite(v.position, v.velocity)  # a new, finite position/velocity
+        att_ok = new_att and math.isfinite(v.yaw) and math.isfinite(v.yaw_rate)
         jump = ""
-        if new_pos and _finite(v.position, v.velocity):
+        if pos_ok:
             jump = self._judge_position(v, cmd_velocity) if self.pos is not None else ""
-        if new_att and math.isfinite(v.yaw) and math.isfinite(v.yaw_rate) and not jump:
+        if att_ok and not jump:
             jump = self._judge_attitude(v, cmd_yaw_rate) if self.att is not None else ""
 
         if jump and self.pending_since is None:
@@ -404,9 +416,9 @@ class VehicleGate:
             else:
                 return VehicleGateResult(self._held(), tuple(triggers), HOLD_PLAUSIBILITY, None, notes)
         else:
-            if new_pos and _finite(v.position, v.velocity):
+            if pos_ok:
                 self._accept_position(v)
-            if new_att and math.isfinite(v.yaw) and math.isfinite(v.yaw_rate):
+            if att_ok:
                 self._accept_attitude(v)
         if self.reset_since is not None and now - self.reset_since >= lim.reset_stable_s:
             reanchor = self.delta
