@@ -625,6 +625,16 @@ class SimArmLink:
         self._goal: tuple = (-math.inf, np.zeros(3))
         self._joints: tuple = (np.zeros(3), np.zeros(3))
 
+    @property
+    def joint_offset(self) -> np.ndarray:
+        """Added to the reported joint angles [rad], shape (3,) (`inject_joint_offset`)."""
+        return self._joint_offset
+
+    @joint_offset.setter
+    def joint_offset(self, offset) -> None:
+        self._joint_offset = np.asarray(offset, dtype=float)
+        self._offset_nonzero = bool(np.any(self._joint_offset))  # judged once here, not on every read
+
     # ------------------------------------------------------------------ ArmLink
 
     def open(self) -> None:
@@ -652,13 +662,13 @@ class SimArmLink:
                 ok=False,
                 error=f"servo {self.cfg.ids[1]}: no status packet (simulated)",
             )
-        if self.offset_reported_at is None and self.joint_offset.any():
+        if self.offset_reported_at is None and self._offset_nonzero:
             self.offset_reported_at = now
         hw = self.health.get("hardware_error", 0)
         if hw and self.health_reported_at is None:
             self.health_reported_at = now
         # a servo with Hardware Error Status bits sets the alert bit in every status packet: reads report them
-        return ArmSample(q + self.joint_offset, dq.copy(), now, hardware_error=(0, hw, 0) if hw else (0, 0, 0))
+        return ArmSample(q + self._joint_offset, dq.copy(), now, hardware_error=(0, hw, 0) if hw else (0, 0, 0))
 
     def write_velocity(self, dq: np.ndarray) -> bool:
         now = time.monotonic()

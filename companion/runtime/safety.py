@@ -196,10 +196,10 @@ def check(limits: SafetyLimits, obs: Observation) -> tuple[Trigger, ...]:
 
 def merge_triggers(a: tuple[Trigger, ...], b) -> tuple[Trigger, ...]:
     """``a`` and ``b`` (an iterable of Trigger or None) in the order of `TRIGGERS`; ``a`` if ``b`` adds none."""
-    extra = tuple(tr for tr in b if tr is not None)
+    extra = [tr for tr in b if tr is not None]
     if not extra:
         return a
-    return tuple(sorted(a + extra, key=lambda tr: TRIGGERS.index(tr.name)))
+    return tuple(sorted(a + tuple(extra), key=lambda tr: TRIGGERS.index(tr.name)))
 
 
 def _age(age: float) -> str:

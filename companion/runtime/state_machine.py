@@ -77,9 +77,10 @@ from companion.states import FlightMode, LandedState, OpState
 __all__ = ["STATES", "Inputs", "StateMachine"]
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class Inputs:
-    """What the state machine needs from one cycle.
+    """What the state machine needs from one cycle (built once a cycle; nothing writes to it afterwards:
+    not frozen, because a frozen dataclass's ``__init__`` costs several times a plain one's).
 
     Attributes
     ----------
@@ -114,6 +115,9 @@ class Inputs:
     shutdown: bool = False
     gate_hold: str = ""
 
+
+_NONE: frozenset[str] = frozenset()
+"""No trigger active."""
 
 _GATE_REASONS = {
     HOLD_PLAUSIBILITY: "implausible telemetry: holding for the estimator's reset counter",
@@ -179,7 +183,7 @@ class StateMachine:
             self.has_flown = True
 
         new, reason, cause = self._decide(inp)
-        names = frozenset(tr.name for tr in inp.triggers)
+        names = frozenset(tr.name for tr in inp.triggers) if inp.triggers else _NONE
         if new == OpState.FAILSAFE and self.state == OpState.FAILSAFE:
             for tr in inp.triggers:
                 if tr.name not in self._active:

@@ -281,8 +281,11 @@ class Commander:
             mu_ref = self.controller.run(q, mu, t_sample, ref, self.period_s).copy()
             if not lazy:
                 out = self.controller.output()
-            # only removes components: stays saturated
-            mu_ref[0:4] = safety.fence_clamp(mu_ref[0:4], q, self.fence_min, self.fence_max)
+            # only removes components: stays saturated (the same array back when nothing is clamped)
+            head = mu_ref[0:4]
+            clamped = safety.fence_clamp(head, q, self.fence_min, self.fence_max)
+            if clamped is not head:
+                mu_ref[0:4] = clamped
         else:
             mu_ref = np.zeros(7)
             if self.last_state == OpState.TRACKING:

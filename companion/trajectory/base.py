@@ -23,6 +23,8 @@ from numpy.typing import ArrayLike
 
 from companion.arrays import FloatArray
 
+_FLOAT64 = np.dtype(np.float64)
+
 PHASES: tuple[str, ...] = ("approach", "track", "station", "done")
 """Phases of a reference, in the order a ``Mission`` goes through them."""
 
@@ -83,12 +85,13 @@ class Reference:
         if xi_d.shape != (3,) or xi_d_dot.shape != (3,) or xi_d_ddot.shape != (3,) or phase not in PHASES:
             return cls(xi_d, xi_d_dot, xi_d_ddot, phase)
         ref = object.__new__(cls)
+        setattr_ = object.__setattr__
         for name, a in (("xi_d", xi_d), ("xi_d_dot", xi_d_dot), ("xi_d_ddot", xi_d_ddot)):
-            if a.dtype != np.float64 or not a.flags.owndata:
+            if a.base is not None or a.dtype != _FLOAT64:  # a view, or not float64: a copy, as the constructor
                 a = np.array(a, dtype=float)
-            a.flags.writeable = False
-            object.__setattr__(ref, name, a)
-        object.__setattr__(ref, "phase", phase)
+            a.setflags(write=False)
+            setattr_(ref, name, a)
+        setattr_(ref, "phase", phase)
         return ref
 
 
