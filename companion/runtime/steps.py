@@ -292,7 +292,8 @@ class Commander:
                 self.controller.reset()
             if state in (OpState.READY, OpState.LANDED) and torque_on:
                 mu_ref[4:7] = stow_command(q[4:7], self.stow, self.stow_speed)
-        if not math.isfinite(float(mu_ref.sum())):  # never send NaN/inf (the controller already guards)
+        # never send NaN/inf (the controller already guards); the sum of Python floats: no numpy reduction
+        if not math.isfinite(sum(mu_ref.tolist())):
             mu_ref = np.zeros(7)
         self.last_state = state
         return mu_ref, ref, out

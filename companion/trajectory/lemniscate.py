@@ -53,6 +53,8 @@ class Lemniscate(Trajectory):
     duration: float | None = None  # type: ignore[assignment]  # a float once __post_init__ has run
     _k: tuple[FloatArray, ...] = field(init=False, repr=False, compare=False)
     """``A``, ``w k``, ``A w k``, ``-(w k)^2``, the origin and ``[0, 0, z_offset]``, formed in `__post_init__`."""
+    _k_floats: tuple[list[float], ...] = field(init=False, repr=False, compare=False)
+    """``_k`` without ``w k``, as lists of Python floats (for `sample`)."""
 
     def __post_init__(self) -> None:
         validate(self, amplitude_x=finite, amplitude_y=finite, amplitude_z=finite)
@@ -66,21 +68,16 @@ class Lemniscate(Trajectory):
         w, k = np.array([self.omega_x, self.omega_y, self.omega_z]), self.time_scale
         amp = np.array([self.amplitude_x, self.amplitude_y, self.amplitude_z])
         origin = np.asarray(self.origin, dtype=float)
-        object.__setattr__(
-            self, "_k", (amp, w * k, amp * w * k, -((w * k) ** 2), origin, np.array([0.0, 0.0, self.z_offset]))
-        )
+        factors = (amp, w * k, amp * w * k, -((w * k) ** 2), origin, np.array([0.0, 0.0, self.z_offset]))
+        object.__setattr__(self, "_k", factors)
+        object.__setattr__(self, "_k_floats", tuple(f.tolist() for i, f in enumerate(factors) if i != 1))
 
     def sample(self, t: float) -> Reference:
         # `_eval` at one time, its products on Python floats (IEEE products and sums, the same bits as
         # numpy's element-wise ones; the cosines and sines stay numpy's, as in ``sample_many``)
-        amp, wk, awk, neg_wk2, origin, z = self._k
-        wkt = wk * t
+        wkt = self._k[1] * t
         c, s = np.cos(wkt).tolist(), np.sin(wkt).tolist()
-        ax, ay, az = amp.tolist()
-        vx, vy, vz = awk.tolist()
-        kx, ky, kz = neg_wk2.tolist()
-        ox, oy, oz = origin.tolist()
-        zx, zy, zz = z.tolist()
+        (ax, ay, az), (vx, vy, vz), (kx, ky, kz), (ox, oy, oz), (zx, zy, zz) = self._k_floats
         px, py, pz = ax * c[0], ay * s[1], az * s[2]
         return Reference.owning(
             np.array([px + ox + zx, py + oy + zy, pz + oz + zz]),
