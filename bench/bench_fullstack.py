@@ -23,7 +23,7 @@ Targets (issue 5): p99 lateness < 1 ms at 100 Hz; read done -> arrival p99 < 1 m
 -> arrival p99 < 3 ms. Issue 14: read done -> arrival p99 within 2x of the bare sender's send ->
 arrival p99 (same run); >= 400 Hz sustained with zero overruns.
 
-Usage: python bench/bench_fullstack.py [--quick] [--seconds S] [--rate-seconds S]
+Usage: python bench/bench_fullstack.py [--quick] [--seconds S] [--rate-seconds S] [--baud B]
 """
 
 from __future__ import annotations
@@ -48,6 +48,7 @@ sys.path.insert(0, str(ROOT))
 
 from companion.config import example_path, load_config  # noqa: E402
 from companion.links.arm_dynamixel import DynamixelArmLink, set_sdk_latency_timer  # noqa: E402
+from companion.links.config import BAUD_RATES  # noqa: E402
 from companion.record import read_log  # noqa: E402
 from hil.sitl import derived_config, dump_toml, steal_seconds  # noqa: E402
 from hil.world import World, WorldConfig, make_realtime  # noqa: E402
@@ -64,8 +65,10 @@ def pct(x) -> str:
     return f"{np.percentile(x, 50):7.3f} {np.percentile(x, 99):7.3f} {x.max():8.3f}"
 
 
-def roundtrips(world: World, n: int) -> np.ndarray:
+def roundtrips(world: World, n: int, baud: int | None = None) -> np.ndarray:
     cfg = load_config(example_path("sitl"))
+    if baud is not None:
+        cfg = dataclasses.replace(cfg, arm=dataclasses.replace(cfg.arm, baud=baud))
     set_sdk_latency_timer(cfg.arm.latency_timer_ms)
     link = DynamixelArmLink(dataclasses.replace(cfg.arm, port=world.bus.path))
     link.open()
@@ -83,11 +86,14 @@ def roundtrips(world: World, n: int) -> np.ndarray:
         link.close()
 
 
-def fly(world: World, tmp: Path, rate_hz: int, track_s: float, inline: bool = False) -> dict:
-    """One flight of the onboard process; returns its timing figures."""
+def fly(world: World, tmp: Path, rate_hz: int, track_s: float, inline: bool = False, baud: int | None = None) -> dict:
+    """One flight of the onboard process; returns its timing figures (``baud``: the arm bus rate, default the SITL
+    example's)."""
     ep = world.endpoints()
     data = derived_config(example_path("sitl"), ep["mavlink_url"], ep["arm_port"])
     data["control"]["rate_hz"] = rate_hz
+    if baud is not None:
+        data["arm"]["baud"] = baud
     data["flight_controller"]["setpoint_send"] = "inline" if inline else "thread"
     data["trajectory"]["trajectory"]["duration"] = track_s + 30.0
     tag = f"{rate_hz}{'i' if inline else ''}"
@@ -241,6 +247,14 @@ def main() -> int:
     ap.add_argument("--roundtrips", type=int, default=2000)
     ap.add_argument("--quick", action="store_true", help="20 s flight, 8 s per rate, 500 round trips")
     ap.add_argument("--no-sweep", action="store_true", help="only the 100 Hz flight")
+    ap.add_argument(
+        "--baud",
+        type=int,
+        default=None,
+        choices=BAUD_RATES,
+        help="arm bus rate of the world and the onboard process (default: the SITL example's, 1 Mbps; the airframe "
+        "may run 4 Mbps where its adapter allows, DESIGN.md)",
+    )
     args = ap.parse_args()
     if args.quick:
         args.seconds, args.rate_seconds, args.roundtrips = 20.0, 8.0, 500
@@ -250,17 +264,19 @@ def main() -> int:
     )
     print(f"world: {make_realtime()}")
     cfg = load_config(example_path("sitl"))
+    if args.baud is not None:
+        cfg = dataclasses.replace(cfg, arm=dataclasses.replace(cfg.arm, baud=args.baud))
     steal0, t0 = steal_seconds(), time.monotonic()
     with tempfile.TemporaryDirectory(prefix="bench-fullstack-") as d:
         tmp = Path(d)
         with World(WorldConfig.from_companion_config(cfg, seed=0, boot_ready_s=0.5)) as world:
-            rt = roundtrips(world, args.roundtrips)
+            rt = roundtrips(world, args.roundtrips, args.baud)
             print(f"\n1. GroupSyncRead + GroupSyncWrite through the pty at {cfg.arm.baud} baud, {len(rt)} round trips")
             print(f"   p50/p99/max [ms] {pct(rt)}; failed {int(np.sum(~np.isfinite(rt)))}")
 
         def one(rate: int, seconds: float, inline: bool = False) -> tuple[dict, dict]:
             with World(WorldConfig.from_companion_config(cfg, seed=0, boot_ready_s=0.5)) as world:
-                r = fly(world, tmp, rate, seconds, inline)
+                r = fly(world, tmp, rate, seconds, inline, args.baud)
                 return r, world.stats()
 
         with World(WorldConfig.from_companion_config(cfg, seed=0, boot_ready_s=0.5)) as world:
@@ -334,7 +350,8 @@ def main() -> int:
                 )
             if r["overruns"] == 0 and (best is None or r["rate_hz"] > best):
                 best = r["rate_hz"]
-        print(f"   highest rate with zero overruns: {best} Hz (target >= 400); load average {os.getloadavg()[0]:.2f}")
+        held = f"{best} Hz" if best else "none"
+        print(f"   highest rate with zero overruns: {held} (target >= 400 Hz); load average {os.getloadavg()[0]:.2f}")
     steal1 = steal_seconds()
     if steal0 is not None and steal1 is not None:
         print(
