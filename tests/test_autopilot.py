@@ -828,11 +828,38 @@ def test_mavsdk_takeoff_landed_states():
     assert "TAKEOFF" in modes and modes[-1] == "HOLD"
 
 
+def _record_heartbeats(ap) -> list[tuple[float, str]]:
+    """(time.monotonic(), PX4 mode name) of every HEARTBEAT the autopilot sends on its onboard link from now on."""
+    ep = ap.links["onboard"]
+    sent: list[tuple[float, str]] = []
+    send = ep.send
+
+    def recording_send(msg) -> None:
+        if msg.get_type() == "HEARTBEAT":
+            mode = px4.mode_from_custom((msg.custom_mode >> 16) & 0xFF, (msg.custom_mode >> 24) & 0xFF)
+            sent.append((time.monotonic(), mode.name if mode is not None else "?"))
+        send(msg)
+
+    ep.send = recording_send
+    return sent
+
+
+def _assert_seen_with_first_heartbeat(heartbeats: list[tuple[float, str]], mode: str, t_seen: float) -> None:
+    """MAVSDK reported ``mode`` at ``t_seen``: after the first HEARTBEAT carrying it, before the second."""
+    carrying = [t for t, name in heartbeats if name == mode]
+    assert carrying, f"no HEARTBEAT carried {mode}: {heartbeats[-5:]}"
+    assert carrying[0] <= t_seen, (mode, carrying[0], t_seen)
+    assert len(carrying) < 2 or t_seen < carrying[1], (
+        f"{mode} seen {t_seen - carrying[0]:.2f} s after its first HEARTBEAT"
+    )
+
+
 def test_mavsdk_offboard_body_velocity_moves_north_and_pilot_leaves_offboard():
     async def main():
         veh = KinematicVehicle(yaw=0.0)  # facing north
         async with px4_with_mavsdk(vehicle=veh, boot_ready_s=0.2, params=FAST_FLIGHT) as (ap, system):
             action, tel = await fly_to_hover(ap, system)
+            heartbeats = _record_heartbeats(ap)
             off = OffboardAsync(system)
             with pytest.raises(OffboardError) as err:
                 await off.start()  # no setpoint yet: MAVSDK refuses by itself, nothing is sent
@@ -843,7 +870,8 @@ def test_mavsdk_offboard_body_velocity_moves_north_and_pilot_leaves_offboard():
             await off.start()
             t_start = time.monotonic()
             await first(tel.subscribe_flight_mode(), lambda m: m.name == "OFFBOARD", timeout=2.0)
-            seen_after = time.monotonic() - t_start
+            t_seen = time.monotonic()
+            seen_after = t_seen - t_start
             await asyncio.sleep(3.0)
             pv = await first(tel.subscribe_position_velocity_ned())
             s = ap.state
@@ -851,15 +879,20 @@ def test_mavsdk_offboard_body_velocity_moves_north_and_pilot_leaves_offboard():
             t_pilot = time.monotonic()
             assert ap.pilot_set_mode("POSCTL")
             await first(tel.subscribe_flight_mode(), lambda m: m.name == "POSCTL", timeout=2.0)
-            pilot_seen = time.monotonic() - t_pilot
+            t_pilot_seen = time.monotonic()
+            pilot_seen = t_pilot_seen - t_pilot
             await asyncio.sleep(1.5)  # MAVSDK keeps streaming; PX4 does not go back to offboard by itself
             mode_later = ap.state.mode
             with contextlib.suppress(OffboardError):
                 await off.stop()
-            return p0, s, pv, seen_after, pilot_seen, mode_later, ap
+            return p0, s, pv, seen_after, pilot_seen, mode_later, ap, heartbeats, t_seen, t_pilot_seen
 
-    p0, s, pv, seen_after, pilot_seen, mode_later, ap = run(main())
-    assert seen_after < 1.2  # the next 1 Hz heartbeat
+    p0, s, pv, seen_after, pilot_seen, mode_later, ap, heartbeats, t_seen, t_pilot_seen = run(main())
+    # MAVSDK reports a mode from the first 1 Hz HEARTBEAT that carries it (the PX4 traces' behaviour), judged on
+    # the heartbeats the autopilot sent, not on a wall-clock bound that load breaks (a loaded CI run: 1.76 s)
+    _assert_seen_with_first_heartbeat(heartbeats, "OFFBOARD", t_seen)
+    _assert_seen_with_first_heartbeat(heartbeats, "POSCTL", t_pilot_seen)
+    assert seen_after < 2.5 and pilot_seen < 2.5  # and not never: the third heartbeat at the latest
     dn, de = s.vehicle.position_ned[0] - p0[0], s.vehicle.position_ned[1] - p0[1]
     assert dn > 1.5 and abs(de) < 0.05, (dn, de)  # forward with heading 0 (NED) = north
     assert s.vehicle.velocity_ned[0] == pytest.approx(0.8, abs=0.05)  # steady gain 0.8 of the PX4 fit
@@ -868,7 +901,6 @@ def test_mavsdk_offboard_body_velocity_moves_north_and_pilot_leaves_offboard():
     # MAVSDK's telemetry is the vehicle's state
     assert pv.velocity.north_m_s == pytest.approx(s.vehicle.velocity_ned[0], abs=0.02)
     assert abs(pv.velocity.east_m_s) < 0.01
-    assert pilot_seen < 1.2
     assert mode_later == "POSCTL"
     # the arrivals: stamped (perf_counter_ns, monotonic), MAVSDK resending at ~20 Hz
     arr = [(t_ns, d) for t_ns, d in ap.setpoint_arrivals]
