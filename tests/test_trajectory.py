@@ -411,3 +411,16 @@ def test_multisine_derivatives_ramp_and_distinct_frequencies():
     assert len(set(np.round(w, 12))) == w.size  # no two axes share a frequency
     with pytest.raises(ValueError, match="f_max"):
         Multisine(f_min=0.5, f_max=0.1)
+
+
+@pytest.mark.parametrize("kwargs", [{"time_scale": 1e308}, {"omega_x": 1e200}, {"amplitude_y": 1e308, "omega_y": 10.0}])
+def test_lemniscate_refuses_factors_past_the_largest_float_naming_time_scale(kwargs):
+    # (omega k)^2 = (0.02 * 1e308)^2 and (1e200)^2 overflow; A omega k = 1e308 * 10 overflows
+    with pytest.raises(ValueError, match=r"^time_scale: .*overflows"):
+        Lemniscate(**kwargs)
+
+
+def test_lemniscate_just_below_the_overflow_still_builds():
+    # omega_z k = 0.1 * 1e150 = 1e149: squared 1e298, finite
+    traj = Lemniscate(time_scale=1e150)
+    assert math.isfinite(traj._k[3].min())

@@ -68,7 +68,14 @@ class Lemniscate(Trajectory):
         w, k = np.array([self.omega_x, self.omega_y, self.omega_z]), self.time_scale
         amp = np.array([self.amplitude_x, self.amplitude_y, self.amplitude_z])
         origin = np.asarray(self.origin, dtype=float)
-        factors = (amp, w * k, amp * w * k, -((w * k) ** 2), origin, np.array([0.0, 0.0, self.z_offset]))
+        with np.errstate(over="ignore"):
+            factors = (amp, w * k, amp * w * k, -((w * k) ** 2), origin, np.array([0.0, 0.0, self.z_offset]))
+        if not all(np.isfinite(f).all() for f in factors[:4]):
+            # the acceleration factor -(omega k)^2 (or A omega k) is past the largest float: refused by rule
+            raise ValueError(
+                f"time_scale: {self.time_scale!r} with omega {w.tolist()} and amplitudes {amp.tolist()} "
+                "overflows the figure's velocity or acceleration (A omega k, (omega k)^2); use a smaller time_scale"
+            )
         object.__setattr__(self, "_k", factors)
         object.__setattr__(self, "_k_floats", tuple(f.tolist() for i, f in enumerate(factors) if i != 1))
 
