@@ -323,6 +323,16 @@ def _gust_recursion(x, Ad, Ld, z, states):
             x[i] = states[k, i]
 
 
+def warm_up() -> None:
+    """Compile (or load from the cache) the gust kernel now, not on the first gust block.
+
+    The world calls it before it starts its threads: a compile in the plant thread holds the GIL
+    for seconds cold, and the bus thread, starved of it, leaves the onboard process's pings
+    unanswered ("servo 1 does not answer").
+    """
+    DrydenGusts(WindConfig(mean_speed=5.0), np.random.default_rng(0)).simulate(1, 1e-3)  # the world's own types
+
+
 class DrydenGusts:
     """Dryden gust velocities (u, v, w) in the mean-wind axes, MIL-F-8785C low altitude.
 

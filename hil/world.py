@@ -47,6 +47,7 @@ from hil.plant.base import PLANTS, VEHICLES, check_plant, describe_plant, rigid_
 from hil.plant.dynamics import warm_up
 from hil.sensors import SensorConfig
 from hil.wind import FROM_WIND, WindConfig
+from hil.wind import warm_up as wind_warm_up
 
 TICKS_PER_REV = 4096
 VELOCITY_UNIT_RAD_S = 0.229 * 2.0 * math.pi / 60.0  # one Goal/Present Velocity unit [rad/s]
@@ -190,6 +191,7 @@ class World:
         )
         if c.plant == "model":
             warm_up()  # compile the plant's kernels now, not in the middle of a flight
+        wind_warm_up()  # the gusts' kernel too (either plant): `start`'s threads must not compile
         pcfg = PlantConfig(wind=wind, sensors=SensorConfig(), seed=c.seed)
         if c.plant == "model":
             self.plant = make_plant(c.plant, pcfg, vehicle=c.vehicle, payload_kg=c.payload_kg)

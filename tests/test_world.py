@@ -70,3 +70,41 @@ def test_world_process_announces_its_endpoints(tmp_path):
         p.terminate()
         assert p.wait(timeout=20) == 0
     assert not ep_file.exists()  # removed on a clean stop
+
+
+_NO_COMPILE_AFTER_START = r"""
+import sys, time
+from numba.core.dispatcher import Dispatcher
+from companion.config import example_path, load_config
+from hil.world import World, WorldConfig
+
+
+def loaded():
+    # every compiled (or cache-loaded) signature of every numba function imported so far
+    out = set()
+    for mod in list(sys.modules.values()):
+        for name, obj in list(vars(mod).items()) if mod is not None else ():
+            if isinstance(obj, Dispatcher):
+                out.update((obj.py_func.__qualname__, str(sig)) for sig in obj.signatures)
+    return out
+
+
+world = World(WorldConfig.from_companion_config(load_config(example_path("sitl")), seed=0, boot_ready_s=0.5))
+before = loaded()
+world.start()
+t_end = time.monotonic() + 20.0
+while world.steps < 200 and time.monotonic() < t_end:  # past the first gust block
+    time.sleep(0.05)
+world.stop()
+after = loaded() - before
+print(world.steps, sorted(after))
+sys.exit(0 if world.steps >= 200 and not after else 1)
+"""
+
+
+def test_world_compiles_nothing_once_started():
+    """A numba compile (or a load from its cache) in a world thread holds the GIL, for seconds when cold, and
+    the bus thread then leaves the onboard process's pings unanswered: every kernel the running world calls is
+    compiled or loaded by ``World.__init__``, before ``start``. A fresh process, so nothing is loaded already."""
+    proc = subprocess.run([sys.executable, "-c", _NO_COMPILE_AFTER_START], capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stdout + proc.stderr[-2000:]
