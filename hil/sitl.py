@@ -238,7 +238,7 @@ def run_sitl(
         )
         lines: queue.Queue = queue.Queue()
         threading.Thread(target=_reader, args=(onboard.stdout, lines, not quiet), daemon=True).start()
-        flight_s = cfg.trajectory.mission().trajectory.duration
+        flight_s = cfg.trajectory.mission().track_time
         limit = timeout_s if timeout_s is not None else flight_s + cfg.trajectory.table.get("station_time", 10.0) + 90.0
         tracked = landed = False
         while time.monotonic() - t_start < limit:

@@ -254,7 +254,7 @@ BAD = [
         "trajectory-unknown-key",
         "[trajectory]\nspeed = 1\n[trajectory.trajectory]\nkind = 'lemniscate'",
         "trajectory.speed",
-        "unknown key, allowed: approach, approach_speed, station_time, trajectory",
+        "unknown key, allowed: approach, approach_speed, ramp_time, station_time, trajectory",
     ),
     (
         "trajectory-outside-geofence",

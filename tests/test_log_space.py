@@ -39,9 +39,10 @@ def test_flight_seconds_of_the_examples():
     sitl = load_config(example_path("sitl"))
     # approach bound: fence diagonal sqrt(20^2 + 20^2 + 7.5^2) m at 0.5 m/s, minimum-jerk peak 1.875
     approach = 1.875 * (20**2 + 20**2 + 7.5**2) ** 0.5 / 0.5
-    assert flight_seconds(sitl) == pytest.approx(approach + 60.0 + 5.0 + 120.0)
+    # track: the figure's 60 s and its 2 s of ramps (trajectory.ramp_time)
+    assert flight_seconds(sitl) == pytest.approx(approach + 60.0 + 2.0 + 5.0 + 120.0)
     air = load_config(example_path("airframe"))
-    assert flight_seconds(air) == pytest.approx(approach + 2 * 3.141592653589793 / 0.02 + 10.0 + 120.0)
+    assert flight_seconds(air) == pytest.approx(approach + 2 * 3.141592653589793 / 0.02 + 2.0 + 10.0 + 120.0)
 
 
 Usage = namedtuple("Usage", "total used free")

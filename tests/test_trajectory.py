@@ -376,7 +376,7 @@ MISSION_ERRORS = [
     ({"trajectory": {"kind": "lemniscate", "time_scale": -1}}, "trajectory.time_scale: must be > 0, got -1"),
     (
         {"trajectory": {"kind": "helix"}, "speed": 1},
-        "speed: unknown key, allowed: approach, approach_speed, station_time, trajectory",
+        "speed: unknown key, allowed: approach, approach_speed, ramp_time, station_time, trajectory",
     ),
     ({"trajectory": {"kind": "helix"}, "approach_speed": 0}, "approach_speed: must be > 0, got 0"),
     ({"trajectory": {"kind": "helix"}, "approach_speed": "1"}, "approach_speed: must be a number, got str '1'"),

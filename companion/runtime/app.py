@@ -685,12 +685,13 @@ def flight_seconds(cfg: Config) -> float:
     """How long the configured flight is logged [s], for the free-space check (``log.min_free_factor``).
 
     The approach's bound (the geofence's diagonal at ``approach_speed``, minimum-jerk peak 1.875) +
-    the trajectory's duration (``log.endless_mission_s`` if endless) + ``station_time`` + ``log.margin_s``.
+    the track phase (the trajectory's duration and its ramps, ``Mission.track_time``; ``log.endless_mission_s``
+    if endless) + ``station_time`` + ``log.margin_s``.
     """
     mission = cfg.trajectory.mission()
     diagonal = float(np.linalg.norm(np.subtract(cfg.geofence.max_m, cfg.geofence.min_m)))
     approach = 1.875 * diagonal / mission.approach_speed if mission.approach else 0.0
-    track = mission.trajectory.duration
+    track = mission.track_time
     if not math.isfinite(track):
         track = cfg.log.endless_mission_s
     return approach + track + mission.station_time + cfg.log.margin_s

@@ -30,7 +30,13 @@ KINDS: dict[str, type[Trajectory]] = {
 
 _T = TypeVar("_T")
 
-MISSION_KEYS: dict[str, Any] = {"trajectory": None, "approach_speed": 0.5, "station_time": 10.0, "approach": True}
+MISSION_KEYS: dict[str, Any] = {
+    "trajectory": None,
+    "approach_speed": 0.5,
+    "station_time": 10.0,
+    "approach": True,
+    "ramp_time": 2.0,
+}
 """Keys of a mission table and their defaults (None: required)."""
 
 
@@ -66,14 +72,15 @@ def make_trajectory(cfg: Mapping[str, Any], path: str = "trajectory") -> Traject
 
 
 def make_mission(cfg: Mapping[str, Any], path: str = "") -> Mission:
-    """Build a mission from ``{"trajectory": {...}, "approach_speed", "station_time", "approach"}``.
+    """Build a mission from ``{"trajectory": {...}, "approach_speed", "station_time", "approach", "ramp_time"}``.
 
     Parameters
     ----------
     cfg : mapping
         ``trajectory`` (required, see ``make_trajectory``); ``approach_speed``
         [m/s] (default 0.5), ``station_time`` [s] (default 10.0), ``approach``
-        (bool, default true).
+        (bool, default true), ``ramp_time`` [s] (default 2.0: the trajectory starts and ends at rest,
+        ``Mission``).
     path : str
         Key path of ``cfg`` in the config ("" when it is the whole file).
 
