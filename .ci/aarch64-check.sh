@@ -59,7 +59,7 @@ RECIPE=3 # bump when the root's recipe below changes
 PACKAGES="base-files,bash,coreutils,dash,libc-bin,apt,libstdc++6,ca-certificates,python3,python3.11,python3-venv,python3.11-venv,libgomp1"
 SIM_RATE_HZ=10        # control rate of the emulated `companion run --sim` (the config's minimum)
 SIM_TRACK_S=5         # seconds of the run after it reached tracking (or after ready, see below)
-SIM_MAX_WAIT_S=240    # give up waiting for tracking after this long
+SIM_MAX_WAIT_S=900    # give up waiting for tracking after this long (a cold start compiles every kernel under qemu: 4-5 min at load ~4)
 STEP_N=400            # control steps per compensator in the equality check
 BENCH_STEPS=300       # steps per compensator timed by bench/bench_control_step.py
 export DEBIAN_FRONTEND=noninteractive
@@ -266,7 +266,7 @@ pure_core_tests() {
     # run from /work with the installed package: the tree is not on sys.path in the root
     # PURE_ENV (e.g. NUMBA_DISABLE_JIT=1) is set inside the root, where env -i would drop it
     # shellcheck disable=SC2086
-    timed tests emu /usr/bin/env $PURE_ENV $EPY -m pytest -q -p no:cacheprovider "$@" $TESTS >"$OUT/tests.txt" 2>&1 ||
+    timed tests emu /usr/bin/env ${PURE_ENV:-} $EPY -m pytest -q -p no:cacheprovider "$@" $TESTS >"$OUT/tests.txt" 2>&1 ||
         fail "pure-core tests under emulation"
     tail -8 "$OUT/tests.txt"
 }
