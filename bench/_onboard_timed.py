@@ -18,6 +18,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from _threads import name_threads, threads_sched  # bench/ (this file's folder) is on sys.path
+
 from companion.cli import main
 from companion.links.arm_dynamixel import DynamixelArmLink
 from companion.links.flight_mavsdk import MavsdkFlightLink
@@ -26,20 +28,51 @@ from companion.runtime.loop import ControlLoop
 _now = {"start": float("nan"), "read": float("nan")}
 _sends: collections.deque = collections.deque(maxlen=200_000)
 _cycles: collections.deque = collections.deque(maxlen=200_000)
+_parts: collections.deque = collections.deque(maxlen=200_000)
+_idles: collections.deque = collections.deque(maxlen=200_000)
+_cur: list = []
 
 _cycle, _read, _send = ControlLoop._cycle, DynamixelArmLink.read, MavsdkFlightLink.send_velocity
+_idle, _health = ControlLoop._idle, DynamixelArmLink.read_health
 
 
 def _timed_cycle(self, *a, **k):
     _now["start"] = t = time.monotonic()
-    _cycles.append((t, time.thread_time()))  # the control thread's own CPU time, at each cycle start
-    return _cycle(self, *a, **k)
+    c = time.thread_time()
+    _cycles.append((t, c))  # the control thread's own CPU time, at each cycle start
+    _cur[:] = [t, c, float("nan"), float("nan"), float("nan"), 0]
+    try:
+        return _cycle(self, *a, **k)
+    finally:
+        # per cycle: start, CPU at start, read start, read done, CPU at read done, wide read (1/0), cycle end,
+        # CPU at cycle end (monotonic [s], thread_time [s])
+        _parts.append((*_cur, time.monotonic(), time.thread_time()))
 
 
 def _timed_read(self, *a, **k):
+    t_wide = self._t_wide
+    t0 = time.monotonic()
     out = _read(self, *a, **k)
-    _now["read"] = time.monotonic()
+    _now["read"] = t1 = time.monotonic()
+    if _cur:
+        _cur[2:6] = [t0, t1, time.thread_time(), int(self._t_wide != t_wide)]
     return out
+
+
+def _timed_idle(self, *a, **k):
+    t0, c0 = time.monotonic(), time.thread_time()
+    h0 = _n_health[0]
+    _idle(self, *a, **k)
+    # per idle: start, end, CPU spent, read_health calls in it
+    _idles.append((t0, time.monotonic(), time.thread_time() - c0, _n_health[0] - h0))
+
+
+_n_health = [0]
+
+
+def _counted_health(self, *a, **k):
+    _n_health[0] += 1
+    return _health(self, *a, **k)
 
 
 def _timed_send(self, *a, **k):
@@ -49,6 +82,22 @@ def _timed_send(self, *a, **k):
 
 
 ControlLoop._cycle, DynamixelArmLink.read, MavsdkFlightLink.send_velocity = _timed_cycle, _timed_read, _timed_send
+ControlLoop._idle, DynamixelArmLink.read_health = _timed_idle, _counted_health  # type: ignore[method-assign]
 _out = Path(sys.argv[1])
-atexit.register(lambda: _out.write_text(json.dumps({"send": list(_sends), "cycles": list(_cycles)})))
+name_threads()
+
+
+atexit.register(
+    lambda: _out.write_text(
+        json.dumps(
+            {
+                "send": list(_sends),
+                "cycles": list(_cycles),
+                "parts": list(_parts),
+                "idles": list(_idles),
+                "threads": threads_sched(),
+            }
+        )
+    )
+)
 sys.exit(main(sys.argv[2:]))

@@ -53,6 +53,9 @@ from companion.record import read_log  # noqa: E402
 from hil.sitl import derived_config, dump_toml, steal_seconds  # noqa: E402
 from hil.world import World, WorldConfig, make_realtime  # noqa: E402
 
+sys.path.insert(0, str(ROOT / "bench"))
+from _threads import GilWatch, name_threads, threads_sched  # noqa: E402
+
 BUS_BYTES_PER_CYCLE = 29 + 17 + 3 * 19  # Sync Write of Goal Velocity, Sync Read request, 3 status packets
 RATES = (100, 200, 250, 400)  # 500 Hz: the config refuses it at 1 Mbps (3 servos need ~1 ms of bus per cycle)
 
@@ -127,10 +130,13 @@ def fly(world: World, tmp: Path, rate_hz: int, track_s: float, inline: bool = Fa
         raise SystemExit("onboard process never tracked:\n" + "".join(lines[-30:]))
     cpu0, wcpu0 = _cpu_s(proc.pid), _cpu_s(os.getpid())
     t_cpu0 = time.monotonic()
-    time.sleep(track_s)
+    with GilWatch() as gil:
+        time.sleep(track_s)
+    onboard_threads = threads_sched(proc.pid)
     dt_cpu = time.monotonic() - t_cpu0
     cpu, world_cpu = (_cpu_s(proc.pid) - cpu0) / dt_cpu, (_cpu_s(os.getpid()) - wcpu0) / dt_cpu
     t_stop = time.monotonic()
+    world_threads = threads_sched()
     proc.send_signal(signal.SIGTERM)
     proc.wait(60)
     time.sleep(0.2)
@@ -181,7 +187,21 @@ def fly(world: World, tmp: Path, rate_hz: int, track_s: float, inline: bool = Fa
         "world_cpu": world_cpu,
         "control_cpu_per_cycle": control_cpu_per_cycle,
         "before_overrun": _before_overruns(a, window, 1.0 / rate_hz),
+        "parts": _cycle_parts(
+            st,
+            t_mono[window],
+            a["lateness_s"][window],
+            1.0 / rate_hz,
+            np.array(list(world.bus.answer_times)),
+            (t_mono, a["lateness_s"], a["state"], t_mono[window][0]),
+        ),
         "overruns": overruns,
+        "threads": (onboard_threads, world_threads),
+        "gil": gil.top(),
+        "events": [
+            (float(e.get("t", np.nan)), str(e.get("kind", "")), str(e.get("reason", ""))[:90]) for e in log.events
+        ],
+        "t_window0": float(a["t"][window][0]),
         "read_failures": next(
             (e["detail"].get("arm_read_failures") for e in log.events if "timing" in (e.get("detail") or {})), None
         ),
@@ -240,13 +260,117 @@ def _before_overruns(a: dict, window: np.ndarray, period_s: float) -> dict:
     }
 
 
+def _cycle_parts(
+    st: dict,
+    t_cycles: np.ndarray,
+    lateness: np.ndarray,
+    period_s: float,
+    answers: np.ndarray | None = None,
+    whole: tuple | None = None,
+) -> dict:
+    """Where the control thread's time and CPU go per cycle, and what the cycles before the skipped deadlines did.
+
+    ``st``: the onboard stamps (``parts``: per cycle start, CPU, read start, read done, CPU, wide, end, CPU;
+    ``idles``: per idle start, end, CPU, health reads); ``t_cycles``: the logged cycles' starts (monotonic [s]);
+    ``answers``: the bus emulator's ``answer_times`` (request read, answer due, answer written); ``whole``: (cycle
+    starts, lateness, state, tracking window start) of the whole flight, for the skipped deadlines outside the window.
+    """
+    parts_all = np.array(st.get("parts") or np.zeros((0, 8)), dtype=float).reshape(-1, 8)
+    parts = np.array(st.get("parts") or np.zeros((0, 8)), dtype=float).reshape(-1, 8)
+    idles = np.array(st.get("idles") or np.zeros((0, 4)), dtype=float).reshape(-1, 4)
+    if len(parts) < 3 or not len(t_cycles):
+        return {}
+    parts = parts[(parts[:, 0] >= t_cycles[0] - 1e-3) & (parts[:, 0] <= t_cycles[-1] + 1e-3)]
+    idles = idles[(idles[:, 0] >= t_cycles[0]) & (idles[:, 0] <= t_cycles[-1] + 1e-3)]
+    n = len(parts)
+    if n < 3:
+        return {}
+    start, read0, read1, wide, end = parts[:, 0], parts[:, 2], parts[:, 3], parts[:, 5] > 0, parts[:, 6]
+    cpu_read = parts[:, 4] - parts[:, 1]  # cycle start -> read done: latest() + the arm read
+    cpu_rest = parts[:, 7] - parts[:, 4]  # read done -> cycle end: compute, send, log, status
+    total = (parts[-1, 1] - parts[0, 1]) / (n - 1)
+    # the idle after each cycle (the first idle that starts at or after its end)
+    j = np.clip(np.searchsorted(idles[:, 0], end - 1e-6), 0, max(len(idles) - 1, 0))
+    has_idle = len(idles) > 0
+    idle_dur = idles[j, 1] - idles[j, 0] if has_idle else np.zeros(n)
+    idle_cpu = idles[j, 2] if has_idle else np.zeros(n)
+    idle_health = idles[j, 3] > 0 if has_idle else np.zeros(n, dtype=bool)
+    out = {
+        "n": n,
+        "wide_share": float(np.mean(wide)),
+        "read_p50_wide_s": float(np.median((read1 - read0)[wide])) if wide.any() else float("nan"),
+        "read_p50_narrow_s": float(np.median((read1 - read0)[~wide])),
+        "cpu_read_us": 1e6 * float(np.mean(cpu_read)),
+        "cpu_rest_us": 1e6 * float(np.mean(cpu_rest)),
+        "cpu_idle_us": 1e6 * float(np.mean(idle_cpu[:-1])),
+        "cpu_total_us": 1e6 * total,
+        "cycle_p50_s": float(np.median(end - start)),
+        "idle_health_p50_s": float(np.median(idle_dur[idle_health])) if idle_health.any() else float("nan"),
+        "idle_health_max_s": float(np.max(idle_dur[idle_health])) if idle_health.any() else float("nan"),
+        "health_share": float(np.mean(idle_health)),
+    }
+    # each read's request as the emulator saw it: read start -> request read by the bus thread, -> last answer
+    # written, and answer written -> read done (the onboard side picking it up)
+    m = np.zeros(n, dtype=bool)
+    wake, written, pickup = np.full(n, np.nan), np.full(n, np.nan), np.full(n, np.nan)
+    if answers is not None and len(answers):
+        answers = answers[np.argsort(answers[:, 0])]
+        j = np.clip(np.searchsorted(answers[:, 0], read0), 0, len(answers) - 1)
+        m = (answers[j, 0] >= read0) & (answers[j, 0] <= read1)
+        wake[m] = answers[j[m], 0] - read0[m]
+        written[m] = answers[j[m], 2] - read0[m]
+        pickup[m] = read1[m] - answers[j[m], 2]
+        out.update(
+            bus_wake_s=np.nanpercentile(wake, [50, 99]),
+            bus_written_s=np.nanpercentile(written, [50, 99]),
+            bus_pickup_s=np.nanpercentile(pickup, [50, 99]),
+        )
+    if whole is not None:  # every skipped deadline of the flight: when, in which state, how long the gap was
+        t_all, late_all, state_all, t_w0 = whole
+        d_all = t_all - late_all
+        g = np.flatnonzero(np.diff(d_all) > 1.5 * period_s)
+        out["all_gaps"] = [(float(t_all[i] - t_w0), str(state_all[i]), float(d_all[i + 1] - d_all[i])) for i in g]
+        if len(g) and len(parts_all):
+            ka = np.clip(np.searchsorted(parts_all[:, 0], t_all[g] - 3e-4), 0, len(parts_all) - 1)
+            out["all_gap_parts"] = [
+                (float(parts_all[i, 6] - parts_all[i, 0]), float(parts_all[i, 3] - parts_all[i, 2])) for i in ka
+            ]
+    # the cycles before the skipped deadlines: a gap of >= 1.5 periods between logged deadlines
+    deadline = t_cycles - lateness
+    gap = np.flatnonzero(np.diff(deadline) > 1.5 * period_s)
+    k = np.searchsorted(start, t_cycles[gap] - 3e-4)
+    k = k[(k < n) & (np.abs(start[np.minimum(k, n - 1)] - t_cycles[gap]) < 1e-3)]
+    if len(k):
+        out.update(
+            gap_n=int(len(k)),
+            gap_wide=int(np.sum(wide[k])),
+            gap_health=int(np.sum(idle_health[k])),
+            gap_cycle_p50_s=float(np.median(end[k] - start[k])),
+            gap_read_p50_s=float(np.median(read1[k] - read0[k])),
+            gap_idle_p50_s=float(np.median(idle_dur[k])),
+            gap_to_next_p50_s=float(np.median(start[np.minimum(k + 1, n - 1)] - end[k])),
+            gap_bus=[
+                (float(wake[i]), float(written[i]), float(pickup[i]), float(read1[i] - read0[i]), bool(m[i]))
+                for i in k[:12]
+            ],
+        )
+    return out
+
+
 def main() -> int:
+    name_threads()
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seconds", type=float, default=60.0, help="tracking time of the 100 Hz flight [s]")
     ap.add_argument("--rate-seconds", type=float, default=15.0, help="tracking time per rate of the sweep [s]")
     ap.add_argument("--roundtrips", type=int, default=2000)
     ap.add_argument("--quick", action="store_true", help="20 s flight, 8 s per rate, 500 round trips")
     ap.add_argument("--no-sweep", action="store_true", help="only the 100 Hz flight")
+    ap.add_argument(
+        "--rates",
+        type=lambda s: tuple(int(x) for x in s.split(",")),
+        default=None,
+        help="only these rates of the sweep, e.g. 400 (no round trips, no 100 Hz flights, no bare sender)",
+    )
     ap.add_argument(
         "--baud",
         type=int,
@@ -269,15 +393,19 @@ def main() -> int:
     steal0, t0 = steal_seconds(), time.monotonic()
     with tempfile.TemporaryDirectory(prefix="bench-fullstack-") as d:
         tmp = Path(d)
-        with World(WorldConfig.from_companion_config(cfg, seed=0, boot_ready_s=0.5)) as world:
-            rt = roundtrips(world, args.roundtrips, args.baud)
-            print(f"\n1. GroupSyncRead + GroupSyncWrite through the pty at {cfg.arm.baud} baud, {len(rt)} round trips")
-            print(f"   p50/p99/max [ms] {pct(rt)}; failed {int(np.sum(~np.isfinite(rt)))}")
 
         def one(rate: int, seconds: float, inline: bool = False) -> tuple[dict, dict]:
             with World(WorldConfig.from_companion_config(cfg, seed=0, boot_ready_s=0.5)) as world:
                 r = fly(world, tmp, rate, seconds, inline, args.baud)
                 return r, world.stats()
+
+        if args.rates:
+            _print_rates([one(rate, args.rate_seconds, inline=True) for rate in args.rates], args.rate_seconds, cfg)
+            return _print_steal(steal0, t0)
+        with World(WorldConfig.from_companion_config(cfg, seed=0, boot_ready_s=0.5)) as world:
+            rt = roundtrips(world, args.roundtrips, args.baud)
+            print(f"\n1. GroupSyncRead + GroupSyncWrite through the pty at {cfg.arm.baud} baud, {len(rt)} round trips")
+            print(f"   p50/p99/max [ms] {pct(rt)}; failed {int(np.sum(~np.isfinite(rt)))}")
 
         with World(WorldConfig.from_companion_config(cfg, seed=0, boot_ready_s=0.5)) as world:
             base = bare(world, tmp, min(args.seconds, 20.0))
@@ -317,41 +445,11 @@ def main() -> int:
         runs = [flights[1]]
         if not args.no_sweep:
             runs += [one(rate, args.rate_seconds, inline=True) for rate in RATES[1:]]
-        bus_s = BUS_BYTES_PER_CYCLE * 10 / cfg.arm.baud
-        print(f"\n3. rates, {args.rate_seconds:g} s of tracking each, inline (100 Hz: the flight above)")
-        print(
-            f"   arm bus per cycle: {BUS_BYTES_PER_CYCLE} bytes = {bus_s * 1e3:.2f} ms at {cfg.arm.baud} baud (10 bits "
-            f"a byte): {100 * bus_s * max(RATES):.0f} % of a {max(RATES)} Hz cycle, so it fits the wire (the bus "
-            f"is full at {1 / bus_s:.0f} Hz; the config refuses a rate whose bus time is over half its period)"
-        )
-        print(
-            "   rate   cycles  overruns  lateness p99  start->arrival p99  CPU  CPU/cycle  loop compute p50/p99"
-            "  loop io p50/p99  servo answers late p50/p99  world CPU  control thread CPU/cycle  [ms; CPU/cycle in us]"
-        )
-        best = None
-        for r, st in runs:
-            p99 = np.percentile(r["lateness"], 99) * 1e3
-            arr99 = np.percentile(r["from_start"], 99) * 1e3 if len(r["from_start"]) else float("nan")
-            c50, c99 = np.percentile(r["loop_compute"], [50, 99]) * 1e3
-            i50, i99 = np.percentile(r["loop_io"], [50, 99]) * 1e3
-            la50, la99 = st["bus_answer_late_p50_s"] * 1e3, st["bus_answer_late_p99_s"] * 1e3
-            print(
-                f"   {r['rate_hz']:4d} {r['cycles']:8d} {r['overruns']!s:>9} {p99:13.3f} {arr99:19.3f} "
-                f"{100 * r['cpu']:4.0f}% {1e6 * r['cpu'] / r['rate_hz']:7.0f} us {c50:9.3f} {c99:7.3f} "
-                f"{i50:13.3f} {i99:7.3f} {la50:15.3f} {la99:7.3f} {100 * r['world_cpu']:8.0f}% "
-                f"{1e6 * r['control_cpu_per_cycle']:15.0f} us"
-            )
-            b = r["before_overrun"]
-            if b["n"]:
-                print(
-                    f"          the cycle before each of its {b['n']} skipped-deadline gaps: link I/O p50 "
-                    f"{b['io_p50_s'] * 1e3:.3f} ms, compute p50 {b['compute_p50_s'] * 1e3:.3f} ms, lateness p50 "
-                    f"{b['lateness_p50_s'] * 1e3:.3f} ms; I/O + compute over one period in {b['io_over_period']}"
-                )
-            if r["overruns"] == 0 and (best is None or r["rate_hz"] > best):
-                best = r["rate_hz"]
-        held = f"{best} Hz" if best else "none"
-        print(f"   highest rate with zero overruns: {held} (target >= 400 Hz); load average {os.getloadavg()[0]:.2f}")
+        _print_rates(runs, args.rate_seconds, cfg)
+    return _print_steal(steal0, t0)
+
+
+def _print_steal(steal0: float | None, t0: float) -> int:
     steal1 = steal_seconds()
     if steal0 is not None and steal1 is not None:
         print(
@@ -359,6 +457,110 @@ def main() -> int:
             f"{100 * (steal1 - steal0) / (time.monotonic() - t0):.1f}% of a CPU"
         )
     return 0
+
+
+def _print_rates(runs: list[tuple[dict, dict]], rate_seconds: float, cfg) -> None:
+    """Section 3: per rate, the overruns and what the cycles are made of."""
+    bus_s = BUS_BYTES_PER_CYCLE * 10 / cfg.arm.baud
+    print(f"\n3. rates, {rate_seconds:g} s of tracking each, inline (100 Hz: the flight above)")
+    print(
+        f"   arm bus per cycle: {BUS_BYTES_PER_CYCLE} bytes = {bus_s * 1e3:.2f} ms at {cfg.arm.baud} baud (10 bits "
+        f"a byte): {100 * bus_s * max(RATES):.0f} % of a {max(RATES)} Hz cycle, so it fits the wire (the bus "
+        f"is full at {1 / bus_s:.0f} Hz; the config refuses a rate whose bus time is over half its period)"
+    )
+    print(
+        "   rate   cycles  overruns  lateness p99  start->arrival p99  CPU  CPU/cycle  loop compute p50/p99"
+        "  loop io p50/p99  servo answers late p50/p99  world CPU  control thread CPU/cycle  [ms; CPU/cycle in us]"
+    )
+    best = None
+    for r, st in runs:
+        p99 = np.percentile(r["lateness"], 99) * 1e3
+        arr99 = np.percentile(r["from_start"], 99) * 1e3 if len(r["from_start"]) else float("nan")
+        c50, c99 = np.percentile(r["loop_compute"], [50, 99]) * 1e3
+        i50, i99 = np.percentile(r["loop_io"], [50, 99]) * 1e3
+        la50, la99 = st["bus_answer_late_p50_s"] * 1e3, st["bus_answer_late_p99_s"] * 1e3
+        print(
+            f"   {r['rate_hz']:4d} {r['cycles']:8d} {r['overruns']!s:>9} {p99:13.3f} {arr99:19.3f} "
+            f"{100 * r['cpu']:4.0f}% {1e6 * r['cpu'] / r['rate_hz']:7.0f} us {c50:9.3f} {c99:7.3f} "
+            f"{i50:13.3f} {i99:7.3f} {la50:15.3f} {la99:7.3f} {100 * r['world_cpu']:8.0f}% "
+            f"{1e6 * r['control_cpu_per_cycle']:15.0f} us"
+        )
+        b = r["before_overrun"]
+        if b["n"]:
+            print(
+                f"          the cycle before each of its {b['n']} skipped-deadline gaps: link I/O p50 "
+                f"{b['io_p50_s'] * 1e3:.3f} ms, compute p50 {b['compute_p50_s'] * 1e3:.3f} ms, lateness p50 "
+                f"{b['lateness_p50_s'] * 1e3:.3f} ms; I/O + compute over one period in {b['io_over_period']}"
+            )
+        print(f"          arm reads failed {r['read_failures']} (whole flight)")
+        _print_parts(r["parts"])
+        print(f"          world GIL watch: {r['gil']}")
+        gaps = r["parts"].get("all_gaps") or []
+        if gaps:
+            tg0, tg1 = gaps[0][0] + r["t_window0"], gaps[-1][0] + r["t_window0"]
+            near = [e for e in r["events"] if tg0 - 2.0 <= e[0] <= tg1 + 0.5]
+            print(
+                f"          events from 2 s before the first skipped deadline ({tg0:.2f} s) to the last ({tg1:.2f} s): "
+                + "; ".join(f"{t:.2f} {k} {why}" for t, k, why in near[:15])
+            )
+        for who, th in zip(("onboard", "world"), r["threads"], strict=True):
+            busy = sorted(th, key=lambda x: -x[2])[:6]
+            print(
+                f"          {who} threads since start (name, policy, CPU s, run-queue wait s, slices): "
+                + ", ".join(f"{n} {pol} {run * 1e-9:.2f} {wait * 1e-9:.2f} {sl}" for n, pol, run, wait, sl in busy)
+            )
+        if r["overruns"] == 0 and (best is None or r["rate_hz"] > best):
+            best = r["rate_hz"]
+    held = f"{best} Hz" if best else "none"
+    print(f"   highest rate with zero overruns: {held} (target >= 400 Hz); load average {os.getloadavg()[0]:.2f}")
+
+
+def _print_parts(p: dict) -> None:
+    """The control thread's time and CPU per cycle by part, and the cycles before the skipped deadlines."""
+    if not p:
+        return
+    ms = 1e3
+    print(
+        f"          control thread CPU/cycle {p['cpu_total_us']:.0f} us = read {p['cpu_read_us']:.0f} + rest of the "
+        f"cycle {p['cpu_rest_us']:.0f} + idle {p['cpu_idle_us']:.0f} + sleep/spin/warm "
+        f"{p['cpu_total_us'] - p['cpu_read_us'] - p['cpu_rest_us'] - p['cpu_idle_us']:.0f}; cycle p50 "
+        f"{p['cycle_p50_s'] * ms:.3f} ms; arm read p50 {p['read_p50_narrow_s'] * ms:.3f} ms, with the health "
+        f"registers {p['read_p50_wide_s'] * ms:.3f} ms ({100 * p['wide_share']:.1f} % of cycles); idle with a "
+        f"read_health p50/max {p['idle_health_p50_s'] * ms:.3f}/{p['idle_health_max_s'] * ms:.3f} ms "
+        f"({100 * p['health_share']:.1f} % of cycles)"
+    )
+    if p.get("gap_n"):
+        print(
+            f"          of the {p['gap_n']} cycles before a skipped deadline: {p['gap_wide']} read the health "
+            f"registers, {p['gap_health']} were followed by a read_health; their cycle p50 "
+            f"{p['gap_cycle_p50_s'] * ms:.3f} ms (arm read {p['gap_read_p50_s'] * ms:.3f}), idle after p50 "
+            f"{p['gap_idle_p50_s'] * ms:.3f} ms, end -> next cycle start p50 {p['gap_to_next_p50_s'] * ms:.3f} ms"
+        )
+        print(
+            "          their reads (read start -> request read by the emulator / answer written / answer written -> "
+            "read done / read [ms]; '-' no answer in the read): "
+            + ", ".join(
+                f"{a * ms:.2f}/{b * ms:.2f}/{c * ms:.2f}/{d * ms:.2f}" if ok else f"-/{d * ms:.2f}"
+                for a, b, c, d, ok in p["gap_bus"]
+            )
+        )
+    if p.get("all_gaps"):
+        print(
+            f"          every skipped deadline of the flight ({len(p['all_gaps'])}; t from the window's start [s], "
+            "state, gap between logged deadlines [ms], that cycle / its arm read [ms]): "
+            + ", ".join(
+                f"{t:.2f} {s[:5]} {gp * ms:.1f} ({c * ms:.2f}/{r * ms:.2f})"
+                for (t, s, gp), (c, r) in zip(
+                    p["all_gaps"][:20], p.get("all_gap_parts", [(np.nan, np.nan)] * 20), strict=False
+                )
+            )
+        )
+    if "bus_wake_s" in p:
+        w, b, c = p["bus_wake_s"] * ms, p["bus_written_s"] * ms, p["bus_pickup_s"] * ms
+        print(
+            f"          every read p50/p99 [ms]: read start -> request read by the emulator {w[0]:.3f}/{w[1]:.3f}, -> "
+            f"answer written {b[0]:.3f}/{b[1]:.3f}; answer written -> read done {c[0]:.3f}/{c[1]:.3f}"
+        )
 
 
 if __name__ == "__main__":

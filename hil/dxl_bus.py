@@ -652,6 +652,8 @@ class BusEmulator:
         self.max_answer_delay_s = 0.0  # longest time from a request's bytes read to its answer written [s]
         # how long after its last byte would have arrived on a real bus each answer was written [s] (timing only)
         self.answer_late_s: collections.deque = collections.deque(maxlen=100_000)
+        # per answered request: (request read, answer due on a real bus, last answer written), monotonic [s]
+        self.answer_times: collections.deque = collections.deque(maxlen=100_000)
         self.max_loop_gap_s = (0.0, 0.0)  # (longest time between two wake-ups of the bus thread [s], when)
         self.goal_writes = 0  # SYNC WRITEs of Goal Velocity (104) received
         self.max_goal_gap_s = 0.0  # longest time between two of them [s]
@@ -820,6 +822,7 @@ class BusEmulator:
             self.max_answer_delay_s = max(self.max_answer_delay_s, done - t_arrival)
             if self.timing:
                 self.answer_late_s.append(done - t)
+            self.answer_times.append((t_arrival, t, done))
         self._bus_free = t
 
     def _hears(self, s: EmulatedServo) -> bool:
