@@ -97,15 +97,6 @@ ARM_RETRY_S = 30.0
 TRACKING_TIMEOUT_S = 10.0
 """The SITL policy waits this long for ``tracking`` after entering offboard (heartbeat delay) [s]."""
 
-ASYNCIO_FIFO_PRIORITY = 5
-"""SCHED_FIFO priority of the asyncio thread once the control loop runs (the control thread asks for 10, the
-setpoint sender 9; 0: stay at normal priority). The asyncio thread (MAVSDK's telemetry and commands, the policy,
-status) holds the GIL in turns with the control thread. At normal priority another process's load preempts it
-while it holds the GIL, and the control thread, woken by the servos' answers, then waits for the GIL for
-milliseconds (bench_fullstack at 400 Hz, load 3-4: the answers written -> read done up to 5.6 ms, the control
-thread 7 us a time slice on the run queue on average). On SCHED_FIFO it only yields to the FIFO threads above it;
-``SCHED_RESET_ON_FORK``: the threads and processes it starts are at normal priority."""
-
 
 class App:
     """The process (see the module docstring).
@@ -298,19 +289,14 @@ class App:
         )
         self._ctl.start()
         feeder.cancel()  # from now on the control loop's own tick feeds systemd's watchdog
-        realtime = self.loop_options is None or self.loop_options.realtime
-        prev = _sched_of_this_thread()
-        notes = [*self._ctl.notes, _asyncio_priority(ASYNCIO_FIFO_PRIORITY if realtime else 0)]
-        self._writer.write_event(EventRecord(0.0, "info", "standby", "control loop: " + "; ".join(notes)))
-        try:
-            policy = asyncio.create_task(self._sitl_policy()) if cfg.arming.policy == "sitl" else None
-            code = await self._supervise()
-            if policy is not None:
-                policy.cancel()
-                await asyncio.gather(policy, return_exceptions=True)
-            return await self._shutdown(code)
-        finally:
-            _restore_sched(prev)
+        self._writer.write_event(EventRecord(0.0, "info", "standby", "control loop: " + "; ".join(self._ctl.notes)))
+
+        policy = asyncio.create_task(self._sitl_policy()) if cfg.arming.policy == "sitl" else None
+        code = await self._supervise()
+        if policy is not None:
+            policy.cancel()
+            await asyncio.gather(policy, return_exceptions=True)
+        return await self._shutdown(code)
 
     async def _feed_watchdog_until_the_loop_runs(self) -> None:
         """WATCHDOG=1 from the asyncio side while there is no control loop yet (standby, start-up)."""
@@ -739,33 +725,6 @@ def _log_path(directory: str, t_wall_ns: int) -> Path:
         n += 1
         path = Path(directory) / f"{stem}-{n}.mcap"
     return path
-
-
-def _asyncio_priority(priority: int) -> str:
-    """Put the calling (asyncio) thread on SCHED_FIFO ``priority`` with reset-on-fork if permitted; in words."""
-    if priority <= 0 or not hasattr(os, "sched_setscheduler"):
-        return "asyncio thread: normal priority"
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK, os.sched_param(priority))
-    except (PermissionError, OSError):
-        return "asyncio thread: normal priority (SCHED_FIFO not permitted)"
-    return f"asyncio thread SCHED_FIFO priority {priority}"
-
-
-def _sched_of_this_thread() -> tuple[int, int] | None:
-    """The calling thread's scheduling policy and priority (None where the OS has no such call)."""
-    if not hasattr(os, "sched_getscheduler"):
-        return None
-    return os.sched_getscheduler(0), os.sched_getparam(0).sched_priority
-
-
-def _restore_sched(prev: tuple[int, int] | None) -> None:
-    """Back to what `_sched_of_this_thread` returned (e.g. an in-process caller's thread after ``run``)."""
-    if prev is not None and prev != _sched_of_this_thread():
-        try:
-            os.sched_setscheduler(0, prev[0], os.sched_param(prev[1]))
-        except (PermissionError, OSError):
-            pass
 
 
 STATUS_PREFIX = "companion: "
