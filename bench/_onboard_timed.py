@@ -12,13 +12,14 @@ from __future__ import annotations
 import atexit
 import collections
 import json
+import os
 import sys
 import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from _threads import name_threads, threads_sched  # bench/ (this file's folder) is on sys.path
+from _threads import GilWatch, name_threads, threads_sched  # bench/ (this file's folder) is on sys.path
 
 from companion.cli import main
 from companion.links.arm_dynamixel import DynamixelArmLink
@@ -81,12 +82,14 @@ def _timed_send(self, *a, **k):
     _sends.append((_now["start"], _now["read"], t))
 
 
+# type: ignore[method-assign]
 ControlLoop._cycle, DynamixelArmLink.read, MavsdkFlightLink.send_velocity = _timed_cycle, _timed_read, _timed_send
 ControlLoop._idle, DynamixelArmLink.read_health = _timed_idle, _counted_health  # type: ignore[method-assign]
 _out = Path(sys.argv[1])
 name_threads()
 
 
+_gil = GilWatch(fifo=8).__enter__() if os.environ.get("BENCH_GIL_WATCH") else None  # bench_fullstack --gil-watch
 atexit.register(
     lambda: _out.write_text(
         json.dumps(
@@ -96,6 +99,8 @@ atexit.register(
                 "parts": list(_parts),
                 "idles": list(_idles),
                 "threads": threads_sched(),
+                "gil": _gil.top(12) if _gil is not None else "",
+                "gil_events": _gil.events[-5000:] if _gil is not None else [],
             }
         )
     )

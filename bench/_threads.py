@@ -44,13 +44,15 @@ class GilWatch:
     """A thread that sleeps 1 ms again and again; when it gets the GIL back more than ``late_s`` late, it counts where
     every other thread of the process is (its innermost frame: the likely holder of the GIL or of the CPU)."""
 
-    def __init__(self, late_s: float = 1.5e-3) -> None:
+    def __init__(self, late_s: float = 1.5e-3, fifo: int = 0) -> None:
         import collections
         import time
 
         self.late_s = late_s
+        self.fifo = fifo  # SCHED_FIFO priority of the watch (0: the creator's), so that late means the GIL, not the CPU
         self.where: collections.Counter = collections.Counter()
         self.lates: list[float] = []
+        self.events: list[tuple[float, float, str]] = []  # (woken at, how late [s], where the others were)
         self._stop = threading.Event()
         self._time = time
         self._t = threading.Thread(target=self._run, name="gil-watch", daemon=True)
@@ -64,8 +66,14 @@ class GilWatch:
         self._t.join(1.0)
 
     def _run(self) -> None:
+        import os
         import sys
 
+        if self.fifo > 0:
+            try:
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.fifo))
+            except OSError:
+                pass
         me = threading.get_ident()
         names: dict[int | None, str] = {}
         while not self._stop.is_set():
@@ -74,12 +82,18 @@ class GilWatch:
             late = self._time.monotonic() - t0 - 0.001
             if late > self.late_s:
                 self.lates.append(late)
+                seen = []
                 if not names or len(names) != threading.active_count():
                     names = {t.ident: t.name for t in threading.enumerate()}
                 for tid, f in sys._current_frames().items():
                     if tid != me:
                         co = f.f_code
-                        self.where[f"{names.get(tid, tid)}:{Path(co.co_filename).name}:{co.co_name}:{f.f_lineno}"] += 1
+                        up = f.f_back
+                        caller = f" < {up.f_code.co_name}:{up.f_lineno}" if up is not None else ""
+                        where = f"{names.get(tid, tid)}:{Path(co.co_filename).name}:{co.co_name}:{f.f_lineno}{caller}"
+                        self.where[where] += 1
+                        seen.append(where)
+                self.events.append((self._time.monotonic(), late, "; ".join(seen)))
 
     def top(self, n: int = 8) -> str:
         return f"{len(self.lates)} wake-ups > {self.late_s * 1e3:.1f} ms late; " + ", ".join(

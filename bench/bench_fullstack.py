@@ -89,7 +89,15 @@ def roundtrips(world: World, n: int, baud: int | None = None) -> np.ndarray:
         link.close()
 
 
-def fly(world: World, tmp: Path, rate_hz: int, track_s: float, inline: bool = False, baud: int | None = None) -> dict:
+def fly(
+    world: World,
+    tmp: Path,
+    rate_hz: int,
+    track_s: float,
+    inline: bool = False,
+    baud: int | None = None,
+    gil_watch: bool = False,
+) -> dict:
     """One flight of the onboard process; returns its timing figures (``baud``: the arm bus rate, default the SITL
     example's)."""
     ep = world.endpoints()
@@ -111,6 +119,7 @@ def fly(world: World, tmp: Path, rate_hz: int, track_s: float, inline: bool = Fa
         stderr=subprocess.STDOUT,
         text=True,
         preexec_fn=_normal_priority,
+        env={**os.environ, "BENCH_GIL_WATCH": "1"} if gil_watch else None,
     )
     lines: list[str] = []
     tracking_at = [None]
@@ -130,7 +139,11 @@ def fly(world: World, tmp: Path, rate_hz: int, track_s: float, inline: bool = Fa
         raise SystemExit("onboard process never tracked:\n" + "".join(lines[-30:]))
     cpu0, wcpu0 = _cpu_s(proc.pid), _cpu_s(os.getpid())
     t_cpu0 = time.monotonic()
-    with GilWatch() as gil:
+    gil = GilWatch()
+    if gil_watch:
+        with gil:
+            time.sleep(track_s)
+    else:
         time.sleep(track_s)
     onboard_threads = threads_sched(proc.pid)
     dt_cpu = time.monotonic() - t_cpu0
@@ -194,10 +207,12 @@ def fly(world: World, tmp: Path, rate_hz: int, track_s: float, inline: bool = Fa
             1.0 / rate_hz,
             np.array(list(world.bus.answer_times)),
             (t_mono, a["lateness_s"], a["state"], t_mono[window][0]),
+            st.get("gil_events") or [],
         ),
         "overruns": overruns,
         "threads": (onboard_threads, world_threads),
         "gil": gil.top(),
+        "onboard_gil": st.get("gil", ""),
         "events": [
             (float(e.get("t", np.nan)), str(e.get("kind", "")), str(e.get("reason", ""))[:90]) for e in log.events
         ],
@@ -267,6 +282,7 @@ def _cycle_parts(
     period_s: float,
     answers: np.ndarray | None = None,
     whole: tuple | None = None,
+    gil_events: list | None = None,
 ) -> dict:
     """Where the control thread's time and CPU go per cycle, and what the cycles before the skipped deadlines did.
 
@@ -349,6 +365,14 @@ def _cycle_parts(
             gap_read_p50_s=float(np.median(read1[k] - read0[k])),
             gap_idle_p50_s=float(np.median(idle_dur[k])),
             gap_to_next_p50_s=float(np.median(start[np.minimum(k + 1, n - 1)] - end[k])),
+            gap_gil=[
+                [
+                    (round(float(1e3 * (t - read0[i])), 2), round(1e3 * late, 2), where)
+                    for t, late, where in gil_events or []
+                    if read0[i] - 1e-3 <= t <= end[i] + 6e-3
+                ]
+                for i in k[:12]
+            ],
             gap_bus=[
                 (float(wake[i]), float(written[i]), float(pickup[i]), float(read1[i] - read0[i]), bool(m[i]))
                 for i in k[:12]
@@ -365,6 +389,12 @@ def main() -> int:
     ap.add_argument("--roundtrips", type=int, default=2000)
     ap.add_argument("--quick", action="store_true", help="20 s flight, 8 s per rate, 500 round trips")
     ap.add_argument("--no-sweep", action="store_true", help="only the 100 Hz flight")
+    ap.add_argument(
+        "--gil-watch",
+        action="store_true",
+        help="a thread in the onboard process and one in the world that count where the others are when they get the "
+        "GIL late (each adds 1000 wake-ups a second: diagnostics, not for the figures)",
+    )
     ap.add_argument(
         "--rates",
         type=lambda s: tuple(int(x) for x in s.split(",")),
@@ -396,7 +426,7 @@ def main() -> int:
 
         def one(rate: int, seconds: float, inline: bool = False) -> tuple[dict, dict]:
             with World(WorldConfig.from_companion_config(cfg, seed=0, boot_ready_s=0.5)) as world:
-                r = fly(world, tmp, rate, seconds, inline, args.baud)
+                r = fly(world, tmp, rate, seconds, inline, args.baud, args.gil_watch)
                 return r, world.stats()
 
         if args.rates:
@@ -494,7 +524,9 @@ def _print_rates(runs: list[tuple[dict, dict]], rate_seconds: float, cfg) -> Non
             )
         print(f"          arm reads failed {r['read_failures']} (whole flight)")
         _print_parts(r["parts"])
-        print(f"          world GIL watch: {r['gil']}")
+        if r["onboard_gil"]:
+            print(f"          world GIL watch (tracking window): {r['gil']}")
+            print(f"          onboard GIL watch (SCHED_FIFO 8, whole run): {r['onboard_gil']}")
         gaps = r["parts"].get("all_gaps") or []
         if gaps:
             tg0, tg1 = gaps[0][0] + r["t_window0"], gaps[-1][0] + r["t_window0"]
@@ -544,6 +576,9 @@ def _print_parts(p: dict) -> None:
                 for a, b, c, d, ok in p["gap_bus"]
             )
         )
+    for i, ev in enumerate(p.get("gap_gil") or []):
+        if ev:
+            print(f"          gap cycle {i}: onboard GIL watch late (ms after read start, late ms, others): {ev[:3]}")
     if p.get("all_gaps"):
         print(
             f"          every skipped deadline of the flight ({len(p['all_gaps'])}; t from the window's start [s], "
