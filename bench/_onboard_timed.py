@@ -82,7 +82,6 @@ def _timed_send(self, *a, **k):
     _sends.append((_now["start"], _now["read"], t))
 
 
-# type: ignore[method-assign]
 ControlLoop._cycle, DynamixelArmLink.read, MavsdkFlightLink.send_velocity = _timed_cycle, _timed_read, _timed_send
 ControlLoop._idle, DynamixelArmLink.read_health = _timed_idle, _counted_health  # type: ignore[method-assign]
 _out = Path(sys.argv[1])
