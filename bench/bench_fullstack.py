@@ -47,8 +47,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from companion.config import example_path, load_config  # noqa: E402
-from companion.links.arm_dynamixel import DynamixelArmLink, set_sdk_latency_timer  # noqa: E402
-from companion.links.config import BAUD_RATES  # noqa: E402
+from companion.links.arm_dynamixel import WIDE_READ_S, DynamixelArmLink, set_sdk_latency_timer  # noqa: E402
+from companion.links.config import BAUD_RATES, BUS_BYTES_PER_CYCLE, WIDEST_CYCLE_BYTES  # noqa: E402
 from companion.record import read_log  # noqa: E402
 from hil.sitl import derived_config, dump_toml, steal_seconds  # noqa: E402
 from hil.world import World, WorldConfig, make_realtime  # noqa: E402
@@ -56,7 +56,6 @@ from hil.world import World, WorldConfig, make_realtime  # noqa: E402
 sys.path.insert(0, str(ROOT / "bench"))
 from _threads import GilWatch, name_threads, threads_sched  # noqa: E402
 
-BUS_BYTES_PER_CYCLE = 29 + 17 + 3 * 19  # Sync Write of Goal Velocity, Sync Read request, 3 status packets
 RATES = (100, 200, 250, 400)  # 500 Hz: the config refuses it at 1 Mbps (3 servos need ~1 ms of bus per cycle)
 
 
@@ -491,12 +490,14 @@ def _print_steal(steal0: float | None, t0: float) -> int:
 
 def _print_rates(runs: list[tuple[dict, dict]], rate_seconds: float, cfg) -> None:
     """Section 3: per rate, the overruns and what the cycles are made of."""
-    bus_s = BUS_BYTES_PER_CYCLE * 10 / cfg.arm.baud
+    bus_s, widest_s = BUS_BYTES_PER_CYCLE * 10 / cfg.arm.baud, WIDEST_CYCLE_BYTES * 10 / cfg.arm.baud
     print(f"\n3. rates, {rate_seconds:g} s of tracking each, inline (100 Hz: the flight above)")
     print(
         f"   arm bus per cycle: {BUS_BYTES_PER_CYCLE} bytes = {bus_s * 1e3:.2f} ms at {cfg.arm.baud} baud (10 bits "
         f"a byte): {100 * bus_s * max(RATES):.0f} % of a {max(RATES)} Hz cycle, so it fits the wire (the bus "
-        f"is full at {1 / bus_s:.0f} Hz; the config refuses a rate whose bus time is over half its period)"
+        f"is full at {1 / bus_s:.0f} Hz); the widest cycle (one servo's health registers too, every "
+        f"{1e3 * WIDE_READ_S / 3:.0f} ms) {WIDEST_CYCLE_BYTES} bytes = {widest_s * 1e3:.2f} ms, "
+        f"{100 * widest_s * max(RATES):.0f} %: the config refuses a rate whose widest cycle is over half its period"
     )
     print(
         "   rate   cycles  overruns  lateness p99  start->arrival p99  CPU  CPU/cycle  loop compute p50/p99"
@@ -557,8 +558,8 @@ def _print_parts(p: dict) -> None:
         f"cycle {p['cpu_rest_us']:.0f} + idle {p['cpu_idle_us']:.0f} + sleep/spin/warm "
         f"{p['cpu_total_us'] - p['cpu_read_us'] - p['cpu_rest_us'] - p['cpu_idle_us']:.0f}; cycle p50 "
         f"{p['cycle_p50_s'] * ms:.3f} ms; arm read p50 {p['read_p50_narrow_s'] * ms:.3f} ms, with the health "
-        f"registers {p['read_p50_wide_s'] * ms:.3f} ms ({100 * p['wide_share']:.1f} % of cycles); idle with a "
-        f"read_health p50/max {p['idle_health_p50_s'] * ms:.3f}/{p['idle_health_max_s'] * ms:.3f} ms "
+        f"registers of one servo {p['read_p50_wide_s'] * ms:.3f} ms ({100 * p['wide_share']:.1f} % of cycles); "
+        f"idle with a read_health p50/max {p['idle_health_p50_s'] * ms:.3f}/{p['idle_health_max_s'] * ms:.3f} ms "
         f"({100 * p['health_share']:.1f} % of cycles)"
     )
     if p.get("gap_n"):

@@ -53,6 +53,7 @@ from companion.links.config import (
     BAUD_RATES,
     TWO_PI,
     URL_SCHEMES,
+    WIDEST_CYCLE_BYTES,
     ArmConfig,
     FlightControllerConfig,
     read_arm,
@@ -115,9 +116,9 @@ TELEMETRY_MAX_PERIODS = 20
 """``timeouts.telemetry_max_age_s`` at most this many telemetry periods (0.4 s at 50 Hz: at most 0.8 m flown blind
 at the default 2 m/s): a few lost messages are tolerated, a link that has stopped is not flown on."""
 
-# Bits on the arm bus per control cycle: GroupSyncWrite of Goal Velocity (29 bytes) + GroupSyncRead
-# request (17) + three status packets of position and velocity (3 x 19), 10 bits a byte, rounded up.
-_BUS_BITS_PER_CYCLE = 1100
+# Bits on the arm bus in the widest control cycle (the one that also reads a servo's health registers,
+# `WIDEST_CYCLE_BYTES`: 124 bytes), 10 bits a byte.
+_BUS_BITS_PER_CYCLE = 10 * WIDEST_CYCLE_BYTES
 
 
 class ConfigError(ValueError):

@@ -19,9 +19,10 @@ Instructions
     also broadcast), REBOOT (0x08), SYNC READ (0x82: one status packet per listed ID, in the
     order of the list), SYNC WRITE (0x83), FAST SYNC READ (0x8A: one status packet from ID 0xFE
     with one ``ERR ID DATA CRC`` segment per servo, the segment CRCs being running CRCs of the
-    unstuffed packet, which the SDK does not check). BULK READ / WRITE, REG WRITE / ACTION,
-    FACTORY RESET and CLEAR are not emulated (a unicast one gets an instruction error; the arm
-    link does not use them).
+    unstuffed packet, which the SDK does not check), BULK READ (0x92: an address and a length
+    per listed ID, one status packet each, in the order of the list, like SYNC READ). BULK
+    WRITE, REG WRITE / ACTION, FACTORY RESET and CLEAR are not emulated (a unicast one gets an
+    instruction error; the arm link does not use them).
 
 Error byte of a status packet
     0x01 result fail, 0x02 instruction error (unknown instruction), 0x03 CRC error (only with
@@ -115,6 +116,7 @@ INST_REBOOT = 0x08
 INST_STATUS = 0x55
 INST_SYNC_READ = 0x82
 INST_SYNC_WRITE = 0x83
+INST_BULK_READ = 0x92
 INST_FAST_SYNC_READ = 0x8A
 
 ERR_RESULT_FAIL = 0x01
@@ -837,7 +839,7 @@ class BusEmulator:
 
     def _answers(self, s: EmulatedServo, inst: int) -> bool:
         level = s.table[68]
-        reads = (INST_READ, INST_SYNC_READ, INST_FAST_SYNC_READ)
+        reads = (INST_READ, INST_SYNC_READ, INST_FAST_SYNC_READ, INST_BULK_READ)
         return level >= 2 or inst == INST_PING or (level == 1 and inst in reads)
 
     def _dispatch(self, dxl_id: int, inst: int, p: bytes, now: float) -> list:
@@ -849,6 +851,8 @@ class BusEmulator:
         # Sync instructions name their servos in the parameters.
         if inst in (INST_SYNC_READ, INST_FAST_SYNC_READ, INST_SYNC_WRITE) and dxl_id == BROADCAST_ID:
             return self._sync(inst, p, now)
+        if inst == INST_BULK_READ and dxl_id == BROADCAST_ID:
+            return self._bulk_read(p, now)
         for s in targets:
             s.t_last_packet = now
         out = []
@@ -885,6 +889,27 @@ class BusEmulator:
                 s.reboot()
             else:
                 out.append((s.return_delay_s, self._status(s, ERR_INSTRUCTION)))
+        return out
+
+    def _bulk_read(self, p: bytes, now: float) -> list:
+        """BULK READ: ``ID ADDR_L ADDR_H LEN_L LEN_H`` per servo, each its own range; answered in the list's order,
+        each servo after the one before it (a silent one stops the rest, as in a Sync Read, ``sync_read_gap``)."""
+        entries = [
+            (p[k], p[k + 1] | (p[k + 2] << 8), p[k + 3] | (p[k + 4] << 8)) for k in range(0, len(p) - 4, 5)
+        ]
+        for i, _, _ in entries:
+            s = self.servos.get(i)
+            if s is not None and self._hears(s):
+                s.t_last_packet = now
+        out = []
+        for i, addr, length in entries:
+            s = self.servos.get(i)
+            if s is None or not self._hears(s) or not self._answers(s, INST_BULK_READ):
+                if self.sync_read_gap == "stop":
+                    break
+                continue
+            err, data = s.read(addr, length)
+            out.append((s.return_delay_s, self._status(s, err, data)))
         return out
 
     def _sync(self, inst: int, p: bytes, now: float) -> list:

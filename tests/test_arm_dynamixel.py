@@ -558,28 +558,73 @@ def test_a_late_answer_of_another_length_is_not_taken(bus, link):
     assert s.ok and np.allclose(s.q, s0.q)
 
 
-def test_health_registers_ride_on_the_cycle_read(bus, link):
+def _bulk_entries(log_rows) -> list[list[tuple[int, int, int]]]:
+    """(id, start, length) of each Bulk Read request in the emulator's log rows."""
+    out = []
+    for _t, _i, inst, p in log_rows:
+        if inst == 0x92:
+            out.append([(p[k], p[k + 1] | (p[k + 2] << 8), p[k + 3] | (p[k + 4] << 8)) for k in range(0, len(p), 5)])
+    return out
+
+
+def _sync_reads(log_rows) -> list[tuple[int, int]]:
+    return [(p[0] | (p[1] << 8), p[2] | (p[3] << 8)) for _t, _i, inst, p in log_rows if inst == 0x82]
+
+
+def test_health_registers_ride_on_the_cycle_read_one_servo_at_a_time(bus, link):
     from companion.links import arm_dynamixel as ad
+    from companion.links.config import BUS_BYTES_PER_CYCLE, WIDEST_CYCLE_BYTES
 
     link.configure(on_ground=True)
     bus.servos[2].poke("present_temperature", 61)
+    bus.servos[3].poke("present_input_voltage", 111)
     n0 = len(bus.log)
-    s = link.read()  # the first read of a run is a wide one (126..146)
-    assert s.ok
-    sync_reads = [(p[0] | (p[1] << 8), p[2] | (p[3] << 8)) for _t, _i, inst, p in list(bus.log)[n0:] if inst == 0x82]
-    assert sync_reads == [(126, 21)]
+    samples = []
+    for _ in range(3):  # a slice read is due at each (the first read of a run is one): servos 1, 2, 3 in turn
+        link._t_wide = -math.inf
+        samples.append(link.read())
+    assert all(s.ok for s in samples)
+    rows = list(bus.log)[n0:]
+    assert _sync_reads(rows) == []
+    assert _bulk_entries(rows) == [
+        [(1, 126, 21), (2, 128, 8), (3, 128, 8)],
+        [(1, 128, 8), (2, 126, 21), (3, 128, 8)],
+        [(1, 128, 8), (2, 128, 8), (3, 126, 21)],
+    ]
+    # the positions of the servo whose health rode along are read from inside 126..146
+    assert np.allclose(samples[1].q, samples[0].q, atol=1e-3) and np.allclose(samples[2].q, samples[0].q, atol=1e-3)
+    # the widest cycle's bytes: that Bulk Read (request and answers) plus the Sync Write of Goal Velocity
+    req = ad.bulk_read_packet(((1, 126, 21), (2, 128, 8), (3, 128, 8)))
+    assert len(req) + (11 + 21) + 2 * (11 + 8) + 29 == WIDEST_CYCLE_BYTES
+    assert len(ad.sync_read_packet(128, 8, (1, 2, 3))) + 3 * (11 + 8) + 29 == BUS_BYTES_PER_CYCLE
+    assert WIDEST_CYCLE_BYTES * 10 / 1_000_000 <= 0.5 / 400  # fits half a 400 Hz period at 1 Mbps
     n1 = len(bus.log)
-    assert link.read().ok  # the next one is the narrow position read
+    link._t_wide = time.monotonic()  # no slice read due
+    assert link.read().ok  # the narrow position read
     h = link.read_health()
-    reads = [(p[0] | (p[1] << 8), p[2] | (p[3] << 8)) for _t, _i, inst, p in list(bus.log)[n1:] if inst == 0x82]
-    assert reads == [(128, 8), (98, 1)]  # the health call read only the Bus Watchdog
-    assert h is not None and h.temperature_c[1] == 61.0 and h.t <= s.t
-    # a stash older than half a health period is not used: the call reads the registers itself
-    link._t_wide = time.monotonic()  # no wide read due
-    assert link.read().ok
-    link._health_stash = (time.monotonic() - ad.WIDE_READ_S - 0.01, link._health_stash)
+    rows = list(bus.log)[n1:]
+    assert _sync_reads(rows) == [(128, 8), (98, 1)] and not _bulk_entries(rows)  # the health call: only the Watchdog
+    assert h is not None and h.temperature_c[1] == 61.0 and h.voltage_v[2] == pytest.approx(11.1)
+    assert h.t <= samples[0].t  # stamped with the oldest share's read
+    # a share older than the whole turn is not used: the call reads all three itself
+    _t, v = link._health_by[1]
+    link._health_by[1] = (time.monotonic() - ad.WIDE_READ_S - 0.01, v)
     n2 = len(bus.log)
     bus.servos[2].poke("present_temperature", 62)
     h2 = link.read_health()
-    reads = [(p[0] | (p[1] << 8), p[2] | (p[3] << 8)) for _t, _i, inst, p in list(bus.log)[n2:] if inst == 0x82]
-    assert reads == [(126, 21), (98, 1)] and h2.temperature_c[1] == 62.0
+    assert _sync_reads(list(bus.log)[n2:]) == [(126, 21), (98, 1)] and h2.temperature_c[1] == 62.0
+
+
+def test_bulk_read_packet_is_the_sdks():
+    import dynamixel_sdk
+
+    from companion.links import arm_dynamixel as ad
+
+    ph = dynamixel_sdk.PacketHandler(2.0)
+    for entries in (((1, 128, 8), (2, 126, 21), (3, 128, 8)), ((1, 126, 21), (2, 128, 8), (3, 128, 8))):
+        port = _CapturePort()
+        g = dynamixel_sdk.GroupBulkRead(port, ph)
+        for i, start, n in entries:
+            assert g.addParam(i, start, n)
+        assert g.txPacket() == dynamixel_sdk.COMM_SUCCESS
+        assert ad.bulk_read_packet(entries) == port.sent[-1]

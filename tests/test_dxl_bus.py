@@ -160,6 +160,51 @@ def test_sync_read_present_velocity_and_position(rig):
     assert [entry[2] for entry in list(bus.log)[-1:]] == [db.INST_SYNC_READ]
 
 
+def test_bulk_read_each_servo_its_own_range(rig):
+    """The SDK's GroupBulkRead: servo 1 reads 126..146 (21 bytes), servos 2 and 3 Present Velocity + Position."""
+    bus, port, ph = rig
+    plant = {1: (-42, 2048), 2: (262, -4096), 3: (0, 123456)}
+    for i, (vel, pos) in plant.items():
+        bus.servos[i].present_velocity_units = vel
+        bus.servos[i].present_position_ticks = pos
+    bus.servos[1].poke("present_temperature", 47)
+    g = sdk.GroupBulkRead(port, ph)
+    assert g.addParam(1, 126, 21)
+    assert g.addParam(2, 128, 8)
+    assert g.addParam(3, 128, 8)
+    assert g.txRxPacket() == sdk.COMM_SUCCESS
+    assert g.isAvailable(1, 126, 21) and not g.isAvailable(2, 126, 21)
+    assert g.getData(1, 146, 1) == 47
+    for i, (vel, pos) in plant.items():
+        assert g.getData(i, 128, 4) == vel & 0xFFFFFFFF
+        assert g.getData(i, 132, 4) == pos & 0xFFFFFFFF
+    assert list(bus.log)[-1][2] == db.INST_BULK_READ
+
+
+def test_bulk_read_gap_stops_the_rest(sdk_timeouts):
+    """A silent servo in a Bulk Read list: by default the servos after it stay silent too, as in a Sync Read."""
+    for gap, answered in (("stop", [1]), ("skip", [1, 3])):
+        bus = BusEmulator(ids=IDS, timing=False, sync_read_gap=gap).start()
+        port = _open(bus)
+        ph = sdk.PacketHandler(2.0)
+        try:
+            bus.silence(2)
+            g = sdk.GroupBulkRead(port, ph)
+            for i, (addr, n) in zip(IDS, ((126, 21), (128, 8), (128, 8)), strict=True):
+                g.addParam(i, addr, n)
+            assert g.txPacket() == sdk.COMM_SUCCESS
+            got = []
+            while True:
+                rx, result = ph.rxPacket(port, False)
+                if result != sdk.COMM_SUCCESS:
+                    break
+                got.append((rx[4], len(rx) - 11))
+            assert got == [(i, 21 if i == 1 else 8) for i in answered], gap
+        finally:
+            port.closePort()
+            bus.stop()
+
+
 def test_sync_write_goal_velocity(rig):
     bus, port, ph = rig
     g = sdk.GroupSyncWrite(port, ph, 104, 4)

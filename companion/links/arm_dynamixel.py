@@ -19,11 +19,15 @@ What one control cycle costs on the bus (1 Mbps, Return Delay Time 0)
     and three 19-byte status packets), about 1 ms of bus time in all. A servo that does not
     answer costs the SDK's timeout: bytes x 10 / baud + 2 x LATENCY_TIMER + 2 ms, ~4.6 ms with
     ``latency_timer_ms = 1``. The byte budget (10 bits a byte): 103 bytes = 1.03 ms a cycle, so
-    400 Hz (2.5 ms) uses 41 % of a 1 Mbps bus and fits; the health read (2 Hz: 17 + 3 x 32 bytes,
-    and 17 + 3 x 12 for the Bus Watchdog, 1.66 ms) adds 0.3 %. The bus itself stops fitting above
-    ~480 Hz at 1 Mbps (the config refuses a cycle whose bus time is over half the period); 2 Mbps
-    halves and 4 Mbps quarters every figure. The read waits at least its 0.74 ms of bus time
-    (request + three status packets), plus the adapter's USB latency on real hardware.
+    400 Hz (2.5 ms) uses 41 % of a 1 Mbps bus and fits. The health registers (126..146) ride on
+    one cycle's read every ``WIDE_READ_S / 3``, one servo at a time: that read is a Bulk Read
+    (25-byte request, 126..146 from that servo, 128..135 from the two others), so the widest
+    cycle is 124 bytes (1.24 ms, 50 % of a 400 Hz period; one Sync Read of 126..146 from all
+    three made it 142 bytes, 57 %); ``read_health`` then reads only the Bus Watchdog (17 + 3 x 12
+    bytes) in idle time. The config refuses a rate whose widest cycle's bus time is over half the
+    period (`companion.links.config.WIDEST_CYCLE_BYTES`): at most 403 Hz at 1 Mbps; 2 Mbps halves
+    and 4 Mbps quarters every figure. The read waits at least its 0.74 ms of bus time (request +
+    three status packets), plus the adapter's USB latency on real hardware.
 
 dynamixel-sdk 4.1.0 behaviour this module works around (read in its sources)
     - ``port_handler.LATENCY_TIMER`` (16 ms) is a module global read at call time by
@@ -128,7 +132,8 @@ _HEALTH_LEN = ADDR_PRESENT_TEMPERATURE + 1 - ADDR_PRESENT_CURRENT  # 126..146: 2
 _HW_REREAD_S = 1.0  # while the alert bit stays set, re-read Hardware Error Status this often
 _ALERT_UNKNOWN = 0x80  # hardware_error value when the alert bit is set but addr. 70 could not be read
 WIDE_READ_S = 0.1
-"""A cycle's `DynamixelArmLink.read` takes the health registers too (126..146) this often [s]."""
+"""Every servo's health registers (126..146) ride on a cycle's `DynamixelArmLink.read` this often [s]: one servo's
+every ``WIDE_READ_S / 3``, in turn (a Bulk Read), so that no cycle carries all three."""
 _VEL_POS = struct.Struct("<ii")  # Present Velocity, Present Position (signed, little-endian)
 _RETRIES = 3  # set-up reads/writes and pings are repeated after a lost answer (not the hot path): up to
 # ~20 ms of a busy host (measured in CI: two answers in a row lost while configuring an emulated servo)
@@ -139,6 +144,7 @@ _BROADCAST_ID = 0xFE
 _INST_STATUS = 0x55
 _INST_SYNC_READ = 0x82
 _INST_SYNC_WRITE = 0x83
+_INST_BULK_READ = 0x92
 _STATUS_MIN_LEN = 11  # header 4, ID, LEN 2, INST, ERR, CRC 2
 _RX_MAX_LEN = 1024  # the SDK's RXPACKET_MAX_LEN
 
@@ -199,6 +205,12 @@ def instruction_packet(dxl_id: int, inst: int, params: bytes) -> bytes:
 def sync_read_packet(start: int, length: int, ids: tuple[int, ...]) -> bytes:
     """The Sync Read request of ``length`` bytes from ``start`` for ``ids`` (``GroupSyncRead.txPacket``'s)."""
     return instruction_packet(_BROADCAST_ID, _INST_SYNC_READ, struct.pack("<HH", start, length) + bytes(ids))
+
+
+def bulk_read_packet(entries: tuple[tuple[int, int, int], ...]) -> bytes:
+    """The Bulk Read request of ``(id, start, length)`` per servo, in that order (``GroupBulkRead.txPacket``'s)."""
+    params = b"".join(struct.pack("<BHH", i, start, length) for i, start, length in entries)
+    return instruction_packet(_BROADCAST_ID, _INST_BULK_READ, params)
 
 
 def sync_write_packet(start: int, ids: tuple[int, ...], values: list[int]) -> bytes:
@@ -391,9 +403,22 @@ class DynamixelArmLink:
         self.last_health_error = ""
         self.last_goal_units = np.zeros(3, dtype=np.int64)
         self._q_last = [math.nan] * 3
-        self._wide_every_s = min(WIDE_READ_S, 0.5 / float(cfg.health_rate_hz))  # read_health's registers
+        # read_health's registers of every servo are at most this old [s]: one servo's ride on a cycle's read
+        # (a Bulk Read) every _wide_every_s / 3, in turn
+        self._wide_every_s = min(WIDE_READ_S, 0.5 / float(cfg.health_rate_hz))
+        self._slice_every_s = self._wide_every_s / len(self.ids)
         self._t_wide = -math.inf
-        self._health_stash: tuple[float, tuple[list, list, list, list]] | None = None
+        self._wide_k = 0
+        self._bulk = [
+            tuple(
+                (i, _HEALTH_START, _HEALTH_LEN) if j == k else (i, _READ_START, _READ_LEN)
+                for j, i in enumerate(self.ids)
+            )
+            for k in range(len(self.ids))
+        ]
+        self._req_bulk = [bulk_read_packet(e) for e in self._bulk]
+        self._bulk_len = [tuple(n for _, _, n in e) for e in self._bulk]
+        self._health_by: list[tuple[float, tuple[float, float, float, int]] | None] = [None] * len(self.ids)
         self._hw = [0, 0, 0]
         self._hw_t = [-math.inf] * 3
         self._notes: list[str] = []
@@ -438,8 +463,13 @@ class DynamixelArmLink:
         if result != COMM_SUCCESS or error & 0x7F:
             raise ArmLinkError(f"servo {dxl_id}: writing {what} (addr. {addr}) failed: {self._reason(result, error)}")
 
-    def _sync_read(self, request: bytes, length: int) -> tuple[dict[int, tuple[int, bytes]], dict[int, str]]:
-        """One Sync Read: the prepared ``request`` sent, the status packets collected by ID.
+    def _sync_read(
+        self, request: bytes, length: int | tuple[int, ...]
+    ) -> tuple[dict[int, tuple[int, bytes]], dict[int, str]]:
+        """One Sync Read (or Bulk Read): the prepared ``request`` sent, the status packets collected by ID.
+
+        ``length``: the data bytes each servo answers, one for all (Sync Read) or one per servo in the order of
+        ``ids`` (Bulk Read).
 
         The bytes go to and come from the port's file descriptor directly (not through the SDK's
         per-byte Python packet code: ~0.4 ms a cycle on the 2-vCPU VM). Input left over from an
@@ -456,7 +486,10 @@ class DynamixelArmLink:
         port = cast(_PortHandler, self._port)  # open: every caller checked
         fd = port.ser.fd
         n_ids = len(self.ids)
-        status_bytes = n_ids * (_STATUS_MIN_LEN + length)
+        want = (
+            dict(zip(self.ids, length, strict=True)) if isinstance(length, tuple) else dict.fromkeys(self.ids, length)
+        )
+        status_bytes = sum(_STATUS_MIN_LEN + n for n in want.values())
         clock = time.monotonic
         port.clearPort()
         self._write_all(request)
@@ -491,7 +524,7 @@ class DynamixelArmLink:
                         continue
                     # a status packet of another length is a late answer to an earlier request
                     # (a read that timed out): never take its bytes for this one's
-                    if i in ids and i not in answers and len(data) == length:
+                    if i in ids and i not in answers and len(data) == want[i]:
                         answers[i] = (error, data)
                 continue
             remaining = t_end - clock()
@@ -761,14 +794,15 @@ class DynamixelArmLink:
 
     def _read(self) -> ArmSample:
         now = self._clock()
-        wide = now - self._t_wide >= self._wide_every_s
-        if wide:  # Present Current .. Present Temperature: the position and velocity are inside (128..135)
-            answers, failures = self._sync_read(self._req_health, _HEALTH_LEN)
+        k_h = -1  # the servo whose health registers ride on this read (-1: none)
+        if now - self._t_wide >= self._slice_every_s:
+            # one Bulk Read: servo k_h Present Current .. Present Temperature (126..146, position and velocity
+            # inside), the others 128..135; the widest cycle's bus time (`WIDEST_CYCLE_BYTES`)
+            k_h, self._wide_k = self._wide_k, (self._wide_k + 1) % len(self.ids)
+            answers, failures = self._sync_read(self._req_bulk[k_h], self._bulk_len[k_h])
             self._t_wide = now
-            at, length = ADDR_PRESENT_VELOCITY - _HEALTH_START, _HEALTH_LEN
         else:
             answers, failures = self._sync_read(self._req_read, _READ_LEN)
-            at, length = 0, _READ_LEN
         nan = math.nan
         q, dq = [nan, nan, nan], [nan, nan, nan]
         hw = [0, 0, 0]
@@ -778,6 +812,7 @@ class DynamixelArmLink:
             error, data = answers[i]
             if error & 0x80 or self._hw[k]:
                 hw[k] = self._hardware_error(k, bool(error & 0x80), now)
+            at, length = (ADDR_PRESENT_VELOCITY - _HEALTH_START, _HEALTH_LEN) if k == k_h else (0, _READ_LEN)
             if i in failures or len(data) < length:
                 continue
             vel, pos = _VEL_POS.unpack_from(data, at)
@@ -785,8 +820,8 @@ class DynamixelArmLink:
         ok = not failures
         if ok:
             self._q_last = q
-            if wide:
-                self._health_stash = (now, self._health_values(answers, now))
+        if k_h >= 0 and self.ids[k_h] not in failures:
+            self._health_by[k_h] = (now, self._health_of(k_h, *answers[self.ids[k_h]], now))
         q_a, dq_a = np.array(q), np.array(dq)
         why = "; ".join(f"servo {i}: {r}" for i, r in failures.items())
         return ArmSample(
@@ -837,11 +872,12 @@ class DynamixelArmLink:
         One Sync Read of 126..146 (Present Current .. Present Temperature, 21 bytes), one of the Bus
         Watchdog (98, 1 byte), and a read of Hardware Error Status (70) for a servo whose status
         packet carries the alert bit: ~1.7 ms of bus at 1 Mbps. The registers ride on the cycle's
-        `read` instead every `WIDE_READ_S` (that read takes 126..146, which holds Present Velocity and
-        Position: +0.39 ms of bus on one cycle); a call finds them at most that old and then only
-        reads the Bus Watchdog (0.53 ms of bus), which fits the idle time of a 400 Hz cycle. A
-        temperature or voltage is so checked at most ``1 / health_rate_hz + WIDE_READ_S`` after it
-        appeared (0.6 s at 2 Hz, 0.5 s with the read here); a hardware error is still seen by the
+        `read` instead, one servo's every ``WIDE_READ_S / 3`` in turn (a Bulk Read that takes 126..146,
+        which holds Present Velocity and Position, from that servo: +0.21 ms of bus on that cycle); a
+        call finds every servo's at most `WIDE_READ_S` old and then only reads the Bus Watchdog
+        (0.53 ms of bus), which fits the idle time of a 400 Hz cycle. A temperature or voltage is so
+        checked at most ``1 / health_rate_hz + WIDE_READ_S`` after it appeared (0.6 s at 2 Hz; the
+        sample's ``t`` is the oldest share's read time); a hardware error is still seen by the
         alert bit of every cycle's read. A Bus Watchdog found expired
         (latched: the servo stopped and ignores Goal Velocity) is re-armed (0, then the configured
         period), counted in ``watchdog_expiries`` and reported by ``drain_notes``.
@@ -863,37 +899,33 @@ class DynamixelArmLink:
         finally:
             self._lock.release()
 
-    def _health_values(self, answers: dict[int, tuple[int, bytes]], now: float) -> tuple[list, list, list, list]:
-        """Current [A], voltage [V], temperature [deg C] and hardware error of each servo from a 126..146 read."""
-        temp, volt, current, hw = [], [], [], []
-        for k, i in enumerate(self.ids):
-            error, d = answers[i]
+    def _health_of(self, k: int, error: int, d: bytes, now: float) -> tuple[float, float, float, int]:
+        """Current [A], voltage [V], temperature [deg C] and hardware error of joint k from its 126..146 data."""
 
-            def b(addr: int, d: bytes = d) -> int:
-                return d[addr - _HEALTH_START]
+        def b(addr: int) -> int:
+            return d[addr - _HEALTH_START]
 
-            current.append(
-                float(su.current_units_to_amps(b(ADDR_PRESENT_CURRENT) | (b(ADDR_PRESENT_CURRENT + 1) << 8)))
-            )
-            volt.append(
-                float(su.voltage_to_volts(b(ADDR_PRESENT_INPUT_VOLTAGE) | (b(ADDR_PRESENT_INPUT_VOLTAGE + 1) << 8)))
-            )
-            temp.append(float(su.temperature_to_celsius(b(ADDR_PRESENT_TEMPERATURE))))
-            self._hw_t[k] = -math.inf  # the health check always re-reads a set alert
-            hw.append(self._hardware_error(k, bool(error & 0x80), now))
-        return current, volt, temp, hw
+        current = float(su.current_units_to_amps(b(ADDR_PRESENT_CURRENT) | (b(ADDR_PRESENT_CURRENT + 1) << 8)))
+        volt = float(su.voltage_to_volts(b(ADDR_PRESENT_INPUT_VOLTAGE) | (b(ADDR_PRESENT_INPUT_VOLTAGE + 1) << 8)))
+        temp = float(su.temperature_to_celsius(b(ADDR_PRESENT_TEMPERATURE)))
+        self._hw_t[k] = -math.inf  # the health check always re-reads a set alert
+        return current, volt, temp, self._hardware_error(k, bool(error & 0x80), now)
 
     def _read_health(self) -> ServoHealthSample | None:
-        stash, self._health_stash = self._health_stash, None
-        if stash is not None and self._clock() - stash[0] <= self._wide_every_s:
-            t_regs, (current, volt, temp, hw) = stash
-        else:
+        now = self._clock()
+        by = self._health_by
+        if all(h is not None and now - h[0] <= self._wide_every_s for h in by):
+            got = cast(list[tuple[float, tuple[float, float, float, int]]], by)
+            t_regs = min(t for t, _ in got)
+            current, volt, temp, hw = (list(x) for x in zip(*(v for _, v in got), strict=True))
+        else:  # the reads' share is missing or too old (e.g. failed reads): all three now, in one Sync Read
             answers, failures = self._sync_read(self._req_health, _HEALTH_LEN)
             if failures:
                 self.last_health_error = "; ".join(f"servo {i}: {r}" for i, r in failures.items())
                 return None
             t_regs = self._clock()
-            current, volt, temp, hw = self._health_values(answers, t_regs)
+            values = [self._health_of(k, *answers[i], t_regs) for k, i in enumerate(self.ids)]
+            current, volt, temp, hw = (list(x) for x in zip(*values, strict=True))
         wd_answers, wd_failures = self._sync_read(self._req_watchdog, 1)
         for i in self.ids:
             if i in wd_failures or su.to_signed(wd_answers[i][1][0], 8) >= 0:

@@ -23,6 +23,16 @@ URL_SCHEMES = ("udpin", "udpout", "udp", "tcpin", "tcpout", "tcp", "serial")
 BAUD_RATES = (57600, 115200, 1000000, 2000000, 3000000, 4000000)
 """Dynamixel X-series bus rates accepted for ``arm.baud`` [baud]."""
 
+BUS_BYTES_PER_CYCLE = 29 + 17 + 3 * (11 + 8)
+"""Arm bus bytes of a control cycle (103): the Sync Write of Goal Velocity (29), the Sync Read request (17) and three
+status packets of Present Velocity + Position (11 + 8 each); 10 bits a byte on the wire."""
+
+WIDEST_CYCLE_BYTES = 29 + 25 + (11 + 21) + 2 * (11 + 8)
+"""Arm bus bytes of the widest control cycle (124): the one whose read is a Bulk Read (request 25) that takes one
+servo's health registers 126..146 (21 bytes) and the other two's Present Velocity + Position, every
+``WIDE_READ_S / 3`` (``companion.links.arm_dynamixel``). The config's rule (the bus time of a cycle at most half its
+period) counts this cycle."""
+
 SETPOINT_SEND = ("thread", "inline")
 """``flight_controller.setpoint_send`` values."""
 
