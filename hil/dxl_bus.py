@@ -894,17 +894,19 @@ class BusEmulator:
     def _bulk_read(self, p: bytes, now: float) -> list:
         """BULK READ: ``ID ADDR_L ADDR_H LEN_L LEN_H`` per servo, each its own range; answered in the list's order,
         each servo after the one before it (a silent one stops the rest, as in a Sync Read, ``sync_read_gap``)."""
-        entries = [
-            (p[k], p[k + 1] | (p[k + 2] << 8), p[k + 3] | (p[k + 4] << 8)) for k in range(0, len(p) - 4, 5)
-        ]
+        entries = [(p[k], p[k + 1] | (p[k + 2] << 8), p[k + 3] | (p[k + 4] << 8)) for k in range(0, len(p) - 4, 5)]
         for i, _, _ in entries:
             s = self.servos.get(i)
             if s is not None and self._hears(s):
                 s.t_last_packet = now
+        return self._answer_in_turn(INST_BULK_READ, entries)
+
+    def _answer_in_turn(self, inst: int, entries: list[tuple[int, int, int]]) -> list:
+        """The status packets of a Sync or Bulk Read: ``(id, addr, length)`` in the list's order (`sync_read_gap`)."""
         out = []
         for i, addr, length in entries:
             s = self.servos.get(i)
-            if s is None or not self._hears(s) or not self._answers(s, INST_BULK_READ):
+            if s is None or not self._hears(s) or not self._answers(s, inst):
                 if self.sync_read_gap == "stop":
                     break
                 continue
@@ -930,16 +932,7 @@ class BusEmulator:
             if s is not None and self._hears(s):
                 s.t_last_packet = now
         if inst == INST_SYNC_READ:
-            out = []
-            for i in ids:
-                s = self.servos.get(i)
-                if s is None or not self._hears(s) or not self._answers(s, inst):
-                    if self.sync_read_gap == "stop":
-                        break
-                    continue
-                err, data = s.read(addr, length)
-                out.append((s.return_delay_s, self._status(s, err, data)))
-            return out
+            return self._answer_in_turn(inst, [(i, addr, length) for i in ids])
         # Fast Sync Read: one packet from the broadcast ID, a segment per servo.
         body = bytearray([INST_STATUS])
         prefix = HEADER + bytes([BROADCAST_ID])

@@ -181,30 +181,6 @@ def test_bulk_read_each_servo_its_own_range(rig):
     assert list(bus.log)[-1][2] == db.INST_BULK_READ
 
 
-def test_bulk_read_gap_stops_the_rest(sdk_timeouts):
-    """A silent servo in a Bulk Read list: by default the servos after it stay silent too, as in a Sync Read."""
-    for gap, answered in (("stop", [1]), ("skip", [1, 3])):
-        bus = BusEmulator(ids=IDS, timing=False, sync_read_gap=gap).start()
-        port = _open(bus)
-        ph = sdk.PacketHandler(2.0)
-        try:
-            bus.silence(2)
-            g = sdk.GroupBulkRead(port, ph)
-            for i, (addr, n) in zip(IDS, ((126, 21), (128, 8), (128, 8)), strict=True):
-                g.addParam(i, addr, n)
-            assert g.txPacket() == sdk.COMM_SUCCESS
-            got = []
-            while True:
-                rx, result = ph.rxPacket(port, False)
-                if result != sdk.COMM_SUCCESS:
-                    break
-                got.append((rx[4], len(rx) - 11))
-            assert got == [(i, 21 if i == 1 else 8) for i in answered], gap
-        finally:
-            port.closePort()
-            bus.stop()
-
-
 def test_sync_write_goal_velocity(rig):
     bus, port, ph = rig
     g = sdk.GroupSyncWrite(port, ph, 104, 4)
@@ -289,24 +265,31 @@ def test_silenced_servo_times_out(rig, monkeypatch):
     assert ph.ping(port, 2)[1] == sdk.COMM_SUCCESS
 
 
-def test_sync_read_gap_policies(sdk_timeouts):
+@pytest.mark.parametrize("kind", ["sync", "bulk"])
+def test_sync_read_gap_policies(sdk_timeouts, kind):
+    """A silent servo in a Sync (or Bulk) Read list: by default the servos after it stay silent too."""
     for gap, answered in (("stop", [1]), ("skip", [1, 3])):
         bus = BusEmulator(ids=IDS, timing=False, sync_read_gap=gap).start()
         port = _open(bus)
         ph = sdk.PacketHandler(2.0)
         try:
             bus.silence(2)
-            g = sdk.GroupSyncRead(port, ph, 132, 4)
-            for i in IDS:
-                g.addParam(i)
+            if kind == "sync":
+                g = sdk.GroupSyncRead(port, ph, 132, 4)
+                for i in IDS:
+                    g.addParam(i)
+            else:
+                g = sdk.GroupBulkRead(port, ph)
+                for i, (addr, n) in zip(IDS, ((126, 21), (132, 4), (132, 4)), strict=True):
+                    g.addParam(i, addr, n)
             assert g.txPacket() == sdk.COMM_SUCCESS
             got = []
             while True:
                 rx, result = ph.rxPacket(port, False)
                 if result != sdk.COMM_SUCCESS:
                     break
-                got.append(rx[4])
-            assert got == answered, gap
+                got.append((rx[4], len(rx) - 11))
+            assert got == [(i, 21 if kind == "bulk" and i == 1 else 4) for i in answered], gap
         finally:
             port.closePort()
             bus.stop()
