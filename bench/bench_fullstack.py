@@ -247,10 +247,16 @@ def bare(world: World, tmp: Path, seconds: float, rate_hz: int = 100) -> np.ndar
     return np.array(out)
 
 
+_CHILD_CPUS: set[int] | None = None
+"""With ``--split-cores``: the CPUs of the onboard process and the bare sender (the world keeps the others)."""
+
+
 def _normal_priority() -> None:
     """In the onboard child: leave the world's SCHED_FIFO (inherited through fork), as under systemd."""
     if hasattr(os, "sched_setscheduler"):
         os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    if _CHILD_CPUS is not None:
+        os.sched_setaffinity(0, _CHILD_CPUS)
 
 
 def _cpu_s(pid: int) -> float:
@@ -408,7 +414,20 @@ def main() -> int:
         help="arm bus rate of the world and the onboard process (default: the SITL example's, 1 Mbps; the airframe "
         "may run 4 Mbps where its adapter allows, DESIGN.md)",
     )
+    ap.add_argument(
+        "--split-cores",
+        action="store_true",
+        help="the world (this process: plant, autopilot, bus emulator) on CPU 0, the onboard process and the bare "
+        "sender on the others: as if the world were another machine, which on an airframe it is (Linux only)",
+    )
     args = ap.parse_args()
+    if args.split_cores:
+        global _CHILD_CPUS
+        cpus = sorted(os.sched_getaffinity(0))
+        if len(cpus) < 2:
+            raise SystemExit("--split-cores needs at least 2 CPUs")
+        _CHILD_CPUS = set(cpus[1:])
+        os.sched_setaffinity(0, {cpus[0]})  # the world's threads, started later, inherit it
     if args.quick:
         args.seconds, args.rate_seconds, args.roundtrips = 20.0, 8.0, 500
     print(
@@ -416,6 +435,8 @@ def main() -> int:
         f"load average {os.getloadavg()[0]:.2f}"
     )
     print(f"world: {make_realtime()}")
+    if _CHILD_CPUS is not None:
+        print(f"cores split: world on CPU {sorted(os.sched_getaffinity(0))}, onboard on CPU {sorted(_CHILD_CPUS)}")
     cfg = load_config(example_path("sitl"))
     if args.baud is not None:
         cfg = dataclasses.replace(cfg, arm=dataclasses.replace(cfg.arm, baud=args.baud))
