@@ -19,9 +19,10 @@ Ratios printed (issue 14):
 
 And what ``lsmc/run`` is made of, in the same rounds: the LSMC kernel alone (called from a numba
 loop, no Python in between), the exp and log it computes alone (the same counts on a step's own
-values: 72 exp for the memberships, 72 exp + log for the Dombi powers, 176 exp + log for the
-roots), the call of an empty compiled function with the step's 9 arguments (crossing from Python
-into numba), and the kernel called from Python without the ``Controller``/``CompiledStep`` layers.
+values: 72 exp for the memberships, 72 exp + log for the Dombi powers; the 175 Dombi roots are a
+polynomial, ``kernels.dombi_root_poly``), the call of an empty compiled function with the step's 9
+arguments (crossing from Python into numba), and the kernel called from Python without the
+``Controller``/``CompiledStep`` layers.
 
 With ``--in-loop S`` (``--no-warm``: without the loop's ``Controller.warm`` in its spin): also
 ``Controller.run`` (the loop's call of the step) inside the real 100 Hz loop (the App against the
@@ -76,25 +77,15 @@ if HAVE_NUMBA:
 
     @numba.njit(fastmath={"contract"})
     def _lsmc_exp_log(st, p, reps, y):
-        """The LSMC step's exp and log alone (``st`` after a Dombi step: its z2, m and r), ``reps`` times."""
+        """The LSMC step's exp and log alone (``st`` after a Dombi step: its z2 and m), ``reps`` times."""
         w = st[ck.S_WORK :]
         z2 = w[ck.W_Z2 : ck.W_Z2 + ck.N_MEM]
         m = w[ck.W_MEM : ck.W_MEM + ck.N_MEM]
-        r = w[ck.W_R : ck.W_R + ck.N_MEM]
-        sums = y[2 * ck.N_MEM + ck.N_PAIR :]  # r_a + r_b of each pair, as the step lays them out
-        for i in range(7):
-            for a in range(5):
-                for b in range(5):
-                    sums[25 * i + 5 * a + b] = r[5 * i + a] + r[35 + 5 * i + b]
-        sums[175] = 1.0
-        inv_p = 1.0 / p
         for _ in range(reps):
             for j in range(ck.N_MEM):
                 y[j] = ck.exp_k(-0.5 * z2[j])
             for j in range(ck.N_MEM):
                 y[ck.N_MEM + j] = ck.exp_k(p * (ck.log_k(1.0 - m[j]) + 0.5 * z2[j]))
-            for j in range(ck.N_PAIR):
-                y[2 * ck.N_MEM + j] = ck.exp_k(inv_p * ck.log_k(sums[j]))
 
 
 BUDGET_S = 0.010  # one cycle at 100 Hz
@@ -225,7 +216,7 @@ def bench(n: int, rounds: int = 10) -> dict[str, np.ndarray]:
         ]
         ts = np.array([s.t for s in states])
         _steps_in_numba(k_par, k_st, *(a[:10] for a in rows), ts[:10], 0.01, k_out)
-        y = np.zeros(2 * ck.N_MEM + 2 * ck.N_PAIR)
+        y = np.zeros(2 * ck.N_MEM)
         _lsmc_exp_log(k_st, float(g.p), 1, y)
         _empty_step(k_par, k_st, states[0].q, states[0].mu, refs[0].xi_d, refs[0].xi_d_dot, 0.0, 0.01, k_out)
         k_st[:] = 0.0

@@ -494,3 +494,88 @@ def test_the_kernels_exp_and_log_are_libms_to_one_ulp(compiled):
         assert abs(ex(float(y)) - want) <= np.spacing(want), y  # subnormal results too
     assert ex(-math.inf) == 0.0 and ex(-1000.0) == 0.0 and ex(math.inf) == math.inf and ex(710.0) == math.inf
     assert math.isnan(ex(math.nan))
+
+
+DOMBI_PS = (1.0000001, 1.0001, 1.01, 1.402, 2.0, 2.5, 5.0, 10.0, 33.0, 100.0, 1000.0)
+"""Dombi sensitivities the roots' polynomial is checked at: the config allows 1 <= p <= 100 (1 is Hamacher)."""
+H_ULP = 2.5
+"""Bound of the roots' polynomial against the exact ``(1 + r_lo / r_hi)^(1/p)``, in spacings of the result."""
+
+
+@pytest.mark.parametrize("compiled", [True, False] if HAVE_NUMBA else [False])
+def test_the_dombi_roots_polynomial_is_the_power_to_2_5_ulp(compiled):
+    """``dombi_h_k`` with ``dombi_root_poly(p)`` over w = r_lo / r_hi in [0, 1], against the exact value.
+
+    The exact value, of the exact ratio of the two floats, is computed in 40-digit decimal arithmetic
+    (``math.pow(1 + r_lo / r_hi, 1 / p)`` rounds twice on the way: up to 3 spacings off at p ~ 1).
+    """
+    from decimal import Decimal, localcontext
+
+    from companion.control.kernels import dombi_h_k, dombi_root_poly
+
+    h_k = dombi_h_k if compiled else getattr(dombi_h_k, "py_func", dombi_h_k)
+    n = 2_001 if compiled else 201
+    w = np.concatenate([np.linspace(0.0, 1.0, n), 10.0 ** np.linspace(-300.0, 0.0, n // 5), [5e-324, 1.0 - 2**-53]])
+    worst = 0.0
+    with localcontext() as ctx:
+        ctx.prec = 40
+        for p in DOMBI_PS:
+            h = tuple(float(c) for c in dombi_root_poly(p))
+            e = 1 / Decimal(p)
+            for r_hi in (1.0, 3.7e-200, 2.9e250):  # the same ratios at other magnitudes of r
+                for x in w:
+                    r_lo = float(x * r_hi)
+                    want = ((1 + Decimal(r_lo) / Decimal(r_hi)).ln() * e).exp()
+                    err = float(abs(Decimal(h_k(r_lo, r_hi, h)) - want)) / np.spacing(float(want))
+                    worst = max(worst, err)
+                    assert err <= H_ULP, (p, r_lo, r_hi, err)
+            if not compiled:  # (Python raises at 0 / 0 where the kernel gives nan)
+                continue
+            # the edges: both r 0 (memberships 1), both infinite, r_lo 0 or r_hi infinite: w = 0
+            assert h_k(0.0, 0.0, h) == h_k(math.inf, math.inf, h) == h_k(0.0, math.inf, h) == h_k(0.0, 1.0, h)
+            assert abs(h_k(0.0, 1.0, h) - 1.0) <= H_ULP * np.spacing(1.0)
+    print(f"\nworst {worst:.2f} spacings")
+    # the bound can fail: a polynomial of degree 10 is ~1e-10 off
+    h10 = tuple(float(c) for c in dombi_root_poly(1.402, deg=10)) + (0.0,) * 6
+    assert max(abs(h_k(x, 1.0, h10) - math.pow(1.0 + x, 1 / 1.402)) for x in w[:: n // 100]) > 1e-12
+
+
+# s and s_dot at the edges: 0, the class centres and half-way between, +-1 and just inside, the tiniest
+# magnitudes, beyond the clip (and infinite: clipped to +-1)
+_EDGES = [0.0, 0.25, 0.5, 0.75, 1.0, 1.0 - 2**-53, 0.5 + 1e-9, 1e-8, 1e-300, 5e-324, 1.0 + 1e-15, 2.0, 1e300, math.inf]
+EDGES = np.array([-x for x in _EDGES if x] + _EDGES)
+
+
+@needs_numba
+@pytest.mark.parametrize("p", [1.0, 1.402, 2.5, 10.0])
+@pytest.mark.parametrize("alpha", [0.8, 0.3])
+def test_the_lamda_kernel_equals_the_readable_lamda_at_the_edges(p, alpha):
+    """``kernels.lamda_k`` (memberships, GADs with the roots' polynomial, both tables) against ``LSMC.step``'s
+    LAMDA (``lamda.mad``, ``LamdaContinuous``, ``LamdaDiscontinuous``) on every pair of edge values."""
+    from companion.control import kernels as ck
+    from companion.control.lamda import mad
+
+    comp = LSMC(LSMCGains(p=p, alpha=alpha))  # k2 = k_cL = 1: s and s_dot are the LAMDA's objects
+    par = np.zeros(comp.kernel_size)
+    comp.fill_kernel_par(par)
+    work = np.full(ck.WORK_SIZE, np.nan)
+    pairs = np.array([(a, b) for a in EDGES for b in EDGES])
+    pairs = np.concatenate([pairs, np.zeros((-len(pairs) % 7, 2))])
+    worst = 0.0
+    for rows in pairs.reshape(-1, 7, 2):
+        s, s_dot = rows[:, 0].copy(), rows[:, 1].copy()
+        u_c, u_d, gads = np.zeros(7), np.zeros(7), np.zeros(175)
+        ck.lamda_k(par, s, s_dot, work, u_c, u_d, gads)
+        o = np.clip(np.stack((comp.k2 * s, comp.k_cL * s_dot)), -1.0, 1.0)
+        m = mad(o)
+        want_gads = comp.disc.gads_from_mad(m[0], m[1])
+        want_uc = np.clip(comp.cont(o[1], m[1]), -1.0, 1.0)
+        want_ud = np.clip(comp.disc(o[0], o[1], want_gads), -1.0, 1.0)
+        for got, want in ((u_c, want_uc), (u_d, want_ud), (gads.reshape(7, 25), want_gads)):
+            assert np.all(np.isfinite(got))
+            err = rel_err(got, want)
+            worst = max(worst, err)
+            assert err <= RTOL, (s, s_dot, got, want)
+        # each GAD on its own, not only against the largest of its array
+        assert np.all(np.abs(gads.reshape(7, 25) - want_gads) <= RTOL * np.maximum(np.abs(want_gads), 1e-3))
+    print(f"\np={p} alpha={alpha}: worst relative error {worst:.1e} over {len(pairs)} pairs")

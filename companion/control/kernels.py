@@ -77,7 +77,10 @@ P_L_GAMMA_C = P_L_ZETA_D + 1
 P_L_GAMMA_D = P_L_GAMMA_C + 5
 P_L_CENTRES = P_L_GAMMA_D + 25
 P_L_SIGMA = P_L_CENTRES + 5
-P_L_SIZE = P_L_SIGMA + 1
+DOMBI_DEG = 16
+"""Degree of the polynomial of the Dombi roots (`dombi_root_poly`)."""
+P_L_H = P_L_SIGMA + 1  # its DOMBI_DEG + 1 coefficients, constant term first
+P_L_SIZE = P_L_H + DOMBI_DEG + 1
 
 # st: [have t_prev, t_prev], three filtered derivatives [have x, x (7), y (7)], integral (7), low-pass [have y, y (7)]
 S_T = 0
@@ -110,7 +113,8 @@ W_MEM = W_Z2 + N_MEM  # their memberships (mad)
 W_R = W_MEM + N_MEM  # ((1 - m) / m)^p of each membership, the Dombi norms' shared powers
 W_PA = W_R + N_MEM  # the membership of s in each of the 7 x 25 class pairs
 W_PB = W_PA + N_PAIR  # that of s_dot
-W_SUM = W_PB + N_PAIR  # r_a + r_b of each pair, then its GAD
+W_RA = W_PB + N_PAIR  # r_a of each pair (Dombi)
+W_SUM = W_RA + N_PAIR  # r_b of each pair, then its GAD
 W_M = W_SUM + N_PAIR  # M (7, 7)
 W_C = W_M + 49  # C mu
 W_G = W_C + 7  # G
@@ -302,6 +306,55 @@ def pack_lsmc(
     _put(par, P_L_GAMMA_D, gamma_d, 25)
     _put(par, P_L_CENTRES, centres, 5)
     par[P_L_SIGMA] = sigma
+    par[P_L_H : P_L_H + DOMBI_DEG + 1] = 0.0 if p == 1.0 else dombi_root_poly(p)  # (p = 1: Hamacher, no roots)
+
+
+H_CENTRE = 1.0 / 6.0
+"""Centre of the interval [0, 1/3] of ``v`` on which `dombi_root_poly` approximates the Dombi roots."""
+
+
+def dombi_root_poly(p: float, deg: int = DOMBI_DEG) -> FloatArray:
+    """Coefficients of the polynomial in ``d = v - H_CENTRE`` that gives ``(1 + w)^(1/p)``, ``v = w / (2 + w)``.
+
+    The Dombi norms' root of a class pair, ``(r_a + r_b)^(1/p)`` with ``r = ((1 - m) / m)^p``
+    (``companion.control.lamda.dombi_t``), is ``R_max (1 + w)^(1/p)`` with ``w = r_min / r_max`` in [0, 1]
+    and ``R = (1 - m) / m``. In ``v = w / (2 + w)`` (in [0, 1/3]), ``(1 + w)^(1/p) = ((1 + v) / (1 - v))^(1/p)``
+    is analytic within 5/6 of the interval's centre (its branch points are v = +-1), so its interpolant
+    at ``deg + 1`` Chebyshev points converges fast: at ``deg = 16``, evaluated by `dombi_h_k`, it is
+    within 2.5 spacings of the exact ``(1 + w)^(1/p)`` over all of [0, 1] for p from 1 to 1000 (2.2
+    measured, at p ~ 1; ``tests/test_kernels.py``), with no exp or log. The values at the points and the interpolant are computed in 50-digit decimal
+    arithmetic (the same coefficients on every machine), then rounded to float64.
+
+    Parameters
+    ----------
+    p : float
+        Dombi sensitivity, p >= 1 [-].
+    deg : int
+        Degree of the polynomial [-].
+
+    Returns
+    -------
+    ndarray, shape (deg + 1,)
+        Coefficients of ``d^0 .. d^deg`` [-].
+    """
+    from decimal import Decimal, localcontext
+
+    with localcontext() as ctx:
+        ctx.prec = 50
+        e = 1 / Decimal(float(p))
+        c = Decimal(H_CENTRE)
+        # the points (float64 values, taken as exact) and the function there
+        v = [Decimal(H_CENTRE * (1.0 + math.cos(math.pi * (j + 0.5) / (deg + 1)))) for j in range(deg + 1)]
+        x = [vj - c for vj in v]
+        a = [(((1 + vj) / (1 - vj)).ln() * e).exp() for vj in v]
+        for level in range(1, deg + 1):  # Newton's divided differences
+            for i in range(deg, level - 1, -1):
+                a[i] = (a[i] - a[i - 1]) / (x[i] - x[i - level])
+        mono = [Decimal(0)] * (deg + 1)  # Newton's form to powers of d, from the innermost term out
+        for i in range(deg, -1, -1):
+            mono = [(mono[q - 1] if q else Decimal(0)) - mono[q] * x[i] for q in range(deg + 1)]
+            mono[0] += a[i]
+        return np.array([float(t) for t in mono])
 
 
 # ---------------------------------------------------------------- pieces (inlined by LLVM)
@@ -378,14 +431,48 @@ def exp_k(x: float) -> float:
 
 
 @fma_inline_kernel
-def dombi_gad_k(a: float, b: float, r_sum: float, alpha: float, inv_p: float) -> float:
-    """``companion.control.lamda.gad`` of one class pair with Dombi norms (p != 1), from ``r_sum = r_a + r_b``.
+def dombi_h_k(r_lo: float, r_hi: float, h: tuple[float, ...]) -> float:
+    """``(1 + r_lo / r_hi)^(1/p)`` for ``0 <= r_lo <= r_hi``: the polynomial ``h`` of `dombi_root_poly`.
 
-    ``r_a = ((1 - a) / a)^p`` and ``r_b`` alike; T's and S's roots are both ``ab r_sum^(1/p)``.
+    Evaluated in ``v = r_lo / (2 r_hi + r_lo)``; 1 where that is 0 / 0 or inf / inf.
+    """
+    v = r_lo / (2.0 * r_hi + r_lo)
+    d = (v if v == v else 0.0) - H_CENTRE
+    y = h[16]
+    y = y * d + h[15]
+    y = y * d + h[14]
+    y = y * d + h[13]
+    y = y * d + h[12]
+    y = y * d + h[11]
+    y = y * d + h[10]
+    y = y * d + h[9]
+    y = y * d + h[8]
+    y = y * d + h[7]
+    y = y * d + h[6]
+    y = y * d + h[5]
+    y = y * d + h[4]
+    y = y * d + h[3]
+    y = y * d + h[2]
+    y = y * d + h[1]
+    return y * d + h[0]
+
+
+@fma_inline_kernel
+def dombi_gad_k(a: float, b: float, r_a: float, r_b: float, alpha: float, h: tuple[float, ...]) -> float:
+    """``companion.control.lamda.gad`` of one class pair with Dombi norms (p != 1).
+
+    ``r_a = ((1 - a) / a)^p`` and ``r_b`` alike. T's and S's roots are both
+    ``((b (1 - a))^p + (a (1 - b))^p)^(1/p) = ab (r_a + r_b)^(1/p) = max(b (1 - a), a (1 - b)) (1 + w)^(1/p)``
+    with ``w = r_min / r_max``; ``(1 + w)^(1/p)`` is `dombi_h_k`. The root is 0 where both r are 0
+    (a = b = 1, or both underflow at a large p: the readable path's powers underflow there too), and
+    ``max(...) = 0`` where both are infinite (a = b = 0).
     """
     ab = a * b
-    ab1 = (1.0 - a) * (1.0 - b)
-    root = ab * exp_k(inv_p * log_k(r_sum))
+    ca, cb = 1.0 - a, 1.0 - b
+    ab1 = ca * cb
+    r_hi = max(r_a, r_b)
+    top = max(b * ca, a * cb) if r_hi > 0.0 else 0.0
+    root = top * dombi_h_k(min(r_a, r_b), r_hi, h)
     tn = ab / max(ab + root, _TINY)
     sn = 1.0 - ab1 / max(ab1 + root, _TINY)
     return alpha * tn + (1.0 - alpha) * sn
@@ -654,39 +741,24 @@ def step_smc(
     saturate_k(par, mu_ref)
 
 
-@fma_kernel
-def step_lsmc(
+@fma_inline_kernel
+def lamda_k(
     par: FloatArray,
-    st: FloatArray,
-    q: FloatArray,
-    mu: FloatArray,
-    xi_d: FloatArray,
-    xi_d_dot: FloatArray,
-    t: float,
-    dt: float,
-    out: FloatArray,
+    s: FloatArray,
+    s_dot: FloatArray,
+    work: FloatArray,
+    u_c: FloatArray,
+    u_d: FloatArray,
+    gads: FloatArray,
 ) -> None:
-    """``Controller.step`` with ``companion.control.compensators.LSMC.step`` (and ``companion.control.lamda``:
-    ``mad``, ``gad`` / ``dombi_t`` / ``dombi_s``, ``LamdaContinuous``, ``LamdaDiscontinuous``)."""
-    work = _work(st, out, 203)
-    kinematic_k(par, q, mu, xi_d, xi_d_dot, out, work)
-    h = sample_dt_k(st, t, dt)
-    mu_c = out[O_MUC : O_MUC + 7]
-    s = out[O_DIAG : O_DIAG + 7]
-    s_dot = out[O_DIAG + 7 : O_DIAG + 14]
-    u_c = out[O_DIAG + 14 : O_DIAG + 21]
-    u_d = out[O_DIAG + 21 : O_DIAG + 28]
-    gads = out[O_DIAG + 28 : O_DIAG + 28 + 175]
-    mu_f = work[W_X : W_X + 7]
-    low_pass_k(st, S_LP, par[P_L_TAUMU], mu, h, mu_f)
-    mu_tilde = work[W_MUT : W_MUT + 7]
-    for i in range(7):
-        mu_tilde[i] = mu_c[i] - mu_f[i]
-    surface_k(par, st, mu_tilde, h, s, s_dot, work[W_EDD : W_EDD + 7], work[W_ED : W_ED + 7])
+    """The LAMDA part of ``companion.control.compensators.LSMC.step``: from the surface to the clipped outputs.
+
+    ``s``, ``s_dot`` (shape (7,)) in, ``u_c``, ``u_d`` (shape (7,)) and ``gads`` (shape (175,), the (7, 25)
+    GADs row-major) out; ``work`` is the step's temporaries (``W_*``).
+    """
     alpha, p, sigma = par[P_L_ALPHA], par[P_L_P], par[P_L_SIGMA]
     zeta_c, zeta_d = par[P_L_ZETA_C], par[P_L_ZETA_D]
     hamacher = p == 1.0
-    inv_p = 1.0 / p
     inv_sigma = 1.0 / sigma  # a product, not 70 divisions (z within an ulp of lamda.mad's)
     # squared distances to the class centres: s of channel i at [5 i + k], s_dot at [35 + 5 i + k]
     z2 = work[W_Z2 : W_Z2 + N_MEM]
@@ -733,20 +805,42 @@ def step_lsmc(
             gads[j] = alpha * tn + (1.0 - alpha) * sn
     else:
         # dombi_t's (b (1-a))^p + (a (1-b))^p is (ab)^p (r_a + r_b), and dombi_s = 1 - T(1-a, 1-b) has the
-        # same sum: one root per class pair, (sum)^(1/p) = ab (r_a + r_b)^(1/p)
+        # same sum: one root per class pair, from r_a and r_b (dombi_gad_k)
+        ra = work[W_RA : W_RA + N_PAIR]
         g = work[W_SUM : W_SUM + N_PAIR]
         for i in range(7):
             for a_ in range(5):
                 for b_ in range(5):
-                    g[25 * i + 5 * a_ + b_] = r[5 * i + a_] + r[35 + 5 * i + b_]
+                    ra[25 * i + 5 * a_ + b_] = r[5 * i + a_]
+                    g[25 * i + 5 * a_ + b_] = r[35 + 5 * i + b_]
         pa[175] = pb[175] = 0.5  # padding
-        g[175] = 1.0
+        ra[175] = g[175] = 1.0
+        o = P_L_H  # the polynomial's coefficients in registers (read from par in the loop, it stays scalar)
+        hc = (
+            par[o],
+            par[o + 1],
+            par[o + 2],
+            par[o + 3],
+            par[o + 4],
+            par[o + 5],
+            par[o + 6],
+            par[o + 7],
+            par[o + 8],
+            par[o + 9],
+            par[o + 10],
+            par[o + 11],
+            par[o + 12],
+            par[o + 13],
+            par[o + 14],
+            par[o + 15],
+            par[o + 16],
+        )
         q4 = N_PAIR // 4
         for j in range(q4):
-            g[j] = dombi_gad_k(pa[j], pb[j], g[j], alpha, inv_p)
-            g[j + q4] = dombi_gad_k(pa[j + q4], pb[j + q4], g[j + q4], alpha, inv_p)
-            g[j + 2 * q4] = dombi_gad_k(pa[j + 2 * q4], pb[j + 2 * q4], g[j + 2 * q4], alpha, inv_p)
-            g[j + 3 * q4] = dombi_gad_k(pa[j + 3 * q4], pb[j + 3 * q4], g[j + 3 * q4], alpha, inv_p)
+            g[j] = dombi_gad_k(pa[j], pb[j], ra[j], g[j], alpha, hc)
+            g[j + q4] = dombi_gad_k(pa[j + q4], pb[j + q4], ra[j + q4], g[j + q4], alpha, hc)
+            g[j + 2 * q4] = dombi_gad_k(pa[j + 2 * q4], pb[j + 2 * q4], ra[j + 2 * q4], g[j + 2 * q4], alpha, hc)
+            g[j + 3 * q4] = dombi_gad_k(pa[j + 3 * q4], pb[j + 3 * q4], ra[j + 3 * q4], g[j + 3 * q4], alpha, hc)
         gads[:] = g[:175]
     for i in range(7):
         acc_c = 0.0
@@ -757,6 +851,38 @@ def step_lsmc(
         for k in range(25):
             acc_d += gads[25 * i + k] * par[P_L_GAMMA_D + k]
         u_d[i] = min(max(zeta_d * acc_d, -1.0), 1.0)
+
+
+@fma_kernel
+def step_lsmc(
+    par: FloatArray,
+    st: FloatArray,
+    q: FloatArray,
+    mu: FloatArray,
+    xi_d: FloatArray,
+    xi_d_dot: FloatArray,
+    t: float,
+    dt: float,
+    out: FloatArray,
+) -> None:
+    """``Controller.step`` with ``companion.control.compensators.LSMC.step`` (and ``companion.control.lamda``:
+    ``mad``, ``gad`` / ``dombi_t`` / ``dombi_s``, ``LamdaContinuous``, ``LamdaDiscontinuous``)."""
+    work = _work(st, out, 203)
+    kinematic_k(par, q, mu, xi_d, xi_d_dot, out, work)
+    h = sample_dt_k(st, t, dt)
+    mu_c = out[O_MUC : O_MUC + 7]
+    s = out[O_DIAG : O_DIAG + 7]
+    s_dot = out[O_DIAG + 7 : O_DIAG + 14]
+    u_c = out[O_DIAG + 14 : O_DIAG + 21]
+    u_d = out[O_DIAG + 21 : O_DIAG + 28]
+    gads = out[O_DIAG + 28 : O_DIAG + 28 + 175]
+    mu_f = work[W_X : W_X + 7]
+    low_pass_k(st, S_LP, par[P_L_TAUMU], mu, h, mu_f)
+    mu_tilde = work[W_MUT : W_MUT + 7]
+    for i in range(7):
+        mu_tilde[i] = mu_c[i] - mu_f[i]
+    surface_k(par, st, mu_tilde, h, s, s_dot, work[W_EDD : W_EDD + 7], work[W_ED : W_ED + 7])
+    lamda_k(par, s, s_dot, work, u_c, u_d, gads)
     bare = par[P_L_BARE] != 0.0
     mu_ref = out[O_MUREF : O_MUREF + 7]
     for i in range(7):
