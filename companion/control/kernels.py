@@ -322,8 +322,9 @@ def dombi_root_poly(p: float, deg: int = DOMBI_DEG) -> FloatArray:
     is analytic within 5/6 of the interval's centre (its branch points are v = +-1), so its interpolant
     at ``deg + 1`` Chebyshev points converges fast: at ``deg = 16``, evaluated by `dombi_h_k`, it is
     within 2.5 spacings of the exact ``(1 + w)^(1/p)`` over all of [0, 1] for p from 1 to 1000 (2.2
-    measured, at p ~ 1; ``tests/test_kernels.py``), with no exp or log. The values at the points and the interpolant are computed in 50-digit decimal
-    arithmetic (the same coefficients on every machine), then rounded to float64.
+    measured, at p ~ 1; ``tests/test_kernels.py``), with no exp or log. The values at the points and
+    the interpolant are computed in 50-digit decimal arithmetic (the same coefficients on every
+    machine), then rounded to float64.
 
     Parameters
     ----------
@@ -438,23 +439,26 @@ def dombi_h_k(r_lo: float, r_hi: float, h: tuple[float, ...]) -> float:
     """
     v = r_lo / (2.0 * r_hi + r_lo)
     d = (v if v == v else 0.0) - H_CENTRE
-    y = h[16]
-    y = y * d + h[15]
-    y = y * d + h[14]
-    y = y * d + h[13]
-    y = y * d + h[12]
-    y = y * d + h[11]
-    y = y * d + h[10]
-    y = y * d + h[9]
-    y = y * d + h[8]
-    y = y * d + h[7]
-    y = y * d + h[6]
-    y = y * d + h[5]
-    y = y * d + h[4]
-    y = y * d + h[3]
-    y = y * d + h[2]
-    y = y * d + h[1]
-    return y * d + h[0]
+    # h0 + d q(d), q of degree 15 in two chains of 7 in d^2 (its even and odd terms): shorter than one
+    # chain of 16, and q's roundings count |d| <= 1/6 as much as h0's
+    d2 = d * d
+    e = h[15]
+    e = e * d2 + h[13]
+    e = e * d2 + h[11]
+    e = e * d2 + h[9]
+    e = e * d2 + h[7]
+    e = e * d2 + h[5]
+    e = e * d2 + h[3]
+    e = e * d2 + h[1]
+    o = h[16]
+    o = o * d2 + h[14]
+    o = o * d2 + h[12]
+    o = o * d2 + h[10]
+    o = o * d2 + h[8]
+    o = o * d2 + h[6]
+    o = o * d2 + h[4]
+    o = o * d2 + h[2]
+    return h[0] + d * (e + d * o)
 
 
 @fma_inline_kernel
