@@ -784,14 +784,13 @@ def lamda_k(
         for j in range(h2):
             m[j] = exp_k(-0.5 * z2[j])
             m[j + h2] = exp_k(-0.5 * z2[j + h2])
-    else:  # the same loop gives r
+    else:  # then r, in a loop of its own
         for j in range(h2):
-            m_a = exp_k(-0.5 * z2[j])
-            m_b = exp_k(-0.5 * z2[j + h2])
-            m[j] = m_a
-            m[j + h2] = m_b
-            r[j] = exp_k(p * (log_k(1.0 - m_a) + 0.5 * z2[j]))
-            r[j + h2] = exp_k(p * (log_k(1.0 - m_b) + 0.5 * z2[j + h2]))
+            m[j] = exp_k(-0.5 * z2[j])
+            m[j + h2] = exp_k(-0.5 * z2[j + h2])
+        for j in range(h2):
+            r[j] = exp_k(p * (log_k(1.0 - m[j]) + 0.5 * z2[j]))
+            r[j + h2] = exp_k(p * (log_k(1.0 - m[j + h2]) + 0.5 * z2[j + h2]))
     # the pairs, flat: membership of s in a[j], of s_dot in b[j], j = 25 i + 5 (class of s) + (class of s_dot)
     pa = work[W_PA : W_PA + N_PAIR]
     pb = work[W_PB : W_PB + N_PAIR]
