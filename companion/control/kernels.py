@@ -362,7 +362,8 @@ def dombi_root_poly(p: float, deg: int = DOMBI_DEG) -> FloatArray:
 
 
 # exp and log as fdlibm computes them (e_exp.c, e_log.c: < 1 ulp), written without branches or calls so
-# that a loop of them vectorises (libm's are calls, one element at a time): the LSMC's 175 Dombi roots
+# that a loop of them vectorises (libm's are calls, one element at a time): the LSMC's 70 memberships and
+# their Dombi powers (the 175 Dombi roots are a polynomial: dombi_root_poly)
 _LN2_HI = 6.93147180369123816490e-01
 _LN2_LO = 1.90821492927058770002e-10
 _INV_LN2 = 1.44269504088896338700e00
