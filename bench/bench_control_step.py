@@ -46,6 +46,7 @@ from __future__ import annotations
 import argparse
 import gc
 import math
+import os
 import platform
 import time
 from typing import Any
@@ -390,6 +391,7 @@ def in_loop(seconds: float, warm_up: bool = True, touch: bool = False, warm_mode
             busy.append(clock() - t0)
         idle = _replay_idle(twin, calls[:IDLE_CALLS], int(SPIN_S * 1e9), warm_up, sleep=True)
         spun = _replay_idle(twin, calls[:IDLE_CALLS], int(SPIN_S * 1e9), warm_up, sleep=False)
+        cause = _replay_cause(twin, calls[:CAUSE_CALLS], int(SPIN_S * 1e9))
     finally:
         gc.enable()
     a, b = np.array(times) * 1e-9, np.array(tight) * 1e-9
@@ -413,6 +415,7 @@ def in_loop(seconds: float, warm_up: bool = True, touch: bool = False, warm_mode
         "before_p50": float(np.median(before)) * 1e-9,
         "touch_p50": float(np.median(touches)) * 1e-9 if touches else math.nan,
         "overruns": summary.get("overruns", -1),
+        "cause": cause,
     }
 
 
@@ -447,6 +450,83 @@ def _replay_idle(ctl: Controller, calls: list[tuple[Any, ...]], spin_ns: int, wa
         out.append(clock() - t0)
         deadline = max(deadline + period, clock() + spin_ns)
     return out
+
+
+CAUSE_CALLS = 400
+"""Calls replayed by `_replay_cause` per variant (blocks of ``CAUSE_BLOCK``, the variants interleaved)."""
+CAUSE_BLOCK = 20
+
+
+def _cpu_getter() -> Any:
+    """``sched_getcpu`` of the C library (the CPU the calling thread is on), or None where there is none."""
+    try:
+        import ctypes
+
+        return ctypes.CDLL(None).sched_getcpu
+    except (OSError, AttributeError):
+        return None
+
+
+def _replay_cause(ctl: Controller, calls: list[tuple[Any, ...]], spin_ns: int) -> dict[str, float]:
+    """What the call pays for after the loop's sleep: ``ctl.run`` on ``calls``, four ways, blocks interleaved [s].
+
+    - ``idle``: as `_replay_idle` (sleep to ``spin_ns`` before a 10 ms deadline, ``Controller.warm``, spin,
+      the call), counting the sleeps after which the thread woke on another CPU (``migrations``);
+    - ``pinned``: the same with the thread bound to the CPU it is on (``os.sched_setaffinity``);
+    - ``cold``: the sleep and the spin without the warm, and right before the step an empty compiled call
+      of the step's 9 arguments (``cold_empty``, then ``cold_step``): what the crossing pays by itself once
+      the thread has left the core, and what the kernel pays after it;
+    - ``tight``: the same empty call and step back to back (``tight_empty``, ``tight_step``).
+    """
+    clock = time.perf_counter_ns
+    period = 10_000_000
+    getcpu = _cpu_getter()
+    k = ctl._compiled
+    empty = _empty_step if HAVE_NUMBA and k is not None else None
+    can_pin = hasattr(os, "sched_setaffinity") and getcpu is not None
+    out: dict[str, list[int]] = {
+        n: [] for n in ("idle", "pinned", "cold_empty", "cold_step", "tight_empty", "tight_step")
+    }
+    moved = woke = 0
+    modes = ["idle", "pinned", "cold", "tight"] if can_pin else ["idle", "cold", "tight"]
+    ctl.reset()
+    st_copy = np.zeros_like(k.state) if k is not None else None
+    allowed = os.sched_getaffinity(0) if can_pin else set()
+    for b in range(0, len(calls), CAUSE_BLOCK):
+        block = calls[b : b + CAUSE_BLOCK]
+        j = (b // CAUSE_BLOCK) % len(modes)
+        for mode in modes[j:] + modes[:j]:
+            if mode == "pinned":
+                os.sched_setaffinity(0, {getcpu()})
+            try:
+                deadline = clock() + period
+                for _, q, mu, t, ref, dt in block:
+                    if mode != "tight":
+                        c0 = getcpu() if getcpu is not None else 0
+                        time.sleep(max(0, deadline - spin_ns - clock()) * 1e-9)
+                        if getcpu is not None and mode == "idle":
+                            woke += 1
+                            moved += getcpu() != c0
+                        if mode in ("idle", "pinned"):
+                            ctl.warm()
+                        while clock() < deadline:
+                            pass
+                    if mode in ("cold", "tight") and empty is not None and k is not None:
+                        t0 = clock()
+                        empty(k.par, st_copy, q, mu, ref.xi_d, ref.xi_d_dot, t, dt, k.buf)
+                        out[f"{mode}_empty"].append(clock() - t0)
+                    t0 = clock()
+                    ctl.run(q, mu, t, ref, dt)
+                    out[f"{mode}_step" if mode in ("cold", "tight") else mode].append(clock() - t0)
+                    deadline = max(deadline + period, clock() + spin_ns)
+            finally:
+                if mode == "pinned":
+                    os.sched_setaffinity(0, allowed)
+    res = {n: float(np.median(v)) * 1e-9 if v else math.nan for n, v in out.items()}
+    res["n"] = float(len(calls))
+    res["migrations"] = float(moved) if getcpu is not None else math.nan
+    res["sleeps"] = float(woke)
+    return res
 
 
 def main() -> None:
@@ -527,6 +607,20 @@ def main() -> None:
             f"= {idle_r:.2f}x tight; spun instead of slept (a whole core) p50 {lp['spun_p50'] * 1e6:.1f} us "
             f"= {lp['spun_p50'] / tight_p50:.2f}x; loop / idle replay {lp['loop_p50'] / lp['idle_p50']:.2f}; "
             f"the cycle runs {lp['before_p50'] * 1e6:.0f} us (p50) before its call of the step"
+        )
+        c = lp["cause"]
+        us = {key: v * 1e6 for key, v in c.items() if key not in ("n", "migrations", "sleeps")}
+        t_step = us["tight_step"]
+        print(
+            f"  cause ({c['n']:.0f} calls each way, blocks of {CAUSE_BLOCK} interleaved): the replay above "
+            f"p50 {us['idle']:.1f} us = {us['idle'] / t_step:.2f}x the step back to back ({t_step:.1f} us); "
+            f"the thread woke on another CPU after {c['migrations']:.0f} of {c['sleeps']:.0f} sleeps, and "
+            f"pinned to its CPU the replay takes {us['pinned']:.1f} us = {us['pinned'] / t_step:.2f}x; "
+            f"after the sleep without the warm, an empty compiled call of the step's 9 arguments takes "
+            f"{us['cold_empty']:.1f} us ({us['tight_empty']:.1f} back to back) and the step after it "
+            f"{us['cold_step']:.1f} us: every code path of the call (the crossing, then the kernel) pays again "
+            f"once the thread has left the core, the warm-up takes most of it back, not all. This VM exposes no "
+            f"hardware counters (perf: cycles not supported), so cache and TLB misses are not told apart here"
         )
 
 
