@@ -36,7 +36,10 @@ the same calls with the loop's idle between them and none of its work: sleep to 
 10 ms spun instead of slept (``spun``: a spin-wait that keeps the core, at a whole core's CPU). When
 ``idle`` is close to the loop's figure, the gap to the tight loop is the thread leaving the core for
 its sleep (the machine: other processes, other guests, idle states), not the cycle's code. It also
-prints how long the cycle runs before its call of the step (its reads, gates and checks).
+prints how long the cycle runs before its call of the step (its reads, gates and checks). A "cause" line
+replays the idle again four ways, blocks interleaved: as above, counting the sleeps after which the thread
+woke on another CPU; pinned to its CPU; without the warm, an empty compiled call of the step's arguments and
+then the step (what each code path pays by itself once the thread has left the core); and both back to back.
 
 Usage: python bench/bench_control_step.py [--steps N] [--in-loop S [--no-warm] [--touch]]
 """
@@ -328,11 +331,10 @@ def in_loop(seconds: float, warm_up: bool = True, touch: bool = False, warm_mode
             times_cpu.append(t1 - t0)
         before.append(t0 - cycle_t0[0])
         k = self._compiled
-        if k is not None:
-            st, buf = k.state.copy(), k.buf.copy()
-            args = (q, mu, ref.xi_d, ref.xi_d_dot, t, dt)
+        if k is not None:  # the call's own path again (CompiledStep.run's packed entry), on a copy of the block
+            block = k.block.copy()
             t2 = clock()
-            k.fn(k.par, st, *args, buf)
+            k._packed(block, q, mu, ref.xi_d, ref.xi_d_dot, t, dt)
             again.append(clock() - t2)
         calls.append((self, q.copy(), mu.copy(), t, ref, dt))
         return out

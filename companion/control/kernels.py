@@ -797,12 +797,15 @@ class CompiledStep:
       no Python object built; ``output()`` then builds that cycle's ``ControlOutput`` (copies), after
       the setpoint is sent. Both give the same numbers (the same kernel).
 
+    `par`, `state` and `buf` are views of one array, `block` (``pack_block``), which ``run`` hands to
+    the step's packed entry (``PACKED``: 7 arguments instead of 9).
+
     Parameters
     ----------
     name : str
         Compensator name (a key of ``STEPS``).
     par : ndarray
-        Parameters, from ``pack_common`` and the compensator's ``pack_*``.
+        Parameters, from ``pack_common`` and the compensator's ``pack_*`` (copied into `block`).
     """
 
     def __init__(self, name: str, par: FloatArray) -> None:
