@@ -955,7 +955,7 @@ def pack_block(par: FloatArray, size: int) -> FloatArray:
     par : ndarray, shape (n_par,)
         A step's parameters (``pack_*``), copied in.
     size : int
-        Length of the step's output (``OUT_SIZE[name]``).
+        Length of the step's output, in values [-] (``OUT_SIZE[name]``).
     """
     n = par.size
     block = np.zeros(_B_HEAD + n + STATE_SIZE + size)
