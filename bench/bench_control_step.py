@@ -331,10 +331,11 @@ def in_loop(seconds: float, warm_up: bool = True, touch: bool = False, warm_mode
             times_cpu.append(t1 - t0)
         before.append(t0 - cycle_t0[0])
         k = self._compiled
-        if k is not None:  # the call's own path again (CompiledStep.run's packed entry), on a copy of the block
-            block = k.block.copy()
+        if k is not None:
+            st, buf = k.state.copy(), k.buf.copy()
+            args = (q, mu, ref.xi_d, ref.xi_d_dot, t, dt)
             t2 = clock()
-            k._packed(block, q, mu, ref.xi_d, ref.xi_d_dot, t, dt)
+            k.fn(k.par, st, *args, buf)
             again.append(clock() - t2)
         calls.append((self, q.copy(), mu.copy(), t, ref, dt))
         return out

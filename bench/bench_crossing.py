@@ -1,21 +1,23 @@
 """The crossing from Python into the compiled LSMC step, and the ways around it, side by side in one process.
 
 ``Controller.run`` (the loop's call of the step) is two Python frames (``Controller.run``,
-``CompiledStep.run``) and a call of a numba dispatcher, which types every argument, picks the compiled
-overload and unboxes the arrays. ``CompiledStep.run`` calls the step's packed entry (``kernels.PACKED``:
-par, state and out in one block, 7 arguments: block, q, mu, xi_d, xi_d_dot, t, dt); ``Controller.step``
-calls the step itself (9 arguments: par, st, q, mu, xi_d, xi_d_dot, t, dt, out). Timed here, in blocks of
-200 calls on the same inputs, the blocks rotated round after round so that machine noise hits all alike
-(medians of the blocks' medians):
+``CompiledStep.run``) and a call of the numba dispatcher with 9 arguments (par, st, q, mu, xi_d, xi_d_dot,
+t, dt, out), which types every argument, picks the compiled overload and unboxes the arrays. Timed here,
+in blocks of 200 calls on the same inputs, the blocks rotated round after round so that machine noise hits
+all alike (medians of the blocks' medians):
 
-- ``Controller.run`` and ``CompiledStep.run`` (one frame less), the packed entry through its dispatcher
-  and the 9-argument step through its own (no frame): what the frames and the packing cost or save;
-- the 9-argument step through ``Dispatcher.overloads[sig].entry_point`` (the compiled wrapper, no type
+- ``Controller.run`` and ``CompiledStep.run`` (one frame less), then the kernel through its dispatcher (no
+  frame): what the two frames cost;
+- the kernel on one block holding par, state and out (``kernel, packed (7)``: a compiled wrapper passing
+  the block's views to ``step_lsmc``, 7 arguments): what packing saves. Tried as ``CompiledStep.run``'s
+  path and dropped: 0.1-0.4 us faster back to back, but after the loop's sleep and warm-up 0-1.5 us slower
+  (p50 16.4-19.9 us against 15.4-18.6, four interleaved replays at load 3.4-3.8), so the loop gains nothing;
+- the kernel through ``Dispatcher.overloads[sig].entry_point`` (the compiled wrapper, no type
   resolution): what the dispatcher's typing costs. Measured only, not used: that wrapper's unboxing
   checks an array's item size and nothing else, so an int64 array is read as float64, a strided view
   as contiguous, and an array of more dimensions writes its extra shape and strides past the 1-d array
   structure (numba's ``NRT_adapt_ndarray_from_python``); a Python check of dtype, shape and layout of the
-  four input arrays costs about what it saves;
+  four input arrays costs about what it saves (``numba._dispatcher.compute_fingerprint``: ~0.36 us an array);
 - empty compiled functions of 9 and 7 arguments, and of none;
 - with ``--cold``: each of the above after a 10 ms sleep instead of back to back (the control loop's
   situation; its own figures are ``bench_control_step.py --in-loop``).
@@ -50,6 +52,8 @@ def variants() -> tuple[dict[str, Callable[[Any, Any], object]], list[tuple[Any,
     """The calls compared, each ``f(state, ref)``, and the inputs (states and references of the lemniscate)."""
     import numba
 
+    from companion.control import kernels as ck
+
     ctl = make_controller("lsmc")
     cs = ctl._compiled
     if cs is None:
@@ -61,8 +65,18 @@ def variants() -> tuple[dict[str, Callable[[Any, Any], object]], list[tuple[Any,
     ctl.reset()
     par, buf, fn = cs.par, cs.buf, cs.fn
     st = cs.state.copy()  # the kernel's own calls advance a state of their own
-    block = cs.block.copy()
-    packed = cs._packed
+    n_par = par.size
+    block = np.concatenate([[n_par, st.size], par, st, buf])  # par, state and out in one array
+
+    @numba.njit(fastmath={"contract"})
+    def packed(block, q, mu, xi_d, xi_d_dot, t, dt):
+        """``step_lsmc`` on views of one block: the 7-argument call packing would give ``CompiledStep.run``."""
+        a = 2 + int(block[0])
+        b = a + int(block[1])
+        ck.step_lsmc(block[2:a], block[a:b], q, mu, xi_d, xi_d_dot, t, dt, block[b:])
+
+    packed(block, states[0].q, states[0].mu, refs[0].xi_d, refs[0].xi_d_dot, 0.0, 0.01)
+    block[2 + n_par :] = np.concatenate([st, buf])
     sig = next(k for k in cs.fn.overloads if not k[4].mutable)  # type: ignore[attr-defined]  # read-only refs
     entry = cs.fn.overloads[sig].entry_point  # type: ignore[attr-defined]
 

@@ -797,33 +797,25 @@ class CompiledStep:
       no Python object built; ``output()`` then builds that cycle's ``ControlOutput`` (copies), after
       the setpoint is sent. Both give the same numbers (the same kernel).
 
-    `par`, `state` and `buf` are views of one array, `block` (``pack_block``), which ``run`` hands to
-    the step's packed entry (``PACKED``: 7 arguments instead of 9).
-
     Parameters
     ----------
     name : str
         Compensator name (a key of ``STEPS``).
     par : ndarray
-        Parameters, from ``pack_common`` and the compensator's ``pack_*`` (copied into `block`).
+        Parameters, from ``pack_common`` and the compensator's ``pack_*``.
     """
 
     def __init__(self, name: str, par: FloatArray) -> None:
         self.name = name
         self.fn: Callable[..., None] = STEPS[name]
+        self.par = par
+        self.state = np.zeros(STATE_SIZE)
         self.size = OUT_SIZE[name]
-        n_par = int(np.size(par))
-        # par, state and run's output in one block (``pack_block``): run's call has 2 arrays less to type
-        self.block = pack_block(np.asarray(par, dtype=float), self.size)
-        """``[n_par, STATE_SIZE, par, state, buf]``: what ``run`` passes (``PACKED``); `par`, `state`, `buf` view it."""
-        self.par = self.block[_B_HEAD : _B_HEAD + n_par]
-        self.state = self.block[_B_HEAD + n_par : _B_HEAD + n_par + STATE_SIZE]
-        self.buf = self.block[_B_HEAD + n_par + STATE_SIZE :]
+        self.buf = np.zeros(self.size)
         """``run``'s output: ``[mu_ref, mu_c, xi, xi_tilde, diagnostics]`` (``O_*``)."""
-        self._packed: Callable[..., None] = PACKED[name]
         self._mu_ref = self.buf[O_MUREF:O_MUC]
         self._valid = False  # buf holds the newest run's output (warm() overwrites it)
-        self._scratch = np.zeros_like(self.block)  # warm()'s copy of the block (its parameters, state, output)
+        self._scratch = np.zeros(STATE_SIZE)  # warm()'s copy of the state
         self._last: tuple[Any, ...] | None = None
         self.diagnostics = DIAGNOSTICS[name]
         # where each diagnostic sits in ``out`` (slices made once; a cycle only takes views)
@@ -845,23 +837,18 @@ class CompiledStep:
         self.state[:] = 0.0
 
     def warm(self) -> None:
-        """Run the step once more on the last cycle's inputs, on a copy of the block (no effect on the state).
+        """Run the kernel once more on the last cycle's inputs, on a copy of the state (no effect on it).
 
-        Brings the call's path (the packed entry ``run`` takes, its dispatcher, the kernel's code) and
-        the block (parameters, state, output) back into the caches, e.g. just before a cycle's deadline
-        after the thread slept (``bench/bench_control_step.py --in-loop``). ``output()`` is unavailable
-        after it until the next ``run`` (a warm-up is never a cycle's output). Nothing happens before
-        the first step. Through the packed entry, as ``run``: after a 10 ms sleep, a warm through the
-        9-argument step left ``run`` at 3.2x its back-to-back time, this one at 2.3-2.6x (load 3).
+        Brings the kernel's code, its parameters, state and output buffer back into the caches, e.g.
+        just before a cycle's deadline after the thread slept (``bench/bench_control_step.py
+        --in-loop``). It writes `buf`: ``output()`` is then unavailable until the next ``run``.
+        Nothing happens before the first step.
         """
         if self._last is None:
             return
-        self._scratch[:] = self.block
+        self._scratch[:] = self.state
         self._valid = False
-        try:
-            self._packed(self._scratch, *self._last)
-        except TypeError:  # inputs of types the packed entry was not compiled for (a frozen step): no warm-up
-            pass
+        self.fn(self.par, self._scratch, *self._last, self.buf)
 
     def _call(self, args: tuple[Any, ...], out: FloatArray) -> tuple[Any, ...]:
         """The kernel on ``args`` (q, mu, xi_d, xi_d_dot, t, dt) into ``out``; the arguments it took.
@@ -899,8 +886,8 @@ class CompiledStep:
         dt : float
             Control period [s].
         """
-        try:  # the step through its packed entry (7 arguments, the same kernel); a frame less than _call
-            self._packed(self.block, q, mu, xi_d, xi_d_dot, t, dt)
+        try:  # _call's first attempt, inlined: the loop's call crosses one Python frame less
+            self.fn(self.par, self.state, q, mu, xi_d, xi_d_dot, t, dt, self.buf)
             self._last = (q, mu, xi_d, xi_d_dot, t, dt)
         except TypeError:
             self._last = self._call((q, mu, xi_d, xi_d_dot, t, dt), self.buf)
@@ -943,83 +930,6 @@ class CompiledStep:
         return self._output(out)
 
 
-_B_HEAD = 2
-"""A block's header: ``[n_par, STATE_SIZE]``, then par, state and the output."""
-
-
-def pack_block(par: FloatArray, size: int) -> FloatArray:
-    """One array ``[n_par, STATE_SIZE, par, state (zeros), out (zeros, size)]``, what ``PACKED`` kernels take.
-
-    Parameters
-    ----------
-    par : ndarray, shape (n_par,)
-        A step's parameters (``pack_*``), copied in.
-    size : int
-        Length of the step's output, in values [-] (``OUT_SIZE[name]``).
-    """
-    n = par.size
-    block = np.zeros(_B_HEAD + n + STATE_SIZE + size)
-    block[0], block[1] = n, STATE_SIZE
-    block[_B_HEAD : _B_HEAD + n] = par
-    return block
-
-
-# The loop's call of a step through one block (``CompiledStep.run``): measured by bench/bench_crossing.py, each
-# array argument costs the dispatcher ~70 ns to type and unbox (~2.4 us after a 10 ms sleep for 2 arrays), so
-# par, state and out travel as one; the views of a C-contiguous block are the types the step was compiled for.
-# Calling the compiled overload's ``entry_point`` instead (no type resolution: 0.4-0.9 us less back to back) is
-# not done: its unboxing checks only an array's item size (an int64 array is read as float64, a strided view as
-# contiguous, a 2-d array writes its second shape and stride past the 1-d structure), and checking the four inputs'
-# dtype, shape and strides in Python costs about what it saves.
-@fma_kernel
-def packed_kinematic(
-    block: FloatArray, q: FloatArray, mu: FloatArray, xi_d: FloatArray, xi_d_dot: FloatArray, t: float, dt: float
-) -> None:
-    """``step_kinematic`` on a block (``pack_block``): par, state and out are its views."""
-    a = _B_HEAD + int(block[0])
-    b = a + int(block[1])
-    step_kinematic(block[_B_HEAD:a], block[a:b], q, mu, xi_d, xi_d_dot, t, dt, block[b:])
-
-
-@fma_kernel
-def packed_inverse_dynamics(
-    block: FloatArray, q: FloatArray, mu: FloatArray, xi_d: FloatArray, xi_d_dot: FloatArray, t: float, dt: float
-) -> None:
-    """``step_inverse_dynamics`` on a block (``pack_block``)."""
-    a = _B_HEAD + int(block[0])
-    b = a + int(block[1])
-    step_inverse_dynamics(block[_B_HEAD:a], block[a:b], q, mu, xi_d, xi_d_dot, t, dt, block[b:])
-
-
-@fma_kernel
-def packed_smc(
-    block: FloatArray, q: FloatArray, mu: FloatArray, xi_d: FloatArray, xi_d_dot: FloatArray, t: float, dt: float
-) -> None:
-    """``step_smc`` on a block (``pack_block``)."""
-    a = _B_HEAD + int(block[0])
-    b = a + int(block[1])
-    step_smc(block[_B_HEAD:a], block[a:b], q, mu, xi_d, xi_d_dot, t, dt, block[b:])
-
-
-@fma_kernel
-def packed_lsmc(
-    block: FloatArray, q: FloatArray, mu: FloatArray, xi_d: FloatArray, xi_d_dot: FloatArray, t: float, dt: float
-) -> None:
-    """``step_lsmc`` on a block (``pack_block``)."""
-    a = _B_HEAD + int(block[0])
-    b = a + int(block[1])
-    step_lsmc(block[_B_HEAD:a], block[a:b], q, mu, xi_d, xi_d_dot, t, dt, block[b:])
-
-
-PACKED: dict[str, Callable[..., None]] = {
-    "kinematic": packed_kinematic,
-    "inverse_dynamics": packed_inverse_dynamics,
-    "smc": packed_smc,
-    "lsmc": packed_lsmc,
-}
-"""The step of each compensator name on one block (``CompiledStep.run``); ``STEPS`` with par, st, out apart."""
-
-
 def _f64(x: Any, n: int) -> FloatArray:
     a = np.array(x, dtype=float)
     if a.shape != (n,):
@@ -1041,7 +951,6 @@ def freeze(names: Sequence[str]) -> None:
     if HAVE_NUMBA:
         for name in names:
             STEPS[name].disable_compile()  # type: ignore[attr-defined]
-            PACKED[name].disable_compile()  # type: ignore[attr-defined]
 
 
 def describe() -> str:
@@ -1051,4 +960,4 @@ def describe() -> str:
     return "control step: readable path: numba not installed"
 
 
-__all__: Sequence[str] = ["PACKED", "STEPS", "CompiledStep", "describe", "freeze", "pack_block"]
+__all__: Sequence[str] = ["STEPS", "CompiledStep", "describe", "freeze"]
