@@ -183,8 +183,12 @@ def test_a_tracking_error_held_beyond_the_bound_is_a_failsafe(tmp_path):
     if not tracking[k - 1]:  # above the bound from the first tracking cycle, which the timer does not count
         k += 1  # (the gates and the timer judge a cycle by the state it began in, and that one began before)
     held = c["t"][k_fs] - c["t"][k]
+    held_before = c["t"][k_fs - 1] - c["t"][k]
     print(f"error above 0.5 m for {held:.3f} s before the failsafe (max {err[tracking].max():.2f} m)")
-    assert 0.3 - 1e-6 <= held <= 0.3 + PERIOD + 1e-6
+    # the failsafe comes on the first cycle at or past the 0.3 s, judged on the cycles' own run times: one
+    # period after the limit at most while the cycles keep time; a late cycle (a loaded CI run measured
+    # 0.3100339 s: the limit's own cycle at 0.29999... s in floats, then one 34 us late) is still the first
+    assert 0.3 - 1e-6 <= held and held_before < 0.3 + 1e-9, (held_before, held)
 
 
 def test_telemetry_stamped_in_the_future_is_a_glitch(tmp_path):
