@@ -335,6 +335,10 @@ class SimWorld:
             if f.stamp_reported_at is None:
                 f.stamp_reported_at = now
         f._sample = sample
+        if f.offset_reported_at is not None and f.offset_visible_at is None:
+            # readers see the sample from here on: a control cycle that started between ``now`` and the store
+            # above (this thread can lose the GIL in between) still read the sample before it
+            f.offset_visible_at = time.monotonic()
 
 
 def _world_to_body(w: np.ndarray, psi: float) -> tuple[float, float, float, float]:
@@ -375,7 +379,10 @@ class SimFlightLink:
         Monotonic times of the refused offboard requests.
     stopped_at, nan_reported_at, offset_reported_at : float or None
         Monotonic time of the last sample before `stop_telemetry`, of the first
-        sample with NaN, of the first sample with the offset.
+        sample with NaN, of the first sample with the offset (when it was made).
+    offset_visible_at : float or None
+        Monotonic time from which a reader gets the first sample with the offset (after
+        its store; `offset_reported_at` is when it was made, a little earlier).
     status_texts : deque of tuple
         ``(t_monotonic, severity, text)`` of every ``send_status``: what the ground station would
         read (the in-process stand-in has no ground-station link to forward it to).
@@ -400,6 +407,7 @@ class SimFlightLink:
         self.stopped_at: float | None = None
         self.nan_reported_at: float | None = None
         self.offset_reported_at: float | None = None
+        self.offset_visible_at: float | None = None
         self.yaw_offset = 0.0
         self.yaw_reported_at: float | None = None
         """Monotonic time of the first sample with the yaw offset."""

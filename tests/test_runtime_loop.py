@@ -132,12 +132,19 @@ def to_mono(log, t_run: float) -> float:
     return t_run + log.meta["t0_monotonic_s"]
 
 
-def assert_holds_from(run: Run, log, t_report_mono: float, *, state: str, eps: float = 0.0):
+def assert_holds_from(
+    run: Run, log, t_report_mono: float, *, state: str, eps: float = 0.0, t_visible_mono: float | None = None
+):
     """Every cycle that started after the link reported the fault is in ``state``; after the
-    first of them nothing non-zero reached the vehicle or the servos."""
+    first of them nothing non-zero reached the vehicle or the servos.
+
+    ``t_visible_mono``: when a reader first got the faulty sample, if the link records it apart from
+    when it made it (``t_report_mono``): a cycle that started in between may have read the sample before.
+    """
     cycles = log.cycles
     t_rep = to_run(log, t_report_mono)
-    after = [c for c in cycles if c["t"] >= t_rep - eps]
+    t_vis = t_rep if t_visible_mono is None else to_run(log, t_visible_mono)
+    after = [c for c in cycles if c["t"] >= t_vis - eps]
     assert after, "no cycle after the report"
     bad = [(c["cycle"], c["t"] - t_rep, c["state"]) for c in after if c["state"] != state]
     assert not bad, f"cycles after the report not in {state}: {bad[:5]}"
@@ -272,7 +279,8 @@ def test_geofence(tmp_path):
     time.sleep(0.5)
     assert run.stop() == 0
     log = run.log()
-    assert_holds_from(run, log, run.world.flight.offset_reported_at, state="failsafe")
+    flight = run.world.flight
+    assert_holds_from(run, log, flight.offset_reported_at, state="failsafe", t_visible_mono=flight.offset_visible_at)
     assert "geofence: vehicle y" in failsafe_event(log, "geofence")["reason"]
 
 
